@@ -1,0 +1,177 @@
+//! Model parameters (the paper's Table 1 as defaults), action ranges, the
+//! ends of a step and the integrator's accuracy.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::WalkerError;
+
+/// A closed interval `[lo, hi]` of a physical action.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Range {
+    /// Lower end.
+    pub lo: f64,
+    /// Upper end.
+    pub hi: f64,
+}
+
+impl Range {
+    /// `[lo, hi]`.
+    pub const fn new(lo: f64, hi: f64) -> Self {
+        Self { lo, hi }
+    }
+
+    /// Maps `u ∈ [−1, 1]` linearly onto `[lo, hi]` (clipping `u` first).
+    pub fn from_unit(&self, u: f64) -> f64 {
+        let u = u.clamp(-1.0, 1.0);
+        self.lo + (u + 1.0) * 0.5 * (self.hi - self.lo)
+    }
+
+    /// Inverse of [`Range::from_unit`].
+    pub fn to_unit(&self, x: f64) -> f64 {
+        2.0 * (x - self.lo) / (self.hi - self.lo) - 1.0
+    }
+
+    /// Whether `x` is finite and inside the interval.
+    pub fn contains(&self, x: f64) -> bool {
+        x.is_finite() && x >= self.lo && x <= self.hi
+    }
+}
+
+/// Everything the simulator needs. Defaults are the paper's Table 1 and
+/// DESIGN.md §1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WalkerConfig {
+    /// Leg length `l` in m.
+    pub leg_length: f64,
+    /// Hip mass `M` in kg.
+    pub hip_mass: f64,
+    /// Swing-foot mass `m` in kg.
+    pub foot_mass: f64,
+    /// Inter-leg angle `α` at reset in rad (the reset puts `θ = −α/2`).
+    pub alpha: f64,
+    /// Gravity `g` in m/s².
+    pub gravity: f64,
+    /// A heel strike counts only while `θ > theta_min` (rad); earlier
+    /// crossings of `φ = 2θ` are the mid-stance foot scuff.
+    pub theta_min: f64,
+    /// Forward fall when `θ ≥ theta_fall` (rad).
+    pub theta_fall: f64,
+    /// Timeout fall when a step lasts longer than this (s).
+    pub max_step_time: f64,
+    /// Push speed `V_p` of the stance knee in m/s; impulse `P = M·V_p`.
+    pub vp: Range,
+    /// Hip drive `V_k` in rad/s; spring `k = m l² V_k²`.
+    pub vk: Range,
+    /// Target hip angle `Sa` in rad (the spring's rest angle).
+    pub sa: Range,
+    /// Std-dev (rad/s) of a normal deviate added to `θ̇⁺` at each impact.
+    pub velocity_noise: f64,
+    /// Relative std-dev of a normal deviate on the push `P` at each impact.
+    pub push_noise: f64,
+    /// Relative tolerance of the integrator.
+    pub rtol: f64,
+    /// Absolute tolerance of the integrator.
+    pub atol: f64,
+}
+
+impl Default for WalkerConfig {
+    fn default() -> Self {
+        Self {
+            leg_length: 0.52,
+            hip_mass: 5.0,
+            foot_mass: 0.4,
+            alpha: std::f64::consts::FRAC_PI_6,
+            gravity: 9.81,
+            theta_min: 0.1,
+            theta_fall: 1.2,
+            max_step_time: 3.0,
+            vp: Range::new(0.0, 0.6),
+            vk: Range::new(0.0, 7.0),
+            sa: Range::new(0.0, std::f64::consts::FRAC_PI_3),
+            velocity_noise: 0.0,
+            push_noise: 0.0,
+            rtol: 1e-8,
+            atol: 1e-9,
+        }
+    }
+}
+
+impl WalkerConfig {
+    /// `β = m/M`.
+    pub fn beta(&self) -> f64 {
+        self.foot_mass / self.hip_mass
+    }
+
+    /// Checks every field; the error names the field and what it must be.
+    pub fn validate(&self) -> Result<(), WalkerError> {
+        let positive = [
+            ("leg_length", self.leg_length),
+            ("hip_mass", self.hip_mass),
+            ("foot_mass", self.foot_mass),
+            ("alpha", self.alpha),
+            ("gravity", self.gravity),
+            ("theta_fall", self.theta_fall),
+            ("max_step_time", self.max_step_time),
+            ("rtol", self.rtol),
+            ("atol", self.atol),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(WalkerError::Config {
+                    field: name,
+                    reason: format!("must be a finite number > 0, got {v}"),
+                });
+            }
+        }
+        for (name, v) in [
+            ("theta_min", self.theta_min),
+            ("velocity_noise", self.velocity_noise),
+            ("push_noise", self.push_noise),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(WalkerError::Config {
+                    field: name,
+                    reason: format!("must be a finite number >= 0, got {v}"),
+                });
+            }
+        }
+        if self.alpha >= std::f64::consts::PI {
+            return Err(WalkerError::Config {
+                field: "alpha",
+                reason: format!("must be below π, got {}", self.alpha),
+            });
+        }
+        if self.theta_min >= self.theta_fall {
+            return Err(WalkerError::Config {
+                field: "theta_min",
+                reason: format!(
+                    "must be below theta_fall ({}), got {}",
+                    self.theta_fall, self.theta_min
+                ),
+            });
+        }
+        if self.rtol > 1e-3 {
+            return Err(WalkerError::Config {
+                field: "rtol",
+                reason: format!(
+                    "must be at most 1e-3 for a meaningful heel strike, got {}",
+                    self.rtol
+                ),
+            });
+        }
+        for (name, r) in [("vp", self.vp), ("vk", self.vk), ("sa", self.sa)] {
+            if !(r.lo.is_finite() && r.hi.is_finite() && r.lo >= 0.0 && r.hi > r.lo) {
+                return Err(WalkerError::Config {
+                    field: name,
+                    reason: format!(
+                        "must be a range 0 <= lo < hi with finite ends, got [{}, {}]",
+                        r.lo, r.hi
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
