@@ -1,0 +1,155 @@
+//! Model files: the networks as safetensors with everything `eval` needs in
+//! the metadata (variant, sizes, action ranges, observation scaling, config
+//! hash), so that a model runs without its config.
+
+use std::collections::HashMap;
+
+use candle_core::DType;
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+
+use crate::config::ObsScaling;
+use crate::error::AgentError;
+use crate::net::{Init, Net, NetShape};
+use crate::policy::{ActionRanges, Policy};
+use crate::variant::Variant;
+
+/// The format tag in every model file's metadata.
+pub const MODEL_FORMAT: &str = "biped-a3c/model/1";
+
+/// What a model file says about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelMeta {
+    /// Always [`MODEL_FORMAT`].
+    pub format: String,
+    /// State/action variant.
+    pub variant: Variant,
+    /// Network sizes.
+    pub shape: NetShape,
+    /// σ floor.
+    pub sigma_min: f64,
+    /// Action ranges.
+    pub ranges: ActionRanges,
+    /// Observation scaling.
+    pub obs: ObsScaling,
+    /// `T_s` at an episode start.
+    pub nominal_step_time: f64,
+    /// Hash of the run's resolved config.
+    pub config_hash: String,
+}
+
+fn file_err(msg: impl Into<String>) -> AgentError {
+    AgentError::File(msg.into())
+}
+
+/// Encodes a policy as safetensors bytes (f32 tensors named as in
+/// [`crate::net`]).
+pub fn encode(policy: &Policy, config_hash: &str) -> Result<Vec<u8>, AgentError> {
+    let meta = ModelMeta {
+        format: MODEL_FORMAT.into(),
+        variant: policy.variant,
+        shape: policy.net.shape().clone(),
+        sigma_min: policy.net.sigma_min(),
+        ranges: policy.ranges,
+        obs: policy.obs,
+        nominal_step_time: policy.nominal_step_time,
+        config_hash: config_hash.into(),
+    };
+    let flat = policy.net.weights()?;
+    let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let mut views = Vec::new();
+    let mut off = 0;
+    for (name, dims) in meta.shape.params() {
+        let n: usize = dims.iter().product();
+        let view = TensorView::new(Dtype::F32, dims, &bytes[off * 4..(off + n) * 4])
+            .map_err(|e| file_err(format!("cannot build tensor {name}: {e}")))?;
+        views.push((name, view));
+        off += n;
+    }
+    let mut info = HashMap::new();
+    info.insert(
+        "biped".to_string(),
+        serde_json::to_string(&meta).map_err(|e| file_err(e.to_string()))?,
+    );
+    safetensors::serialize(views, Some(info))
+        .map_err(|e| file_err(format!("cannot encode model: {e}")))
+}
+
+/// Decodes a model file; anything that does not fit is an error that says
+/// what.
+pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| file_err(format!("not a safetensors file: {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| file_err(format!("not a safetensors file: {e}")))?;
+    let json = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("biped"))
+        .ok_or_else(|| file_err("no `biped` metadata: not a biped-a3c model file"))?;
+    let meta: ModelMeta =
+        serde_json::from_str(json).map_err(|e| file_err(format!("bad `biped` metadata: {e}")))?;
+    if meta.format != MODEL_FORMAT {
+        return Err(file_err(format!(
+            "model format `{}` is not `{MODEL_FORMAT}`",
+            meta.format
+        )));
+    }
+    if meta.shape.obs_dim != meta.variant.obs_dim() || meta.shape.act_dim != meta.variant.act_dim()
+    {
+        return Err(file_err(format!(
+            "metadata says variant {} but sizes obs {} act {}",
+            meta.variant.as_str(),
+            meta.shape.obs_dim,
+            meta.shape.act_dim
+        )));
+    }
+    if meta.shape.hidden.is_empty() || meta.shape.hidden.iter().any(|&h| h == 0 || h > 65536) {
+        return Err(file_err(format!(
+            "bad hidden sizes {:?}",
+            meta.shape.hidden
+        )));
+    }
+    let mut flat = Vec::with_capacity(meta.shape.len());
+    for (name, dims) in meta.shape.params() {
+        let t = st
+            .tensor(&name)
+            .map_err(|_| file_err(format!("tensor `{name}` is missing")))?;
+        if t.dtype() != Dtype::F32 {
+            return Err(file_err(format!(
+                "tensor `{name}` is {:?}, expected F32",
+                t.dtype()
+            )));
+        }
+        if t.shape() != dims.as_slice() {
+            return Err(file_err(format!(
+                "tensor `{name}` has shape {:?}, expected {:?}",
+                t.shape(),
+                dims
+            )));
+        }
+        flat.extend(
+            t.data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
+        );
+    }
+    let init = Init {
+        seed: 0,
+        mu_scale: 1.0,
+        sigma_init: meta.sigma_min + 1.0,
+        sigma_min: meta.sigma_min,
+    };
+    let net = Net::new(meta.shape.clone(), init, DType::F32)?;
+    net.set_weights(&flat)
+        .map_err(|e| file_err(format!("bad weights: {e}")))?;
+    let policy = Policy {
+        net,
+        variant: meta.variant,
+        obs: meta.obs,
+        ranges: meta.ranges,
+        nominal_step_time: meta.nominal_step_time,
+    };
+    Ok((policy, meta))
+}

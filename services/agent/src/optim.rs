@@ -1,0 +1,278 @@
+//! Optimizers over flat parameter vectors: RMSProp (as in the A3C paper) and
+//! Adam, with separate learning rates for the actor and critic parts and
+//! gradient-norm clipping per part.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::AgentError;
+
+/// Which optimizer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// `g ← α g + (1−α) ∇²`, `θ ← θ − lr ∇ / √(g + ε)`.
+    Rmsprop,
+    /// Adam with bias correction.
+    Adam,
+}
+
+/// Hyper-parameters of the optimizer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerConfig {
+    /// `rmsprop` or `adam`.
+    pub kind: OptimizerKind,
+    /// Learning rate of the actor's parameters.
+    pub actor_lr: f64,
+    /// Learning rate of the critic's parameters.
+    pub critic_lr: f64,
+    /// Clip the actor's and the critic's gradient to this L2 norm each
+    /// (0 turns clipping off).
+    pub max_grad_norm: f64,
+    /// RMSProp's decay α, or Adam's β₂.
+    pub decay: f64,
+    /// Adam's β₁ (unused by RMSProp).
+    pub momentum: f64,
+    /// ε in the denominator.
+    pub eps: f64,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> Self {
+        Self {
+            kind: OptimizerKind::Adam,
+            actor_lr: 3e-4,
+            critic_lr: 1e-3,
+            max_grad_norm: 1.0,
+            decay: 0.999,
+            momentum: 0.9,
+            eps: 1e-8,
+        }
+    }
+}
+
+impl OptimizerConfig {
+    /// Checks every field; the error names it.
+    pub fn validate(&self, prefix: &str) -> Result<(), AgentError> {
+        let bad = |k: &str, r: &str| AgentError::Config {
+            key: format!("{prefix}.{k}"),
+            reason: r.into(),
+        };
+        for (k, v) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("eps", self.eps),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(k, &format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
+            return Err(bad("max_grad_norm", "must be a finite number >= 0"));
+        }
+        for (k, v) in [("decay", self.decay), ("momentum", self.momentum)] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(bad(k, &format!("must be in [0, 1), got {v}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The optimizer and its moments; serializable for checkpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Optimizer {
+    /// Hyper-parameters.
+    pub config: OptimizerConfig,
+    /// Where the critic's parameters begin.
+    pub split: usize,
+    /// Updates applied so far.
+    pub t: u64,
+    /// First moment (Adam) — empty for RMSProp.
+    pub m: Vec<f32>,
+    /// Second moment.
+    pub v: Vec<f32>,
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateStats {
+    /// L2 norm of the actor's part before clipping.
+    pub actor_norm: f64,
+    /// L2 norm of the critic's part before clipping.
+    pub critic_norm: f64,
+}
+
+fn norm(g: &[f32]) -> f64 {
+    g.iter()
+        .map(|&x| (x as f64) * (x as f64))
+        .sum::<f64>()
+        .sqrt()
+}
+
+impl Optimizer {
+    /// A fresh optimizer for `len` parameters whose first `split` are the actor's.
+    pub fn new(config: OptimizerConfig, len: usize, split: usize) -> Self {
+        let m = match config.kind {
+            OptimizerKind::Adam => vec![0.0; len],
+            OptimizerKind::Rmsprop => Vec::new(),
+        };
+        Self {
+            config,
+            split: split.min(len),
+            t: 0,
+            m,
+            v: vec![0.0; len],
+        }
+    }
+
+    /// Number of parameters it is sized for.
+    pub fn len(&self) -> usize {
+        self.v.len()
+    }
+
+    /// Whether it is sized for no parameters.
+    pub fn is_empty(&self) -> bool {
+        self.v.is_empty()
+    }
+
+    /// Applies `grad` to `params` in place (descent). A wrong length or a
+    /// non-finite gradient is refused and changes nothing.
+    pub fn apply(&mut self, params: &mut [f32], grad: &[f32]) -> Result<UpdateStats, AgentError> {
+        let n = self.len();
+        if params.len() != n || grad.len() != n {
+            return Err(AgentError::Length {
+                what: "gradient",
+                got: grad.len().min(params.len()),
+                expected: n,
+            });
+        }
+        if let Some(i) = grad.iter().position(|x| !x.is_finite()) {
+            return Err(AgentError::NonFinite {
+                what: "gradient",
+                index: i,
+            });
+        }
+        let c = self.config;
+        let split = self.split;
+        let actor_norm = norm(&grad[..split]);
+        let critic_norm = norm(&grad[split..]);
+        let scale = |nrm: f64| {
+            if c.max_grad_norm > 0.0 && nrm > c.max_grad_norm {
+                c.max_grad_norm / nrm
+            } else {
+                1.0
+            }
+        };
+        let (sa, sc) = (scale(actor_norm) as f32, scale(critic_norm) as f32);
+        self.t += 1;
+        let decay = c.decay as f32;
+        let eps = c.eps as f32;
+        match c.kind {
+            OptimizerKind::Rmsprop => {
+                for i in 0..n {
+                    let (s, lr) = if i < split {
+                        (sa, c.actor_lr)
+                    } else {
+                        (sc, c.critic_lr)
+                    };
+                    let g = grad[i] * s;
+                    self.v[i] = decay * self.v[i] + (1.0 - decay) * g * g;
+                    params[i] -= lr as f32 * g / (self.v[i] + eps).sqrt();
+                }
+            }
+            OptimizerKind::Adam => {
+                let b1 = c.momentum as f32;
+                let t = self.t as i32;
+                let bc1 = 1.0 - (c.momentum).powi(t);
+                let bc2 = 1.0 - (c.decay).powi(t);
+                let step_a = (c.actor_lr * bc2.sqrt() / bc1) as f32;
+                let step_c = (c.critic_lr * bc2.sqrt() / bc1) as f32;
+                for i in 0..n {
+                    let (s, step) = if i < split {
+                        (sa, step_a)
+                    } else {
+                        (sc, step_c)
+                    };
+                    let g = grad[i] * s;
+                    self.m[i] = b1 * self.m[i] + (1.0 - b1) * g;
+                    self.v[i] = decay * self.v[i] + (1.0 - decay) * g * g;
+                    params[i] -= step * self.m[i] / (self.v[i].sqrt() + eps);
+                }
+            }
+        }
+        Ok(UpdateStats {
+            actor_norm,
+            critic_norm,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quad_grad(p: &[f32]) -> Vec<f32> {
+        // f = Σ (p_i − i)²
+        p.iter()
+            .enumerate()
+            .map(|(i, &x)| 2.0 * (x - i as f32))
+            .collect()
+    }
+
+    #[test]
+    fn both_optimizers_minimise_a_quadratic() {
+        for kind in [OptimizerKind::Adam, OptimizerKind::Rmsprop] {
+            let cfg = OptimizerConfig {
+                kind,
+                actor_lr: 0.05,
+                critic_lr: 0.05,
+                max_grad_norm: 0.0,
+                decay: 0.99,
+                ..OptimizerConfig::default()
+            };
+            let mut p = vec![0.0f32; 4];
+            let mut o = Optimizer::new(cfg, 4, 2);
+            for _ in 0..2000 {
+                let g = quad_grad(&p);
+                o.apply(&mut p, &g).unwrap();
+            }
+            for (i, x) in p.iter().enumerate() {
+                assert!((x - i as f32).abs() < 0.05, "{kind:?}: {p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn separate_rates_and_clipping() {
+        let cfg = OptimizerConfig {
+            kind: OptimizerKind::Rmsprop,
+            actor_lr: 0.0 + 1e-12,
+            critic_lr: 0.1,
+            max_grad_norm: 1.0,
+            decay: 0.0,
+            ..OptimizerConfig::default()
+        };
+        let mut p = vec![0.0f32; 4];
+        let mut o = Optimizer::new(cfg, 4, 2);
+        let st = o.apply(&mut p, &[3.0, 4.0, 0.0, 10.0]).unwrap();
+        assert!((st.actor_norm - 5.0).abs() < 1e-9);
+        assert!((st.critic_norm - 10.0).abs() < 1e-9);
+        assert!(
+            p[0].abs() < 1e-9 && p[1].abs() < 1e-9,
+            "actor barely moves: {p:?}"
+        );
+        // decay 0: step = lr · g/|g| = 0.1 on the clipped coordinate
+        assert!((p[3] + 0.1).abs() < 1e-5, "{p:?}");
+    }
+
+    #[test]
+    fn bad_gradients_are_refused_and_change_nothing() {
+        let mut p = vec![1.0f32; 3];
+        let mut o = Optimizer::new(OptimizerConfig::default(), 3, 1);
+        assert!(o.apply(&mut p, &[1.0, f32::NAN, 0.0]).is_err());
+        assert!(o.apply(&mut p, &[1.0, 0.0]).is_err());
+        assert_eq!(p, vec![1.0; 3]);
+        assert_eq!(o.t, 0);
+    }
+}

@@ -1,0 +1,165 @@
+//! The policy: observation scaling, the actor's Gaussian, the action mapping.
+
+use candle_core::DType;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use walker::{Action, Range, StepStart, WalkerConfig};
+
+use crate::config::{AgentConfig, ObsScaling};
+use crate::error::AgentError;
+use crate::net::{Init, Net, NetShape};
+use crate::variant::Variant;
+
+/// Physical ranges of the actions; `[−1, 1]` maps linearly onto each.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActionRanges {
+    /// `V_p` (m/s).
+    pub vp: Range,
+    /// `V_k` (rad/s).
+    pub vk: Range,
+    /// `Sa` (rad).
+    pub sa: Range,
+}
+
+impl ActionRanges {
+    /// The walker's ranges.
+    pub fn of(w: &WalkerConfig) -> Self {
+        Self {
+            vp: w.vp,
+            vk: w.vk,
+            sa: w.sa,
+        }
+    }
+}
+
+/// Networks plus everything needed to run them on the walker.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    /// Actor and critic.
+    pub net: Net,
+    /// State/action variant.
+    pub variant: Variant,
+    /// Observation scaling.
+    pub obs: ObsScaling,
+    /// Action ranges.
+    pub ranges: ActionRanges,
+    /// `T_s` shown at an episode start.
+    pub nominal_step_time: f64,
+}
+
+/// One chosen action.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Choice {
+    /// The raw Gaussian sample in `[−1, 1]` units (before clipping); its
+    /// log-probability is what the policy gradient uses.
+    pub raw: Vec<f64>,
+    /// The physical action after clipping and mapping.
+    pub action: Action,
+}
+
+impl Policy {
+    /// Fresh networks for `cfg` (f32), initialised from `seed`.
+    pub fn new(cfg: &AgentConfig, walker: &WalkerConfig, seed: u64) -> Result<Self, AgentError> {
+        Self::with_dtype(cfg, walker, seed, DType::F32)
+    }
+
+    /// As [`Policy::new`] with a chosen element type (F64 for gradient checks).
+    pub fn with_dtype(
+        cfg: &AgentConfig,
+        walker: &WalkerConfig,
+        seed: u64,
+        dtype: DType,
+    ) -> Result<Self, AgentError> {
+        let shape = NetShape {
+            obs_dim: cfg.variant.obs_dim(),
+            act_dim: cfg.variant.act_dim(),
+            hidden: cfg.hidden.clone(),
+        };
+        let init = Init {
+            seed,
+            mu_scale: cfg.mu_init_scale,
+            sigma_init: cfg.sigma_init,
+            sigma_min: cfg.sigma_min,
+        };
+        Ok(Self {
+            net: Net::new(shape, init, dtype)?,
+            variant: cfg.variant,
+            obs: cfg.obs,
+            ranges: ActionRanges::of(walker),
+            nominal_step_time: cfg.nominal_step_time,
+        })
+    }
+
+    /// The scaled observation of a step start, given the previous step time.
+    pub fn observe(&self, s: StepStart, last_step_time: f64) -> Vec<f64> {
+        let o = &self.obs;
+        let mut v = vec![
+            (s.theta - o.theta_center) / o.theta_scale,
+            (s.theta_dot - o.theta_dot_center) / o.theta_dot_scale,
+        ];
+        if self.variant.uses_step_time() {
+            v.push((last_step_time - o.step_time_center) / o.step_time_scale);
+        }
+        v
+    }
+
+    /// Maps `[−1, 1]` units (clipped) to a physical action; `Sa` is 0 when
+    /// the variant has none.
+    pub fn to_action(&self, u: &[f64]) -> Action {
+        let r = &self.ranges;
+        Action {
+            vp: r.vp.from_unit(u[0]),
+            vk: r.vk.from_unit(u[1]),
+            sa: if self.variant.has_sa() {
+                r.sa.from_unit(u[2])
+            } else {
+                0.0
+            },
+        }
+    }
+
+    /// `(μ, σ)` for one observation.
+    pub fn distribution(&self, obs: &[f64]) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
+        let x = self.net.batch(obs, 1)?;
+        let (mu, sigma) = self.net.actor(&x)?;
+        let mu = mu.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+        let sigma = sigma
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        Ok((mu, sigma))
+    }
+
+    /// Samples an action from `N(μ, σ)` with `rng`, or takes `μ` when `rng`
+    /// is `None` (the deterministic mode of evaluation).
+    pub fn act<R: Rng>(&self, obs: &[f64], rng: Option<&mut R>) -> Result<Choice, AgentError> {
+        let (mu, sigma) = self.distribution(obs)?;
+        let raw: Vec<f64> = match rng {
+            Some(rng) => mu
+                .iter()
+                .zip(&sigma)
+                .map(|(m, s)| {
+                    let z: f64 = rng.sample(StandardNormal);
+                    m + s * z
+                })
+                .collect(),
+            None => mu,
+        };
+        if let Some(i) = raw.iter().position(|x| !x.is_finite()) {
+            return Err(AgentError::NonFinite {
+                what: "action",
+                index: i,
+            });
+        }
+        let action = self.to_action(&raw);
+        Ok(Choice { raw, action })
+    }
+
+    /// The critic's value of one observation.
+    pub fn value(&self, obs: &[f64]) -> Result<f64, AgentError> {
+        let x = self.net.batch(obs, 1)?;
+        let v = self.net.critic(&x)?;
+        Ok(v.to_dtype(DType::F64)?.to_vec1::<f64>()?[0])
+    }
+}

@@ -1,0 +1,229 @@
+//! A worker's side of A3C: run a segment of the eq. (5) length on one
+//! walker, turn it into returns and a gradient.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use walker::{FallKind, StepOutcome, Walker, WalkerConfig};
+
+use crate::config::AgentConfig;
+use crate::error::AgentError;
+use crate::loss::{self, Batch, LossParts, LossWeights};
+use crate::policy::Policy;
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EpisodeEnd {
+    /// The reward reached the target (a time limit).
+    Target,
+    /// A backward fall.
+    Backward,
+    /// A forward fall.
+    Forward,
+    /// A step timeout.
+    Timeout,
+}
+
+impl From<FallKind> for EpisodeEnd {
+    fn from(k: FallKind) -> Self {
+        match k {
+            FallKind::Backward => EpisodeEnd::Backward,
+            FallKind::Forward => EpisodeEnd::Forward,
+            FallKind::Timeout => EpisodeEnd::Timeout,
+        }
+    }
+}
+
+/// One finished episode, as a worker reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeSummary {
+    /// The worker's own episode counter (from 0).
+    pub index: u64,
+    /// Reward collected (completed steps).
+    pub reward: f64,
+    /// Steps attempted, including the one that fell.
+    pub steps: u64,
+    /// How it ended.
+    pub end: EpisodeEnd,
+    /// Mean step time of the completed steps (s), 0 if none.
+    pub mean_step_time: f64,
+    /// Distance walked (m).
+    pub distance: f64,
+}
+
+/// A segment ready to send.
+#[derive(Debug, Clone)]
+pub struct Segment {
+    /// The flat gradient.
+    pub grad: Vec<f32>,
+    /// Steps in the segment.
+    pub steps: usize,
+    /// The segment length eq. (5) asked for.
+    pub period: usize,
+    /// Loss terms.
+    pub loss: LossParts,
+    /// The episode that ended with this segment, if one did.
+    pub episode: Option<EpisodeSummary>,
+}
+
+/// One walker and its exploration state.
+#[derive(Debug, Clone)]
+pub struct Rollout {
+    cfg: AgentConfig,
+    walker: Walker,
+    rng: ChaCha8Rng,
+    episode: u64,
+    in_episode: bool,
+    reward: f64,
+    steps: u64,
+    last_step_time: f64,
+    time_sum: f64,
+    distance: f64,
+}
+
+impl Rollout {
+    /// A worker's rollout state; `seed` drives resets and action noise.
+    pub fn new(cfg: &AgentConfig, walker: &WalkerConfig, seed: u64) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            walker: Walker::new(walker.clone())?,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            episode: 0,
+            in_episode: false,
+            reward: 0.0,
+            steps: 0,
+            last_step_time: cfg.nominal_step_time,
+            time_sum: 0.0,
+            distance: 0.0,
+        })
+    }
+
+    /// Reward so far in the current episode (`C_v`).
+    pub fn episode_reward(&self) -> f64 {
+        if self.in_episode {
+            self.reward
+        } else {
+            0.0
+        }
+    }
+
+    /// Episodes finished so far.
+    pub fn episodes(&self) -> u64 {
+        self.episode
+    }
+
+    /// The segment length eq. (5) gives now.
+    pub fn period(&self) -> usize {
+        self.cfg
+            .period
+            .steps(self.episode_reward(), self.cfg.target_reward)
+    }
+
+    fn reset(&mut self) -> Result<(), AgentError> {
+        let r = self.cfg.reset_theta_dot;
+        let thd = if r.hi > r.lo {
+            self.rng.random_range(r.lo..=r.hi)
+        } else {
+            r.lo
+        };
+        let seed = self.rng.random::<u64>();
+        self.walker.reset(seed, thd)?;
+        self.in_episode = true;
+        self.reward = 0.0;
+        self.steps = 0;
+        self.last_step_time = self.cfg.nominal_step_time;
+        self.time_sum = 0.0;
+        self.distance = 0.0;
+        Ok(())
+    }
+
+    /// Runs up to `period()` steps with `policy` (sampling), stopping early
+    /// at the end of an episode, and returns the segment's gradient.
+    pub fn segment(&mut self, policy: &Policy) -> Result<Segment, AgentError> {
+        if !self.in_episode {
+            self.reset()?;
+        }
+        let period = self.period();
+        let obs_dim = self.cfg.variant.obs_dim();
+        let mut obs = Vec::with_capacity(period * obs_dim);
+        let mut actions = Vec::new();
+        let mut rewards = Vec::with_capacity(period);
+        let mut end = None;
+        while rewards.len() < period {
+            let o = policy.observe(self.walker.state(), self.last_step_time);
+            let choice = policy.act(&o, Some(&mut self.rng))?;
+            obs.extend_from_slice(&o);
+            actions.extend_from_slice(&choice.raw);
+            self.steps += 1;
+            match self.walker.step(choice.action)? {
+                StepOutcome::Walked(r) => {
+                    rewards.push(1.0);
+                    self.reward += 1.0;
+                    self.last_step_time = r.step_time;
+                    self.time_sum += r.step_time;
+                    self.distance += r.step_length;
+                    if self.reward >= self.cfg.target_reward {
+                        end = Some(EpisodeEnd::Target);
+                        break;
+                    }
+                }
+                StepOutcome::Fell { kind, .. } => {
+                    rewards.push(0.0);
+                    end = Some(kind.into());
+                    break;
+                }
+            }
+        }
+        // bootstrap from V unless the segment ended in a fall
+        let fell = matches!(
+            end,
+            Some(EpisodeEnd::Backward | EpisodeEnd::Forward | EpisodeEnd::Timeout)
+        );
+        let bootstrap = if fell {
+            None
+        } else {
+            let o = policy.observe(self.walker.state(), self.last_step_time);
+            Some(policy.value(&o)?)
+        };
+        let scaled: Vec<f64> = rewards.iter().map(|r| r * self.cfg.return_scale).collect();
+        let returns = loss::n_step_returns(&scaled, bootstrap, self.cfg.gamma);
+        let batch = Batch {
+            obs,
+            actions,
+            returns,
+        };
+        let weights = LossWeights {
+            policy: 1.0,
+            entropy: self.cfg.entropy_beta,
+            critic: self.cfg.critic_weight,
+        };
+        let (grad, loss) = loss::gradient(&policy.net, &batch, weights)?;
+        let episode = end.map(|end| {
+            let completed = self.reward;
+            let summary = EpisodeSummary {
+                index: self.episode,
+                reward: completed,
+                steps: self.steps,
+                end,
+                mean_step_time: if completed > 0.0 {
+                    self.time_sum / completed
+                } else {
+                    0.0
+                },
+                distance: self.distance,
+            };
+            self.episode += 1;
+            self.in_episode = false;
+            summary
+        });
+        Ok(Segment {
+            grad,
+            steps: batch.len(),
+            period,
+            loss,
+            episode,
+        })
+    }
+}

@@ -1,0 +1,168 @@
+//! Flat vectors, model files and checkpoints: round trips and refusals.
+
+use agent::checkpoint::{Checkpoint, CheckpointError};
+use agent::loss::n_step_returns;
+use agent::optim::{Optimizer, OptimizerConfig};
+use agent::{model, AgentConfig, Policy, Variant};
+use walker::WalkerConfig;
+
+fn policy(variant: Variant, seed: u64) -> Policy {
+    let cfg = AgentConfig {
+        variant,
+        ..AgentConfig::default()
+    };
+    Policy::new(&cfg, &WalkerConfig::default(), seed).unwrap()
+}
+
+#[test]
+fn n_step_returns_by_hand() {
+    // 1 + 0.9·(1 + 0.9·(1 + 0.9·5)) = 1 + 0.9 + 0.81 + 0.729·5
+    let r = n_step_returns(&[1.0, 1.0, 1.0], Some(5.0), 0.9);
+    assert!((r[2] - (1.0 + 0.9 * 5.0)).abs() < 1e-12);
+    assert!((r[1] - (1.0 + 0.9 * 5.5)).abs() < 1e-12);
+    assert!((r[0] - (1.0 + 0.9 + 0.81 + 0.729 * 5.0)).abs() < 1e-12);
+    // a fall: last reward 0, no bootstrap
+    let r = n_step_returns(&[1.0, 1.0, 0.0], None, 0.5);
+    assert_eq!(r, vec![1.5, 1.0, 0.0]);
+    assert!(n_step_returns(&[], Some(3.0), 0.9).is_empty());
+}
+
+#[test]
+fn paper_sized_networks_have_the_documented_layout() {
+    let p = policy(Variant::S4, 0);
+    let shape = p.net.shape();
+    // actor 3·300+300 + 300·200+200 + 200·4+4, critic 3·300+300 + 300·200+200 + 200+1
+    assert_eq!(p.net.actor_len(), 1200 + 60200 + 804);
+    assert_eq!(shape.len(), 1200 + 60200 + 804 + 1200 + 60200 + 201);
+    let names: Vec<String> = shape.params().into_iter().map(|(n, _)| n).collect();
+    assert_eq!(names[0], "actor.l1.weight");
+    assert_eq!(names[5], "actor.head.bias");
+    assert_eq!(names[6], "critic.l1.weight");
+    assert_eq!(names[11], "critic.v.bias");
+}
+
+#[test]
+fn flat_weights_round_trip_and_mismatches_are_errors() {
+    let a = policy(Variant::S3, 1);
+    let b = policy(Variant::S3, 2);
+    let wa = a.net.weights().unwrap();
+    assert_ne!(wa, b.net.weights().unwrap());
+    b.net.set_weights(&wa).unwrap();
+    assert_eq!(b.net.weights().unwrap(), wa);
+    let obs = [0.1, -0.2, 0.3];
+    assert_eq!(a.distribution(&obs).unwrap(), b.distribution(&obs).unwrap());
+    // wrong length, NaN: refused, nothing changed
+    assert!(b.net.set_weights(&wa[1..]).is_err());
+    let mut bad = wa.clone();
+    bad[7] = f32::NAN;
+    let e = b.net.set_weights(&bad).unwrap_err().to_string();
+    assert!(e.contains("index 7"), "{e}");
+    assert_eq!(b.net.weights().unwrap(), wa);
+    // wrong observation length
+    assert!(a.distribution(&[0.0, 0.0]).is_err());
+}
+
+#[test]
+fn model_file_round_trip() {
+    let p = policy(Variant::S2, 4);
+    let bytes = model::encode(&p, "abc123").unwrap();
+    let (q, meta) = model::decode(&bytes).unwrap();
+    assert_eq!(meta.config_hash, "abc123");
+    assert_eq!(meta.variant, Variant::S2);
+    assert_eq!(q.net.weights().unwrap(), p.net.weights().unwrap());
+    assert_eq!(q.ranges, p.ranges);
+    assert_eq!(q.obs, p.obs);
+    let obs = [0.5, -0.5];
+    assert_eq!(q.distribution(&obs).unwrap(), p.distribution(&obs).unwrap());
+}
+
+#[test]
+fn bad_model_files_are_refused_with_a_reason() {
+    let p = policy(Variant::S4, 4);
+    let bytes = model::encode(&p, "h").unwrap();
+    // truncated
+    let e = model::decode(&bytes[..bytes.len() / 2])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("safetensors"), "{e}");
+    // garbage
+    assert!(model::decode(b"hello world, not a model").is_err());
+    // a safetensors file without our metadata
+    let data = vec![0u8; 16];
+    let view =
+        safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![4], &data).unwrap();
+    let foreign = safetensors::serialize(vec![("x", view)], None).unwrap();
+    let e = model::decode(&foreign).unwrap_err().to_string();
+    assert!(e.contains("metadata"), "{e}");
+    // metadata that disagrees with the tensors (claims S1 sizes)
+    let other = policy(Variant::S1, 0);
+    let s1 = model::encode(&other, "h").unwrap();
+    let (_, meta_s1) = model::decode(&s1).unwrap();
+    let (_, hdr) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut info = hdr.metadata().clone().unwrap();
+    info.insert("biped".into(), serde_json::to_string(&meta_s1).unwrap());
+    let tensors: Vec<(String, safetensors::tensor::TensorView)> = st.tensors();
+    let lying = safetensors::serialize(tensors, Some(info)).unwrap();
+    let e = model::decode(&lying).unwrap_err().to_string();
+    assert!(e.contains("shape") || e.contains("missing"), "{e}");
+}
+
+fn checkpoint() -> Checkpoint {
+    let p = policy(Variant::S4, 9);
+    let weights = p.net.weights().unwrap();
+    let mut optimizer =
+        Optimizer::new(OptimizerConfig::default(), weights.len(), p.net.actor_len());
+    let mut w = weights.clone();
+    let g: Vec<f32> = (0..w.len()).map(|i| (i % 7) as f32 * 1e-3).collect();
+    optimizer.apply(&mut w, &g).unwrap();
+    Checkpoint {
+        version: 41,
+        episodes: 17,
+        shape: p.net.shape().clone(),
+        weights: w,
+        optimizer,
+        rng_state: vec![1, 2, 3],
+        config_hash: "cafe".into(),
+    }
+}
+
+#[test]
+fn checkpoint_round_trip() {
+    let ck = checkpoint();
+    let bytes = ck.encode().unwrap();
+    assert_eq!(Checkpoint::decode(&bytes).unwrap(), ck);
+}
+
+#[test]
+fn corrupt_checkpoints_are_detected_and_named() {
+    let bytes = checkpoint().encode().unwrap();
+    assert!(matches!(
+        Checkpoint::decode(&bytes[..bytes.len() - 10]),
+        Err(CheckpointError::Truncated { .. })
+    ));
+    assert!(matches!(
+        Checkpoint::decode(&bytes[..8]),
+        Err(CheckpointError::Truncated { .. })
+    ));
+    for pos in [30, bytes.len() / 2, bytes.len() - 1] {
+        let mut flipped = bytes.clone();
+        flipped[pos] ^= 0x10;
+        assert!(
+            matches!(
+                Checkpoint::decode(&flipped),
+                Err(CheckpointError::Checksum { .. })
+            ),
+            "bit flip at {pos} not detected"
+        );
+    }
+    let mut magic = bytes.clone();
+    magic[0] = b'X';
+    assert_eq!(Checkpoint::decode(&magic), Err(CheckpointError::BadMagic));
+    let mut huge = bytes.clone();
+    huge[8..16].copy_from_slice(&u64::MAX.to_le_bytes());
+    assert!(matches!(
+        Checkpoint::decode(&huge),
+        Err(CheckpointError::Payload(_))
+    ));
+}
