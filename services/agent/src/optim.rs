@@ -168,18 +168,13 @@ impl Optimizer {
         self.t += 1;
         let decay = c.decay as f32;
         let eps = c.eps as f32;
+        let (pa, pc) = params.split_at_mut(split);
+        let (ga, gc) = grad.split_at(split);
         match c.kind {
             OptimizerKind::Rmsprop => {
-                for i in 0..n {
-                    let (s, lr) = if i < split {
-                        (sa, c.actor_lr)
-                    } else {
-                        (sc, c.critic_lr)
-                    };
-                    let g = grad[i] * s;
-                    self.v[i] = decay * self.v[i] + (1.0 - decay) * g * g;
-                    params[i] -= lr as f32 * g / (self.v[i] + eps).sqrt();
-                }
+                let (va, vc) = self.v.split_at_mut(split);
+                rmsprop(pa, ga, va, sa, c.actor_lr as f32, decay, eps);
+                rmsprop(pc, gc, vc, sc, c.critic_lr as f32, decay, eps);
             }
             OptimizerKind::Adam => {
                 let b1 = c.momentum as f32;
@@ -188,23 +183,44 @@ impl Optimizer {
                 let bc2 = 1.0 - (c.decay).powi(t);
                 let step_a = (c.actor_lr * bc2.sqrt() / bc1) as f32;
                 let step_c = (c.critic_lr * bc2.sqrt() / bc1) as f32;
-                for i in 0..n {
-                    let (s, step) = if i < split {
-                        (sa, step_a)
-                    } else {
-                        (sc, step_c)
-                    };
-                    let g = grad[i] * s;
-                    self.m[i] = b1 * self.m[i] + (1.0 - b1) * g;
-                    self.v[i] = decay * self.v[i] + (1.0 - decay) * g * g;
-                    params[i] -= step * self.m[i] / (self.v[i].sqrt() + eps);
-                }
+                let (ma, mc) = self.m.split_at_mut(split);
+                let (va, vc) = self.v.split_at_mut(split);
+                adam(pa, ga, ma, va, sa, step_a, b1, decay, eps);
+                adam(pc, gc, mc, vc, sc, step_c, b1, decay, eps);
             }
         }
         Ok(UpdateStats {
             actor_norm,
             critic_norm,
         })
+    }
+}
+
+fn rmsprop(p: &mut [f32], g: &[f32], v: &mut [f32], scale: f32, lr: f32, decay: f32, eps: f32) {
+    for ((p, &g), v) in p.iter_mut().zip(g).zip(v.iter_mut()) {
+        let g = g * scale;
+        *v = decay * *v + (1.0 - decay) * g * g;
+        *p -= lr * g / (*v + eps).sqrt();
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn adam(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    scale: f32,
+    step: f32,
+    b1: f32,
+    b2: f32,
+    eps: f32,
+) {
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let g = g * scale;
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *p -= step * *m / (v.sqrt() + eps);
     }
 }
 

@@ -1,0 +1,289 @@
+//! Envelope and codec.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::messages::{Gradient, Weights};
+
+/// First bytes of every binary message, and the `magic` field of JSON ones.
+pub const MAGIC: &[u8; 4] = b"BA3C";
+/// Bumped on any incompatible change.
+pub const PROTOCOL_VERSION: u16 = 1;
+/// Nothing larger is decoded (a 300-200 network is ~0.5 MB).
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+const KIND_GRADIENT: u8 = 1;
+const KIND_WEIGHTS: u8 = 2;
+
+/// Who sent a message, for which run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Envelope {
+    /// Run id.
+    pub run: String,
+    /// Sender id.
+    pub sender: String,
+}
+
+/// Why a message was dropped.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum DecodeError {
+    /// Shorter than its fields say, or not decodable.
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    /// Over [`MAX_MESSAGE_BYTES`].
+    #[error("message of {0} bytes is over the limit")]
+    Oversized(usize),
+    /// Not our magic.
+    #[error("not a biped-a3c message (bad magic)")]
+    BadMagic,
+    /// Another protocol version.
+    #[error("protocol version {got}, expected {PROTOCOL_VERSION}")]
+    WrongVersion {
+        /// The version in the message.
+        got: u16,
+    },
+    /// Another kind of message than expected on this key.
+    #[error("message kind {got}, expected {expected}")]
+    WrongKind {
+        /// Kind found.
+        got: u8,
+        /// Kind expected.
+        expected: u8,
+    },
+    /// Another run.
+    #[error("message for run `{got}`, expected `{expected}`")]
+    ForeignRun {
+        /// Run in the message.
+        got: String,
+        /// This run.
+        expected: String,
+    },
+    /// A vector of the wrong length.
+    #[error("vector of {got} numbers, expected {expected}")]
+    WrongLength {
+        /// Length found.
+        got: usize,
+        /// Length expected.
+        expected: usize,
+    },
+    /// A NaN or infinity.
+    #[error("non-finite number in {0}")]
+    NonFinite(&'static str),
+}
+
+fn bincode_cfg() -> impl bincode::config::Config {
+    bincode::config::standard().with_limit::<{ 1 << 16 }>()
+}
+
+fn put_str(out: &mut Vec<u8>, s: &str) {
+    let b = s.as_bytes();
+    let n = b.len().min(255);
+    out.push(n as u8);
+    out.extend_from_slice(&b[..n]);
+}
+
+fn encode_binary<T: Serialize>(kind: u8, env: &Envelope, meta: &T, vec: &[f32]) -> Vec<u8> {
+    let body = bincode::serde::encode_to_vec(meta, bincode_cfg()).unwrap_or_default();
+    let mut out = Vec::with_capacity(16 + env.run.len() + env.sender.len() + body.len() + 4 * vec.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    out.push(kind);
+    put_str(&mut out, &env.run);
+    put_str(&mut out, &env.sender);
+    out.extend_from_slice(&(body.len() as u32).to_le_bytes());
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&(vec.len() as u32).to_le_bytes());
+    for x in vec {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    out
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], DecodeError> {
+        if self.b.len() < n {
+            return Err(DecodeError::Malformed(format!("truncated in {what}")));
+        }
+        let (head, tail) = self.b.split_at(n);
+        self.b = tail;
+        Ok(head)
+    }
+
+    fn u8(&mut self, what: &str) -> Result<u8, DecodeError> {
+        Ok(self.take(1, what)?[0])
+    }
+
+    fn u32(&mut self, what: &str) -> Result<u32, DecodeError> {
+        let s = self.take(4, what)?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+
+    fn string(&mut self, what: &str) -> Result<String, DecodeError> {
+        let n = self.u8(what)? as usize;
+        let s = self.take(n, what)?;
+        String::from_utf8(s.to_vec()).map_err(|_| DecodeError::Malformed(format!("{what} is not UTF-8")))
+    }
+}
+
+fn decode_binary<T: DeserializeOwned>(
+    bytes: &[u8],
+    kind: u8,
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(Envelope, T, Vec<f32>), DecodeError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(DecodeError::Oversized(bytes.len()));
+    }
+    let mut r = Reader { b: bytes };
+    if r.take(4, "magic").map_err(|_| DecodeError::BadMagic)? != MAGIC {
+        return Err(DecodeError::BadMagic);
+    }
+    let v = r.take(2, "version")?;
+    let version = u16::from_le_bytes([v[0], v[1]]);
+    if version != PROTOCOL_VERSION {
+        return Err(DecodeError::WrongVersion { got: version });
+    }
+    let k = r.u8("kind")?;
+    if k != kind {
+        return Err(DecodeError::WrongKind {
+            got: k,
+            expected: kind,
+        });
+    }
+    let msg_run = r.string("run id")?;
+    if msg_run != run {
+        return Err(DecodeError::ForeignRun {
+            got: msg_run,
+            expected: run.to_string(),
+        });
+    }
+    let sender = r.string("sender")?;
+    let body_len = r.u32("body length")? as usize;
+    let body = r.take(body_len, "body")?;
+    let (meta, used): (T, usize) = bincode::serde::decode_from_slice(body, bincode_cfg())
+        .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
+    if used != body.len() {
+        return Err(DecodeError::Malformed("trailing bytes in body".into()));
+    }
+    let n = r.u32("vector length")? as usize;
+    if let Some(expected) = expected_len {
+        if n != expected {
+            return Err(DecodeError::WrongLength { got: n, expected });
+        }
+    }
+    let raw = r.take(n.checked_mul(4).ok_or_else(|| DecodeError::Malformed("length overflow".into()))?, "vector")?;
+    if !r.b.is_empty() {
+        return Err(DecodeError::Malformed(format!("{} trailing bytes", r.b.len())));
+    }
+    let vec: Vec<f32> = raw
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    if vec.iter().any(|x| !x.is_finite()) {
+        return Err(DecodeError::NonFinite("vector"));
+    }
+    Ok((Envelope { run: msg_run, sender }, meta, vec))
+}
+
+/// Encodes a gradient.
+pub fn encode_gradient(env: &Envelope, g: &Gradient) -> Vec<u8> {
+    encode_binary(KIND_GRADIENT, env, g, &g.grad)
+}
+
+/// Decodes a gradient for `run`; with `expected_len`, a vector of another
+/// length is refused.
+pub fn decode_gradient(
+    bytes: &[u8],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(Envelope, Gradient), DecodeError> {
+    let (env, mut g, vec): (Envelope, Gradient, Vec<f32>) =
+        decode_binary(bytes, KIND_GRADIENT, run, expected_len)?;
+    if !g.episode_reward.is_finite() {
+        return Err(DecodeError::NonFinite("episode_reward"));
+    }
+    g.grad = vec;
+    Ok((env, g))
+}
+
+/// Encodes weights.
+pub fn encode_weights(env: &Envelope, w: &Weights) -> Vec<u8> {
+    encode_binary(KIND_WEIGHTS, env, w, &w.weights)
+}
+
+/// Decodes weights for `run`.
+pub fn decode_weights(
+    bytes: &[u8],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(Envelope, Weights), DecodeError> {
+    let (env, mut w, vec): (Envelope, Weights, Vec<f32>) =
+        decode_binary(bytes, KIND_WEIGHTS, run, expected_len)?;
+    w.weights = vec;
+    Ok((env, w))
+}
+
+/// A JSON message: the envelope's fields and the body.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JsonMessage<T> {
+    /// `"BA3C"`.
+    pub magic: String,
+    /// [`PROTOCOL_VERSION`].
+    pub protocol: u16,
+    /// Run id.
+    pub run: String,
+    /// Sender id.
+    pub sender: String,
+    /// The message.
+    pub body: T,
+}
+
+/// Encodes a JSON message.
+pub fn encode_json<T: Serialize>(env: &Envelope, body: &T) -> Vec<u8> {
+    let msg = JsonMessage {
+        magic: "BA3C".to_string(),
+        protocol: PROTOCOL_VERSION,
+        run: env.run.clone(),
+        sender: env.sender.clone(),
+        body,
+    };
+    serde_json::to_vec(&msg).unwrap_or_default()
+}
+
+/// Decodes a JSON message for `run`.
+pub fn decode_json<T: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(Envelope, T), DecodeError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(DecodeError::Oversized(bytes.len()));
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(format!("JSON: {e}")))?;
+    if v.get("magic").and_then(|m| m.as_str()) != Some("BA3C") {
+        return Err(DecodeError::BadMagic);
+    }
+    let version = v.get("protocol").and_then(|p| p.as_u64()).unwrap_or(0);
+    if version != PROTOCOL_VERSION as u64 {
+        return Err(DecodeError::WrongVersion {
+            got: version.min(u16::MAX as u64) as u16,
+        });
+    }
+    let msg: JsonMessage<T> =
+        serde_json::from_value(v).map_err(|e| DecodeError::Malformed(format!("JSON: {e}")))?;
+    if msg.run != run {
+        return Err(DecodeError::ForeignRun {
+            got: msg.run,
+            expected: run.to_string(),
+        });
+    }
+    Ok((
+        Envelope {
+            run: msg.run,
+            sender: msg.sender,
+        },
+        msg.body,
+    ))
+}

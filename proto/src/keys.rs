@@ -1,0 +1,83 @@
+//! Key expressions under `biped/<run>/`.
+
+/// Checks that a run or member id is usable inside a key expression:
+/// 1–64 characters of `[A-Za-z0-9_.-]`.
+pub fn valid_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+}
+
+/// `biped/<run>`.
+pub fn root(run: &str) -> String {
+    format!("biped/{run}")
+}
+
+/// `biped/<run>/grad/<worker>`.
+pub fn grad(run: &str, worker: &str) -> String {
+    format!("biped/{run}/grad/{worker}")
+}
+
+/// `biped/<run>/grad/*`.
+pub fn grad_all(run: &str) -> String {
+    format!("biped/{run}/grad/*")
+}
+
+/// `biped/<run>/weights`.
+pub fn weights(run: &str) -> String {
+    format!("biped/{run}/weights")
+}
+
+/// `biped/<run>/episode/<worker>`.
+pub fn episode(run: &str, worker: &str) -> String {
+    format!("biped/{run}/episode/{worker}")
+}
+
+/// `biped/<run>/episode/*`.
+pub fn episode_all(run: &str) -> String {
+    format!("biped/{run}/episode/*")
+}
+
+/// `biped/<run>/progress`.
+pub fn progress(run: &str) -> String {
+    format!("biped/{run}/progress")
+}
+
+/// `biped/<run>/control`.
+pub fn control(run: &str) -> String {
+    format!("biped/{run}/control")
+}
+
+/// `biped/<run>/alive/<role>/<id>`.
+pub fn alive(run: &str, role: &str, id: &str) -> String {
+    format!("biped/{run}/alive/{role}/{id}")
+}
+
+/// `biped/<run>/alive/<role>/*`.
+pub fn alive_all(run: &str, role: &str) -> String {
+    format!("biped/{run}/alive/{role}/*")
+}
+
+/// The last chunk of a key (`…/grad/w3` → `w3`).
+pub fn last(key: &str) -> &str {
+    key.rsplit('/').next().unwrap_or(key)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_and_keys() {
+        assert!(valid_id("run-1.a_b"));
+        assert!(!valid_id(""));
+        assert!(!valid_id("a/b"));
+        assert!(!valid_id("a*"));
+        assert!(!valid_id(&"x".repeat(65)));
+        assert_eq!(grad("r", "w1"), "biped/r/grad/w1");
+        assert_eq!(last(&grad("r", "w1")), "w1");
+        assert_eq!(alive("r", "worker", "7"), "biped/r/alive/worker/7");
+    }
+}

@@ -1,0 +1,155 @@
+//! The messages.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// A worker's gradient for one segment (binary).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Gradient {
+    /// Weights version the gradient was computed on.
+    pub base_version: u64,
+    /// Incarnation of the server whose weights those were.
+    pub incarnation: u64,
+    /// Steps in the segment.
+    pub steps: u32,
+    /// Segment length eq. (5) asked for.
+    pub period: u32,
+    /// Reward so far in the worker's current episode (`C_v`).
+    pub episode_reward: f64,
+    /// The flat gradient (travels as raw bytes, not in the bincode body).
+    #[serde(skip)]
+    pub grad: Vec<f32>,
+}
+
+/// The current weights (binary).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Weights {
+    /// Version: gradients applied so far.
+    pub version: u64,
+    /// Random id of this server process: a restarted server may go back to
+    /// an older version, and workers must take its weights all the same.
+    pub incarnation: u64,
+    /// Episodes counted.
+    pub episodes: u64,
+    /// The flat weights (raw bytes on the wire).
+    #[serde(skip)]
+    pub weights: Vec<f32>,
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EpisodeEnd {
+    /// Reward reached the target.
+    Target,
+    /// Fell backward.
+    Backward,
+    /// Fell forward.
+    Forward,
+    /// A step timed out.
+    Timeout,
+}
+
+/// One finished episode (JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeReport {
+    /// The worker's own episode counter, from 0.
+    pub index: u64,
+    /// Reward (completed steps).
+    pub reward: f64,
+    /// Steps attempted.
+    pub steps: u64,
+    /// How it ended.
+    pub end: EpisodeEnd,
+    /// Mean step time (s).
+    pub mean_step_time: f64,
+    /// Distance walked (m).
+    pub distance: f64,
+    /// Weights version the worker held at the end.
+    pub version: u64,
+    /// The worker's current segment length.
+    pub period: u32,
+}
+
+/// Messages dropped by the server, by reason.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Rejections {
+    /// Not decodable: bad magic, truncated, bad body.
+    pub malformed: u64,
+    /// Another run id.
+    pub foreign_run: u64,
+    /// Another protocol version.
+    pub wrong_version: u64,
+    /// A vector of the wrong length.
+    pub wrong_length: u64,
+    /// A NaN or infinity.
+    pub non_finite: u64,
+    /// Older than the configured staleness bound.
+    pub stale: u64,
+    /// Larger than the size limit.
+    pub oversized: u64,
+}
+
+impl Rejections {
+    /// Total dropped.
+    pub fn total(&self) -> u64 {
+        self.malformed
+            + self.foreign_run
+            + self.wrong_version
+            + self.wrong_length
+            + self.non_finite
+            + self.stale
+            + self.oversized
+    }
+}
+
+/// The run's state, a few times a second (JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Progress {
+    /// Episodes counted.
+    pub episodes: u64,
+    /// The training cycle.
+    pub total_episodes: u64,
+    /// Weights version.
+    pub version: u64,
+    /// Seconds since the server started this incarnation.
+    pub elapsed_s: f64,
+    /// Gradients applied per second (recent).
+    pub updates_per_s: f64,
+    /// Simulated steps per second over all workers (recent).
+    pub steps_per_s: f64,
+    /// Mean reward of the last 20 episodes.
+    pub mean_reward: f64,
+    /// Best episode reward so far.
+    pub best_reward: f64,
+    /// First episode whose reward reached the target.
+    pub first_at_target: Option<u64>,
+    /// Workers alive (liveliness).
+    pub workers_alive: u32,
+    /// Mean staleness (versions) of recent gradients.
+    pub staleness_mean: f64,
+    /// Largest staleness seen recently.
+    pub staleness_max: u64,
+    /// Each worker's current segment length.
+    pub periods: BTreeMap<String, u32>,
+    /// Steps the deterministic policy walked at the last judgement.
+    pub judged_steps: Option<u64>,
+    /// Episodes counted when a judged policy first walked the goal.
+    pub solved_at: Option<u64>,
+    /// Dropped messages by reason.
+    pub rejected: Rejections,
+    /// Whether training has finished.
+    pub done: bool,
+}
+
+/// Orders from the server (JSON).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "command", rename_all = "lowercase")]
+pub enum Control {
+    /// Training is over: workers stop.
+    Stop,
+}

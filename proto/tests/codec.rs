@@ -1,0 +1,151 @@
+//! The codec: round trips, and every kind of bad input refused without a panic.
+
+use proptest::prelude::*;
+use proto::*;
+
+fn env() -> Envelope {
+    Envelope {
+        run: "run1".into(),
+        sender: "w0".into(),
+    }
+}
+
+fn grad(n: usize) -> Gradient {
+    Gradient {
+        base_version: 7,
+        incarnation: 99,
+        steps: 10,
+        period: 10,
+        episode_reward: 3.0,
+        grad: (0..n).map(|i| i as f32 * 0.5 - 1.0).collect(),
+    }
+}
+
+#[test]
+fn binary_round_trips() {
+    let g = grad(1000);
+    let bytes = encode_gradient(&env(), &g);
+    let (e, back) = decode_gradient(&bytes, "run1", Some(1000)).unwrap();
+    assert_eq!(e, env());
+    assert_eq!(back, g);
+    let w = Weights {
+        version: 3,
+        incarnation: 5,
+        episodes: 12,
+        weights: vec![1.0, -2.0, 3.5],
+    };
+    let bytes = encode_weights(&env(), &w);
+    assert_eq!(decode_weights(&bytes, "run1", None).unwrap().1, w);
+    // a weights message is not a gradient
+    assert!(matches!(
+        decode_gradient(&bytes, "run1", None),
+        Err(DecodeError::WrongKind { .. })
+    ));
+}
+
+#[test]
+fn bad_binary_messages_are_typed_errors() {
+    let bytes = encode_gradient(&env(), &grad(50));
+    assert!(matches!(
+        decode_gradient(&bytes, "other", None),
+        Err(DecodeError::ForeignRun { .. })
+    ));
+    assert!(matches!(
+        decode_gradient(&bytes, "run1", Some(51)),
+        Err(DecodeError::WrongLength { got: 50, expected: 51 })
+    ));
+    let mut v = bytes.clone();
+    v[4] = 9;
+    assert!(matches!(decode_gradient(&v, "run1", None), Err(DecodeError::WrongVersion { got: 9 })));
+    let mut m = bytes.clone();
+    m[0] = b'X';
+    assert_eq!(decode_gradient(&m, "run1", None), Err(DecodeError::BadMagic));
+    assert_eq!(decode_gradient(b"", "run1", None), Err(DecodeError::BadMagic));
+    let mut nan = grad(50);
+    nan.grad[13] = f32::NAN;
+    assert_eq!(
+        decode_gradient(&encode_gradient(&env(), &nan), "run1", None),
+        Err(DecodeError::NonFinite("vector"))
+    );
+    let mut inf = grad(5);
+    inf.episode_reward = f64::INFINITY;
+    assert!(matches!(
+        decode_gradient(&encode_gradient(&env(), &inf), "run1", None),
+        Err(DecodeError::NonFinite(_))
+    ));
+    // every truncation is refused
+    for cut in 0..bytes.len() {
+        assert!(decode_gradient(&bytes[..cut], "run1", None).is_err(), "cut at {cut}");
+    }
+    // trailing garbage is refused
+    let mut long = bytes.clone();
+    long.push(0);
+    assert!(decode_gradient(&long, "run1", None).is_err());
+    // a length field claiming 4 GB allocates nothing and is refused
+    let mut huge = bytes.clone();
+    let vec_len_at = bytes.len() - 4 * 50 - 4;
+    huge[vec_len_at..vec_len_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(matches!(decode_gradient(&huge, "run1", None), Err(DecodeError::Malformed(_))));
+    let big = vec![0u8; MAX_MESSAGE_BYTES + 1];
+    assert!(matches!(decode_gradient(&big, "run1", None), Err(DecodeError::Oversized(_))));
+}
+
+#[test]
+fn json_messages_round_trip_and_refuse_foreign_ones() {
+    let rep = EpisodeReport {
+        index: 4,
+        reward: 12.0,
+        steps: 13,
+        end: EpisodeEnd::Forward,
+        mean_step_time: 0.66,
+        distance: 2.0,
+        version: 40,
+        period: 10,
+    };
+    let bytes = encode_json(&env(), &rep);
+    let text = std::str::from_utf8(&bytes).unwrap();
+    assert!(text.contains(r#""magic":"BA3C""#) && text.contains(r#""end":"forward""#), "{text}");
+    let (e, back): (Envelope, EpisodeReport) = decode_json(&bytes, "run1").unwrap();
+    assert_eq!(e.sender, "w0");
+    assert_eq!(back, rep);
+    assert!(matches!(
+        decode_json::<EpisodeReport>(&bytes, "x"),
+        Err(DecodeError::ForeignRun { .. })
+    ));
+    let other = text.replace(r#""protocol":1"#, r#""protocol":2"#);
+    assert!(matches!(
+        decode_json::<EpisodeReport>(other.as_bytes(), "run1"),
+        Err(DecodeError::WrongVersion { got: 2 })
+    ));
+    assert_eq!(decode_json::<EpisodeReport>(b"{}", "run1"), Err(DecodeError::BadMagic));
+    assert!(matches!(
+        decode_json::<EpisodeReport>(b"\xff\x00garbage", "run1"),
+        Err(DecodeError::Malformed(_))
+    ));
+    // NaN cannot travel: it is encoded as null and refused
+    let mut nan = rep.clone();
+    nan.reward = f64::NAN;
+    assert!(decode_json::<EpisodeReport>(&encode_json(&env(), &nan), "run1").is_err());
+    let stop = encode_json(&env(), &Control::Stop);
+    assert_eq!(decode_json::<Control>(&stop, "run1").unwrap().1, Control::Stop);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+    #[test]
+    fn decoders_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+        let _ = decode_gradient(&bytes, "run1", None);
+        let _ = decode_weights(&bytes, "run1", Some(10));
+        let _ = decode_json::<EpisodeReport>(&bytes, "run1");
+        let _ = decode_json::<Progress>(&bytes, "run1");
+        let _ = decode_json::<Control>(&bytes, "run1");
+    }
+
+    #[test]
+    fn mutated_gradients_never_panic(pos in 0usize..300, val in any::<u8>()) {
+        let mut bytes = encode_gradient(&env(), &grad(60));
+        let p = pos % bytes.len();
+        bytes[p] = val;
+        let _ = decode_gradient(&bytes, "run1", Some(60));
+    }
+}

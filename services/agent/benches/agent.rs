@@ -1,0 +1,40 @@
+//! Acting (batch 1) and the gradient of a 10-step segment, one thread, on
+//! the paper's S4 networks (3 → 300 → 200 → heads).
+//!
+//! `cargo bench -p agent` (RAYON_NUM_THREADS=1 comes from .cargo/config.toml)
+
+use agent::loss::{self, Batch, LossWeights};
+use agent::{AgentConfig, Policy};
+use criterion::{criterion_group, criterion_main, Criterion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn bench(c: &mut Criterion) {
+    let cfg = AgentConfig::default();
+    let p = Policy::new(&cfg, &walker::WalkerConfig::default(), 1).expect("policy");
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let obs = [0.3, -0.2, 0.1];
+    c.bench_function("act_batch1", |b| {
+        b.iter(|| p.act(std::hint::black_box(&obs), Some(&mut rng)).expect("act"))
+    });
+    let n = 10;
+    let batch = Batch {
+        obs: (0..n * 3).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        actions: (0..n * 2).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        returns: (0..n).map(|_| rng.random_range(0.0..10.0)).collect(),
+    };
+    let w = LossWeights {
+        policy: 1.0,
+        entropy: cfg.entropy_beta,
+        critic: cfg.critic_weight,
+    };
+    c.bench_function("gradient_10_step_segment", |b| {
+        b.iter(|| loss::gradient(&p.net, std::hint::black_box(&batch), w).expect("gradient"))
+    });
+    let mut learner = agent::Learner::new(&cfg, &p).expect("learner");
+    let (g, _) = loss::gradient(&p.net, &batch, w).expect("gradient");
+    c.bench_function("adam_apply_124k", |b| b.iter(|| learner.apply(std::hint::black_box(&g)).expect("apply")));
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
