@@ -85,7 +85,8 @@ fn put_str(out: &mut Vec<u8>, s: &str) {
 
 fn encode_binary<T: Serialize>(kind: u8, env: &Envelope, meta: &T, vec: &[f32]) -> Vec<u8> {
     let body = bincode::serde::encode_to_vec(meta, bincode_cfg()).unwrap_or_default();
-    let mut out = Vec::with_capacity(16 + env.run.len() + env.sender.len() + body.len() + 4 * vec.len());
+    let mut out =
+        Vec::with_capacity(16 + env.run.len() + env.sender.len() + body.len() + 4 * vec.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
     out.push(kind);
@@ -126,7 +127,8 @@ impl<'a> Reader<'a> {
     fn string(&mut self, what: &str) -> Result<String, DecodeError> {
         let n = self.u8(what)? as usize;
         let s = self.take(n, what)?;
-        String::from_utf8(s.to_vec()).map_err(|_| DecodeError::Malformed(format!("{what} is not UTF-8")))
+        String::from_utf8(s.to_vec())
+            .map_err(|_| DecodeError::Malformed(format!("{what} is not UTF-8")))
     }
 }
 
@@ -176,9 +178,16 @@ fn decode_binary<T: DeserializeOwned>(
             return Err(DecodeError::WrongLength { got: n, expected });
         }
     }
-    let raw = r.take(n.checked_mul(4).ok_or_else(|| DecodeError::Malformed("length overflow".into()))?, "vector")?;
+    let raw = r.take(
+        n.checked_mul(4)
+            .ok_or_else(|| DecodeError::Malformed("length overflow".into()))?,
+        "vector",
+    )?;
     if !r.b.is_empty() {
-        return Err(DecodeError::Malformed(format!("{} trailing bytes", r.b.len())));
+        return Err(DecodeError::Malformed(format!(
+            "{} trailing bytes",
+            r.b.len()
+        )));
     }
     let vec: Vec<f32> = raw
         .chunks_exact(4)
@@ -187,7 +196,14 @@ fn decode_binary<T: DeserializeOwned>(
     if vec.iter().any(|x| !x.is_finite()) {
         return Err(DecodeError::NonFinite("vector"));
     }
-    Ok((Envelope { run: msg_run, sender }, meta, vec))
+    Ok((
+        Envelope {
+            run: msg_run,
+            sender,
+        },
+        meta,
+        vec,
+    ))
 }
 
 /// Encodes a gradient.
@@ -256,7 +272,10 @@ pub fn encode_json<T: Serialize>(env: &Envelope, body: &T) -> Vec<u8> {
 }
 
 /// Decodes a JSON message for `run`.
-pub fn decode_json<T: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(Envelope, T), DecodeError> {
+pub fn decode_json<T: DeserializeOwned>(
+    bytes: &[u8],
+    run: &str,
+) -> Result<(Envelope, T), DecodeError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
         return Err(DecodeError::Oversized(bytes.len()));
     }

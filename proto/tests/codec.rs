@@ -52,15 +52,27 @@ fn bad_binary_messages_are_typed_errors() {
     ));
     assert!(matches!(
         decode_gradient(&bytes, "run1", Some(51)),
-        Err(DecodeError::WrongLength { got: 50, expected: 51 })
+        Err(DecodeError::WrongLength {
+            got: 50,
+            expected: 51
+        })
     ));
     let mut v = bytes.clone();
     v[4] = 9;
-    assert!(matches!(decode_gradient(&v, "run1", None), Err(DecodeError::WrongVersion { got: 9 })));
+    assert!(matches!(
+        decode_gradient(&v, "run1", None),
+        Err(DecodeError::WrongVersion { got: 9 })
+    ));
     let mut m = bytes.clone();
     m[0] = b'X';
-    assert_eq!(decode_gradient(&m, "run1", None), Err(DecodeError::BadMagic));
-    assert_eq!(decode_gradient(b"", "run1", None), Err(DecodeError::BadMagic));
+    assert_eq!(
+        decode_gradient(&m, "run1", None),
+        Err(DecodeError::BadMagic)
+    );
+    assert_eq!(
+        decode_gradient(b"", "run1", None),
+        Err(DecodeError::BadMagic)
+    );
     let mut nan = grad(50);
     nan.grad[13] = f32::NAN;
     assert_eq!(
@@ -75,7 +87,10 @@ fn bad_binary_messages_are_typed_errors() {
     ));
     // every truncation is refused
     for cut in 0..bytes.len() {
-        assert!(decode_gradient(&bytes[..cut], "run1", None).is_err(), "cut at {cut}");
+        assert!(
+            decode_gradient(&bytes[..cut], "run1", None).is_err(),
+            "cut at {cut}"
+        );
     }
     // trailing garbage is refused
     let mut long = bytes.clone();
@@ -85,9 +100,15 @@ fn bad_binary_messages_are_typed_errors() {
     let mut huge = bytes.clone();
     let vec_len_at = bytes.len() - 4 * 50 - 4;
     huge[vec_len_at..vec_len_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
-    assert!(matches!(decode_gradient(&huge, "run1", None), Err(DecodeError::Malformed(_))));
+    assert!(matches!(
+        decode_gradient(&huge, "run1", None),
+        Err(DecodeError::Malformed(_))
+    ));
     let big = vec![0u8; MAX_MESSAGE_BYTES + 1];
-    assert!(matches!(decode_gradient(&big, "run1", None), Err(DecodeError::Oversized(_))));
+    assert!(matches!(
+        decode_gradient(&big, "run1", None),
+        Err(DecodeError::Oversized(_))
+    ));
 }
 
 #[test]
@@ -104,7 +125,10 @@ fn json_messages_round_trip_and_refuse_foreign_ones() {
     };
     let bytes = encode_json(&env(), &rep);
     let text = std::str::from_utf8(&bytes).unwrap();
-    assert!(text.contains(r#""magic":"BA3C""#) && text.contains(r#""end":"forward""#), "{text}");
+    assert!(
+        text.contains(r#""magic":"BA3C""#) && text.contains(r#""end":"forward""#),
+        "{text}"
+    );
     let (e, back): (Envelope, EpisodeReport) = decode_json(&bytes, "run1").unwrap();
     assert_eq!(e.sender, "w0");
     assert_eq!(back, rep);
@@ -117,7 +141,10 @@ fn json_messages_round_trip_and_refuse_foreign_ones() {
         decode_json::<EpisodeReport>(other.as_bytes(), "run1"),
         Err(DecodeError::WrongVersion { got: 2 })
     ));
-    assert_eq!(decode_json::<EpisodeReport>(b"{}", "run1"), Err(DecodeError::BadMagic));
+    assert_eq!(
+        decode_json::<EpisodeReport>(b"{}", "run1"),
+        Err(DecodeError::BadMagic)
+    );
     assert!(matches!(
         decode_json::<EpisodeReport>(b"\xff\x00garbage", "run1"),
         Err(DecodeError::Malformed(_))
@@ -127,7 +154,10 @@ fn json_messages_round_trip_and_refuse_foreign_ones() {
     nan.reward = f64::NAN;
     assert!(decode_json::<EpisodeReport>(&encode_json(&env(), &nan), "run1").is_err());
     let stop = encode_json(&env(), &Control::Stop);
-    assert_eq!(decode_json::<Control>(&stop, "run1").unwrap().1, Control::Stop);
+    assert_eq!(
+        decode_json::<Control>(&stop, "run1").unwrap().1,
+        Control::Stop
+    );
 }
 
 proptest! {

@@ -15,7 +15,10 @@ fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let obs = [0.3, -0.2, 0.1];
     c.bench_function("act_batch1", |b| {
-        b.iter(|| p.act(std::hint::black_box(&obs), Some(&mut rng)).expect("act"))
+        b.iter(|| {
+            p.act(std::hint::black_box(&obs), Some(&mut rng))
+                .expect("act")
+        })
     });
     let n = 10;
     let batch = Batch {
@@ -33,7 +36,9 @@ fn bench(c: &mut Criterion) {
     });
     let mut learner = agent::Learner::new(&cfg, &p).expect("learner");
     let (g, _) = loss::gradient(&p.net, &batch, w).expect("gradient");
-    c.bench_function("adam_apply_124k", |b| b.iter(|| learner.apply(std::hint::black_box(&g)).expect("apply")));
+    c.bench_function("adam_apply_124k", |b| {
+        b.iter(|| learner.apply(std::hint::black_box(&g)).expect("apply"))
+    });
 }
 
 criterion_group!(benches, bench);

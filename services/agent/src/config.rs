@@ -195,3 +195,223 @@ impl AgentConfig {
         Ok(())
     }
 }
+
+/// The `[run]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Run id: the zenoh keys are `biped/<name>/…`, the directory `runs/<name>`.
+    pub name: String,
+    /// Seed of the initial weights and of every worker.
+    pub seed: u64,
+    /// Parent directory of run directories.
+    pub dir: String,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            name: "default".into(),
+            seed: 1,
+            dir: "runs".into(),
+        }
+    }
+}
+
+/// The `[train]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// The training cycle: episodes over all workers.
+    pub episodes: u64,
+    /// Worker processes `biped train` starts.
+    pub workers: usize,
+    /// Judge the deterministic policy every this many episodes (0: never).
+    pub judge_every: u64,
+    /// Steps a judged policy must walk to count as solved.
+    pub judge_steps: u64,
+    /// `θ̇₀` of a judged run.
+    pub judge_theta_dot0: f64,
+    /// End training as soon as a judged policy walks `judge_steps`.
+    pub stop_when_solved: bool,
+    /// Drop gradients more than this many versions old (0: keep all).
+    pub max_staleness: u64,
+    /// Seconds between checkpoints.
+    pub checkpoint_every_s: f64,
+    /// Checkpoints kept.
+    pub keep_checkpoints: usize,
+    /// Progress messages per second.
+    pub progress_hz: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 800,
+            workers: 3,
+            judge_every: 5,
+            judge_steps: 5500,
+            judge_theta_dot0: 1.25,
+            stop_when_solved: true,
+            max_staleness: 0,
+            checkpoint_every_s: 2.0,
+            keep_checkpoints: 3,
+            progress_hz: 4.0,
+        }
+    }
+}
+
+/// The `[net]` table: zenoh endpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetConfig {
+    /// Where the parameter server listens.
+    pub listen: String,
+    /// Where workers and watchers connect.
+    pub connect: String,
+    /// An optional zenoh config file (JSON5) for TLS or authentication;
+    /// the endpoints above are set on top of it.
+    pub zenoh_config: Option<String>,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self {
+            listen: "tcp/127.0.0.1:7447".into(),
+            connect: "tcp/127.0.0.1:7447".into(),
+            zenoh_config: None,
+        }
+    }
+}
+
+/// A whole run's configuration: one TOML file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// `[run]`
+    pub run: RunSection,
+    /// `[walker]`: the simulator.
+    pub walker: walker::WalkerConfig,
+    /// `[agent]`: networks, losses, optimizer.
+    pub agent: AgentConfig,
+    /// `[train]`: the training cycle and the server's duties.
+    pub train: TrainConfig,
+    /// `[net]`: endpoints.
+    pub net: NetConfig,
+}
+
+impl RunConfig {
+    /// Parses TOML; an unknown key, a wrong type or a bad value is an error
+    /// that names the key (the caller adds the file).
+    pub fn from_toml(text: &str) -> Result<Self, AgentError> {
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
+            let at = e
+                .span()
+                .map(|s| {
+                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+                    let key = text[s.start.min(text.len())..s.end.min(text.len())].trim();
+                    format!("line {line}: `{key}`")
+                })
+                .unwrap_or_else(|| "(file)".into());
+            AgentError::Config {
+                key: at,
+                reason: e.message().trim().to_string(),
+            }
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// A short hash of the resolved configuration.
+    pub fn hash(&self) -> String {
+        format!("{:08x}", crc32fast::hash(self.to_toml().as_bytes()))
+    }
+
+    /// Checks every section.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        if !proto_id_ok(&self.run.name) {
+            return Err(bad(
+                "run.name",
+                format!(
+                    "must be 1–64 characters of [A-Za-z0-9_.-], got `{}`",
+                    self.run.name
+                ),
+            ));
+        }
+        if self.run.dir.is_empty() {
+            return Err(bad("run.dir", "must not be empty".into()));
+        }
+        self.walker.validate().map_err(|e| match e {
+            walker::WalkerError::Config { field, reason } => {
+                bad(&format!("walker.{field}"), reason)
+            }
+            other => AgentError::Walker(other),
+        })?;
+        self.agent.validate()?;
+        let t = &self.train;
+        if t.episodes == 0 {
+            return Err(bad("train.episodes", "must be at least 1".into()));
+        }
+        if t.workers == 0 || t.workers > 256 {
+            return Err(bad(
+                "train.workers",
+                format!("must be in 1..=256, got {}", t.workers),
+            ));
+        }
+        if !(t.judge_theta_dot0.is_finite()
+            && t.judge_theta_dot0 > 0.0
+            && t.judge_theta_dot0 <= 10.0)
+        {
+            return Err(bad(
+                "train.judge_theta_dot0",
+                format!("must be in (0, 10], got {}", t.judge_theta_dot0),
+            ));
+        }
+        if t.judge_every > 0 && t.judge_steps == 0 {
+            return Err(bad(
+                "train.judge_steps",
+                "must be at least 1 when judging".into(),
+            ));
+        }
+        if !(t.checkpoint_every_s.is_finite() && t.checkpoint_every_s > 0.0) {
+            return Err(bad(
+                "train.checkpoint_every_s",
+                format!("must be > 0, got {}", t.checkpoint_every_s),
+            ));
+        }
+        if t.keep_checkpoints == 0 {
+            return Err(bad("train.keep_checkpoints", "must be at least 1".into()));
+        }
+        if !(t.progress_hz.is_finite() && t.progress_hz > 0.0 && t.progress_hz <= 100.0) {
+            return Err(bad(
+                "train.progress_hz",
+                format!("must be in (0, 100], got {}", t.progress_hz),
+            ));
+        }
+        for (k, v) in [
+            ("net.listen", &self.net.listen),
+            ("net.connect", &self.net.connect),
+        ] {
+            if !v.contains('/') {
+                return Err(bad(
+                    k,
+                    format!("must be a zenoh endpoint like tcp/127.0.0.1:7447, got `{v}`"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn proto_id_ok(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+}

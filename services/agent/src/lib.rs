@@ -19,7 +19,7 @@ pub mod rollout;
 pub mod trainer;
 pub mod variant;
 
-pub use config::{AgentConfig, ObsScaling};
+pub use config::{AgentConfig, NetConfig, ObsScaling, RunConfig, RunSection, TrainConfig};
 pub use error::AgentError;
 pub use eval::{evaluate, EvalResult};
 pub use policy::{ActionRanges, Policy};

@@ -1,12 +1,16 @@
 //! `biped`: the command line of biped-a3c.
 
 use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod args;
+mod eval;
 mod simulate;
+mod train;
+mod watch;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -21,6 +25,65 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train: one param-server and N worker processes on this host, with
+    /// live progress (or --in-process: the same learning in one process).
+    Train {
+        /// The run's TOML config.
+        #[arg(long, default_value = DEFAULT_CONFIG)]
+        config: PathBuf,
+        /// Worker processes (overrides train.workers).
+        #[arg(long, value_parser = args::count)]
+        workers: Option<u64>,
+        /// Run id (overrides run.name).
+        #[arg(long)]
+        run: Option<String>,
+        /// Endpoint the server listens on (overrides net.listen and net.connect).
+        #[arg(long)]
+        listen: Option<String>,
+        /// Learn in this process (threads and channels), no zenoh.
+        #[arg(long)]
+        in_process: bool,
+        /// Print progress as JSON lines instead of a bar.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Watch a run's progress from any host.
+    Watch {
+        /// Endpoint of the param-server.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: String,
+        /// Run id.
+        #[arg(long, default_value = "default")]
+        run: String,
+        /// Print progress as JSON lines instead of a bar.
+        #[arg(long)]
+        json: bool,
+        /// Give up after this many seconds without a progress message.
+        #[arg(long)]
+        idle_timeout: Option<f64>,
+        /// A zenoh config file (JSON5) for TLS or authentication.
+        #[arg(long)]
+        zenoh_config: Option<String>,
+    },
+    /// Run a model file deterministically and report the steps walked.
+    Eval {
+        /// A model.safetensors written by a run.
+        #[arg(long)]
+        model: PathBuf,
+        /// Most steps to walk.
+        #[arg(long, value_parser = args::count, default_value_t = 5500)]
+        steps: u64,
+        /// Initial stance angular velocity θ̇₀ in rad/s, in [0, 10].
+        #[arg(long = "theta-dot0", value_parser = args::theta_dot0, default_value_t = 1.25)]
+        theta_dot0: f64,
+        /// One JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The parameter server (what `biped train` starts).
+    ParamServer(param_server::cli::Args),
+    /// One worker (what `biped train` starts).
+    Worker(worker::cli::Args),
     /// Walk N steps with a constant action from the reset (θ = −α/2) and
     /// print one line per step.
     Simulate {
@@ -48,9 +111,124 @@ enum Command {
     },
 }
 
+const DEFAULT_CONFIG: &str = "configs/default.toml";
+
+fn load_config(path: &Path) -> Result<agent::RunConfig> {
+    if path == Path::new(DEFAULT_CONFIG) && !path.exists() {
+        eprintln!("note: {DEFAULT_CONFIG} not found here; using the built-in defaults");
+        return Ok(agent::RunConfig::default());
+    }
+    param_server::cli::load_config(path)
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    param_server::cli::init_tracing();
     match cli.command {
+        Command::Train {
+            config,
+            workers,
+            run,
+            listen,
+            in_process,
+            json,
+        } => {
+            let mut cfg = load_config(&config)?;
+            if let Some(w) = workers {
+                cfg.train.workers = w as usize;
+            }
+            if let Some(r) = run {
+                cfg.run.name = r;
+            }
+            if let Some(l) = listen {
+                cfg.net.listen = l.clone();
+                cfg.net.connect = l;
+            }
+            cfg.validate()?;
+            train::run(train::TrainOpts {
+                config: cfg,
+                in_process,
+                view: if json {
+                    watch::View::Json
+                } else {
+                    watch::View::Bar
+                },
+            })?;
+        }
+        Command::Watch {
+            connect,
+            run,
+            json,
+            idle_timeout,
+            zenoh_config,
+        } => {
+            let net = agent::NetConfig {
+                connect: connect.clone(),
+                zenoh_config,
+                ..agent::NetConfig::default()
+            };
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            rt.block_on(async {
+                let session = net::open(&net, net::Role::Connect, &connect).await?;
+                let view = if json {
+                    watch::View::Json
+                } else {
+                    watch::View::Bar
+                };
+                let idle = idle_timeout.map(std::time::Duration::from_secs_f64);
+                let last = watch::follow(
+                    &session,
+                    &run,
+                    view,
+                    idle,
+                    param_server::cli::shutdown_signal(),
+                )
+                .await?;
+                let _ = session.close().await;
+                match last {
+                    Some(p) if p.done => eprintln!(
+                        "run `{run}` finished: {} episodes, version {}",
+                        p.episodes, p.version
+                    ),
+                    Some(p) => eprintln!(
+                        "left run `{run}` at {} episodes, version {}",
+                        p.episodes, p.version
+                    ),
+                    None => {
+                        anyhow::bail!("no progress from run `{run}` at {connect}: is it running?")
+                    }
+                }
+                anyhow::Ok(())
+            })?;
+        }
+        Command::Eval {
+            model,
+            steps,
+            theta_dot0,
+            json,
+        } => {
+            let r = eval::run(&model, steps, theta_dot0, &walker::WalkerConfig::default())?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{}: walked {} of {} steps{}; step time mean {:.3} s (min {:.3}, max {:.3}); {:.2} km/h",
+                    r.model,
+                    r.steps_walked,
+                    r.steps_asked,
+                    r.fell.map(|k| format!(", then fell {k}")).unwrap_or_default(),
+                    r.step_time_mean,
+                    r.step_time_min,
+                    r.step_time_max,
+                    r.speed_kmh
+                );
+            }
+        }
+        Command::ParamServer(a) => param_server::cli::main_with(a)?,
+        Command::Worker(a) => worker::cli::main_with(a)?,
         Command::Simulate {
             vp,
             vk,

@@ -1,1 +1,396 @@
-//! placeholder
+//! The A3C parameter server: applies each valid gradient with the
+//! configured optimizer, broadcasts the weights, answers weight queries,
+//! tracks members by liveliness, counts episodes to the training cycle,
+//! publishes progress, checkpoints, and at the end writes
+//! `model.safetensors` and tells the workers to stop.
+//!
+//! [`run`] is the whole service over a zenoh session, so that tests can
+//! start it in-process; `main` is a thin shell around it.
+
+pub mod checkpoints;
+pub mod cli;
+pub mod core;
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use agent::RunConfig;
+use anyhow::{Context, Result};
+use proto::{keys, Control, Envelope, Weights};
+use serde::{Deserialize, Serialize};
+use tokio::sync::watch;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::core::{Core, GradOutcome};
+
+/// What the server is started with.
+#[derive(Debug, Clone)]
+pub struct ServerOptions {
+    /// The run's configuration.
+    pub config: RunConfig,
+    /// The run directory (`runs/<run>`): checkpoints, metrics, model.
+    pub run_dir: PathBuf,
+}
+
+/// What a finished run left.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Episodes counted.
+    pub episodes: u64,
+    /// Final weights version.
+    pub version: u64,
+    /// Episodes counted when a judged policy first walked the goal.
+    pub solved_at: Option<u64>,
+    /// First episode at the target reward.
+    pub first_at_target: Option<u64>,
+    /// Steps the saved model walked when judged.
+    pub model_judged_steps: Option<u64>,
+    /// Whether the cycle completed (false: stopped by a shutdown).
+    pub completed: bool,
+    /// Version and episodes this incarnation resumed from, if any.
+    pub resumed_from: Option<(u64, u64)>,
+    /// Dropped messages.
+    pub rejected: proto::Rejections,
+    /// Wall time of this incarnation (s).
+    pub wall_s: f64,
+}
+
+enum Inbound {
+    Grad(String, Vec<u8>),
+    Episode(String, Vec<u8>),
+    Member(String, bool),
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+/// Runs the parameter server until the training cycle completes or
+/// `shutdown` turns true (then it writes a last checkpoint).
+pub async fn run(
+    session: Session,
+    opts: ServerOptions,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<Summary> {
+    let cfg = opts.config.clone();
+    let run = cfg.run.name.clone();
+    let dir = opts.run_dir.clone();
+    fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create the run directory {}", dir.display()))?;
+    fs::write(dir.join("config.toml"), cfg.to_toml())
+        .with_context(|| format!("cannot write {}", dir.join("config.toml").display()))?;
+    let ck_dir = dir.join("checkpoints");
+    let (resume, skipped) = checkpoints::load_newest(&ck_dir);
+    for (p, why) in &skipped {
+        tracing::warn!("skipping corrupt checkpoint {}: {why}", p.display());
+    }
+    let resumed_from = resume.as_ref().map(|(_, c)| (c.version, c.episodes));
+    if let Some((p, c)) = &resume {
+        tracing::info!(
+            "resuming from {} (version {}, {} episodes)",
+            p.display(),
+            c.version,
+            c.episodes
+        );
+        if c.config_hash != cfg.hash() {
+            tracing::warn!(
+                "checkpoint {} was written under another config (hash {} vs {})",
+                p.display(),
+                c.config_hash,
+                cfg.hash()
+            );
+        }
+        trim_metrics(&dir.join("metrics.jsonl"), c.episodes)?;
+    }
+    let incarnation: u64 = rand::random();
+    let mut core = Core::new(cfg.clone(), resume.map(|(_, c)| c), incarnation)?;
+    let me = Envelope {
+        run: run.clone(),
+        sender: format!("server-{incarnation:016x}"),
+    };
+
+    let (tx, rx) = mpsc::channel::<Inbound>();
+    let current: Arc<Mutex<Arc<Vec<u8>>>> =
+        Arc::new(Mutex::new(Arc::new(encode_weights(&me, &core))));
+
+    let txg = tx.clone();
+    let _grad_sub = session
+        .declare_subscriber(keys::grad_all(&run))
+        .callback(move |s| {
+            let w = keys::last(s.key_expr().as_str()).to_string();
+            let _ = txg.send(Inbound::Grad(w, s.payload().to_bytes().into_owned()));
+        })
+        .await
+        .map_err(zerr)?;
+    let txe = tx.clone();
+    let _ep_sub = session
+        .declare_subscriber(keys::episode_all(&run))
+        .callback(move |s| {
+            let w = keys::last(s.key_expr().as_str()).to_string();
+            let _ = txe.send(Inbound::Episode(w, s.payload().to_bytes().into_owned()));
+        })
+        .await
+        .map_err(zerr)?;
+    let txm = tx.clone();
+    let _alive_sub = session
+        .liveliness()
+        .declare_subscriber(keys::alive_all(&run, "worker"))
+        .history(true)
+        .callback(move |s| {
+            let id = keys::last(s.key_expr().as_str()).to_string();
+            let _ = txm.send(Inbound::Member(id, s.kind() == SampleKind::Put));
+        })
+        .await
+        .map_err(zerr)?;
+    let cur_q = current.clone();
+    let wkey = keys::weights(&run);
+    let wkey_q = wkey.clone();
+    let _queryable = session
+        .declare_queryable(&wkey)
+        .callback(move |q| {
+            let bytes = cur_q.lock().map(|b| b.as_ref().clone()).unwrap_or_default();
+            let _ = q.reply(&wkey_q, bytes).wait();
+        })
+        .await
+        .map_err(zerr)?;
+    let weights_pub = session
+        .declare_publisher(wkey)
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zerr)?;
+    let progress_pub = session
+        .declare_publisher(keys::progress(&run))
+        .await
+        .map_err(zerr)?;
+    let control_pub = session
+        .declare_publisher(keys::control(&run))
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zerr)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive(&run, "server", &format!("{incarnation:016x}")))
+        .await
+        .map_err(zerr)?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name("param-server-compute".into())
+        .spawn(move || {
+            let r = compute_loop(
+                &mut core,
+                &rx,
+                &dir,
+                &me,
+                &current,
+                &stop2,
+                resumed_from,
+                |bytes| weights_pub.put(bytes).wait().map_err(zerr),
+                |bytes| progress_pub.put(bytes).wait().map_err(zerr),
+                |bytes| control_pub.put(bytes).wait().map_err(zerr),
+            );
+            let _ = done_tx.send(r.map(|completed| summary(&core, completed, resumed_from)));
+        })
+        .context("cannot start the compute thread")?;
+    let mut done_rx = done_rx;
+    let result = tokio::select! {
+        r = &mut done_rx => r,
+        _ = wait_true(&mut shutdown) => {
+            stop.store(true, Ordering::SeqCst);
+            (&mut done_rx).await
+        }
+    };
+    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+    drop(tx);
+    result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
+}
+
+/// Resolves once the watch value is true (or its sender is gone).
+pub async fn wait_true(rx: &mut watch::Receiver<bool>) {
+    while !*rx.borrow() {
+        if rx.changed().await.is_err() {
+            return;
+        }
+    }
+}
+
+fn summary(core: &Core, completed: bool, resumed_from: Option<(u64, u64)>) -> Summary {
+    Summary {
+        episodes: core.episodes,
+        version: core.learner.version,
+        solved_at: core.solved_at,
+        first_at_target: core.first_at_target,
+        model_judged_steps: core.best.as_ref().map(|(s, _)| *s),
+        completed,
+        resumed_from,
+        rejected: core.rejected.clone(),
+        wall_s: core.started.elapsed().as_secs_f64(),
+    }
+}
+
+fn encode_weights(me: &Envelope, core: &Core) -> Vec<u8> {
+    proto::encode_weights(
+        me,
+        &Weights {
+            version: core.learner.version,
+            incarnation: core.incarnation,
+            episodes: core.episodes,
+            weights: core.learner.weights.clone(),
+        },
+    )
+}
+
+/// Keeps the first `episodes` lines of the metrics file (a resumed run
+/// recounts what came after its checkpoint).
+fn trim_metrics(path: &Path, episodes: u64) -> Result<()> {
+    let Ok(text) = fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text.lines().take(episodes as usize).collect();
+    let mut out = kept.join("\n");
+    if !out.is_empty() {
+        out.push('\n');
+    }
+    fs::write(path, out).with_context(|| format!("cannot rewrite {}", path.display()))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn compute_loop(
+    core: &mut Core,
+    rx: &mpsc::Receiver<Inbound>,
+    dir: &Path,
+    me: &Envelope,
+    current: &Mutex<Arc<Vec<u8>>>,
+    stop: &AtomicBool,
+    resumed_from: Option<(u64, u64)>,
+    publish_weights: impl Fn(Vec<u8>) -> Result<()>,
+    publish_progress: impl Fn(Vec<u8>) -> Result<()>,
+    publish_control: impl Fn(Vec<u8>) -> Result<()>,
+) -> Result<bool> {
+    let t = core.cfg.train.clone();
+    let mut metrics = fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("metrics.jsonl"))
+        .with_context(|| format!("cannot open {}", dir.join("metrics.jsonl").display()))?;
+    let ck_dir = dir.join("checkpoints");
+    let progress_every = Duration::from_secs_f64(1.0 / t.progress_hz);
+    let ck_every = Duration::from_secs_f64(t.checkpoint_every_s);
+    let mut last_progress = Instant::now() - progress_every;
+    let mut last_ck = Instant::now();
+    let mut ck_version = core.learner.version;
+    let mut ck_episodes = core.episodes;
+    // publish the starting weights at once, for workers already waiting
+    let w = encode_weights(me, core);
+    *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Arc::new(w.clone());
+    publish_weights(w)?;
+    core.dirty = false;
+    let completed = loop {
+        if stop.load(Ordering::SeqCst) {
+            break false;
+        }
+        let first = rx.recv_timeout(Duration::from_millis(20));
+        let mut batch: Vec<Inbound> = Vec::new();
+        match first {
+            Ok(m) => batch.push(m),
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break false,
+        }
+        // coalesce: apply everything queued, then broadcast once
+        while batch.len() < 256 {
+            match rx.try_recv() {
+                Ok(m) => batch.push(m),
+                Err(_) => break,
+            }
+        }
+        let mut finished = false;
+        for m in batch {
+            match m {
+                Inbound::Grad(w, bytes) => {
+                    if let GradOutcome::Dropped(why) = core.on_gradient(&w, &bytes) {
+                        tracing::debug!("dropped a gradient from `{w}`: {why}");
+                    }
+                }
+                Inbound::Episode(w, bytes) => {
+                    if finished {
+                        continue;
+                    }
+                    if let Some(line) = core.on_episode(&w, &bytes) {
+                        writeln!(metrics, "{line}")?;
+                        if core.judge_due() {
+                            let steps = core.judge()?;
+                            tracing::info!(
+                                "episode {}: the deterministic policy walks {steps} steps",
+                                core.episodes
+                            );
+                        }
+                        if core.finished() {
+                            finished = true;
+                        }
+                    }
+                }
+                Inbound::Member(id, up) => {
+                    core.alive.insert(id, up);
+                }
+            }
+        }
+        if core.dirty {
+            let w = encode_weights(me, core);
+            *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Arc::new(w.clone());
+            publish_weights(w)?;
+            core.dirty = false;
+        }
+        if finished {
+            break true;
+        }
+        if last_progress.elapsed() >= progress_every {
+            last_progress = Instant::now();
+            publish_progress(proto::encode_json(me, &core.progress(false)))?;
+        }
+        if last_ck.elapsed() >= ck_every
+            && (core.learner.version != ck_version || core.episodes != ck_episodes)
+        {
+            last_ck = Instant::now();
+            checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
+            ck_version = core.learner.version;
+            ck_episodes = core.episodes;
+        }
+    };
+    metrics.flush()?;
+    checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
+    if completed {
+        // the model: the best judged weights, else the final ones
+        let weights = core
+            .best
+            .as_ref()
+            .map(|(_, w)| w.clone())
+            .unwrap_or_else(|| core.learner.weights.clone());
+        core.policy.net.set_weights(&weights)?;
+        let bytes = agent::model::encode(&core.policy, &core.cfg.hash())?;
+        let path = dir.join("model.safetensors");
+        let tmp = dir.join(".model.safetensors.tmp");
+        fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+        fs::rename(&tmp, &path)?;
+    }
+    let s = summary(core, completed, resumed_from);
+    let s_text = serde_json::to_string_pretty(&s)?;
+    fs::write(dir.join("summary.json"), s_text)?;
+    if completed {
+        publish_control(proto::encode_json(me, &Control::Stop))?;
+    }
+    // the last progress, a few times so that every watcher sees it
+    for _ in 0..3 {
+        publish_progress(proto::encode_json(me, &core.progress(completed)))?;
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(completed)
+}

@@ -1,0 +1,228 @@
+//! `biped train`: a param-server and N worker processes on this host, with
+//! live progress; or `--in-process`, the same learning in one process.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use agent::RunConfig;
+use anyhow::{Context, Result};
+
+use crate::watch::{self, View};
+
+/// Options of `biped train`.
+#[derive(Debug, Clone)]
+pub struct TrainOpts {
+    /// The resolved configuration.
+    pub config: RunConfig,
+    /// Learn in this process (threads and channels) instead.
+    pub in_process: bool,
+    /// Progress view.
+    pub view: View,
+}
+
+fn run_dir(cfg: &RunConfig) -> PathBuf {
+    PathBuf::from(&cfg.run.dir).join(&cfg.run.name)
+}
+
+fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
+    let out = fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+    let err = out.try_clone()?;
+    Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("cannot start {}", exe.display()))
+}
+
+fn terminate(child: &mut Child) {
+    if let Ok(None) = child.try_wait() {
+        let _ = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
+fn wait_or_kill(child: &mut Child, within: Duration) {
+    let t0 = Instant::now();
+    while t0.elapsed() < within {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// Runs the training and prints a summary.
+pub fn run(opts: TrainOpts) -> Result<()> {
+    let cfg = opts.config;
+    let dir = run_dir(&cfg);
+    fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create the run directory {}", dir.display()))?;
+    let cfg_path = dir.join("config.toml");
+    fs::write(&cfg_path, cfg.to_toml())
+        .with_context(|| format!("cannot write {}", cfg_path.display()))?;
+    if opts.in_process {
+        return in_process(&cfg, &dir);
+    }
+    let exe = std::env::current_exe().context("cannot find the biped executable")?;
+    let logs = dir.join("logs");
+    fs::create_dir_all(&logs)?;
+    let cfg_arg = cfg_path.display().to_string();
+    let t0 = Instant::now();
+    let mut server = spawn(
+        &exe,
+        &[
+            "param-server".into(),
+            "--config".into(),
+            cfg_arg.clone(),
+            "--run-dir".into(),
+            dir.display().to_string(),
+        ],
+        &logs.join("param-server.log"),
+    )?;
+    let mut workers = Vec::new();
+    for i in 0..cfg.train.workers {
+        workers.push(spawn(
+            &exe,
+            &[
+                "worker".into(),
+                "--config".into(),
+                cfg_arg.clone(),
+                "--id".into(),
+                format!("w{i}"),
+            ],
+            &logs.join(format!("w{i}.log")),
+        )?);
+    }
+    eprintln!(
+        "run `{}`: param-server and {} workers on {} (logs in {})",
+        cfg.run.name,
+        cfg.train.workers,
+        cfg.net.listen,
+        logs.display()
+    );
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let interrupted = rt.block_on(async {
+        let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.listen).await?;
+        let (int_tx, int_rx) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(async move {
+            param_server::cli::shutdown_signal().await;
+            let _ = int_tx.send(());
+        });
+        let server_gone = async {
+            loop {
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                if !matches!(server.try_wait(), Ok(None)) {
+                    break;
+                }
+            }
+        };
+        let mut interrupted = false;
+        tokio::select! {
+            r = watch::follow(&session, &cfg.run.name, opts.view, None, server_gone) => { r?; }
+            _ = int_rx => { interrupted = true; }
+        }
+        let _ = session.close().await;
+        anyhow::Ok(interrupted)
+    })?;
+    if interrupted {
+        eprintln!("interrupted: stopping the server (it writes a checkpoint) and the workers");
+        terminate(&mut server);
+    }
+    wait_or_kill(&mut server, Duration::from_secs(10));
+    for w in &mut workers {
+        if interrupted {
+            terminate(w);
+        }
+        wait_or_kill(w, Duration::from_secs(5));
+    }
+    let summary_path = dir.join("summary.json");
+    let summary: param_server::Summary =
+        serde_json::from_str(&fs::read_to_string(&summary_path).with_context(|| {
+            format!(
+                "the server left no {}: see {}",
+                summary_path.display(),
+                logs.join("param-server.log").display()
+            )
+        })?)?;
+    println!(
+        "{} after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; a judged policy walked {} steps at episode {}",
+        if summary.completed { "finished" } else { "stopped (resumable)" },
+        t0.elapsed().as_secs_f64(),
+        summary.episodes,
+        summary.version,
+        cfg.agent.target_reward,
+        summary.first_at_target.map(|e| e.to_string()).unwrap_or_else(|| "-".into()),
+        cfg.train.judge_steps,
+        summary.solved_at.map(|e| e.to_string()).unwrap_or_else(|| "-".into()),
+    );
+    if summary.rejected.total() > 0 {
+        println!("dropped messages: {:?}", summary.rejected);
+    }
+    println!("run directory: {}", dir.display());
+    if summary.completed {
+        println!("model: {}", dir.join("model.safetensors").display());
+    }
+    Ok(())
+}
+
+fn in_process(cfg: &RunConfig, dir: &Path) -> Result<()> {
+    let t = &cfg.train;
+    let run = agent::InProcess {
+        workers: t.workers,
+        episodes: t.episodes,
+        seed: cfg.run.seed,
+        eval_every: t.judge_every,
+        eval_steps: t.judge_steps,
+        eval_theta_dot0: t.judge_theta_dot0,
+        stop_when_solved: t.stop_when_solved,
+    };
+    let bar = indicatif::ProgressBar::new(t.episodes);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30.cyan/blue} {pos}/{len} episodes  {elapsed} ETA {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut metrics = String::new();
+    let t0 = Instant::now();
+    let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |r| {
+        bar.set_position(r.episode);
+        bar.set_message(format!("reward {:.0}", r.summary.reward));
+        metrics.push_str(
+            &serde_json::json!({
+                "episode": r.episode, "worker": format!("w{}", r.worker), "reward": r.summary.reward,
+                "steps": r.summary.steps, "end": r.summary.end, "mean_step_time": r.summary.mean_step_time,
+                "version": r.version,
+            })
+            .to_string(),
+        );
+        metrics.push('\n');
+    })?;
+    bar.finish();
+    fs::write(dir.join("metrics.jsonl"), metrics)?;
+    fs::write(
+        dir.join("model.safetensors"),
+        agent::model::encode(&out.policy, &cfg.hash())?,
+    )?;
+    println!(
+        "in-process run finished after {:.1} s: {} episodes, {} updates; a judged policy walked {} steps at episode {}",
+        t0.elapsed().as_secs_f64(),
+        out.history.len(),
+        out.updates,
+        t.judge_steps,
+        out.solved_at.map(|e| e.to_string()).unwrap_or_else(|| "-".into())
+    );
+    println!("model: {}", dir.join("model.safetensors").display());
+    Ok(())
+}

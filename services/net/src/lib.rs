@@ -1,0 +1,68 @@
+//! zenoh session set-up shared by the services: a config from the run's
+//! `[net]` table (and an optional zenoh config file), multicast scouting off.
+
+use anyhow::{Context, Result};
+use zenoh::Config;
+
+/// How a process joins the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The parameter server: a peer that listens.
+    Listen,
+    /// Workers and watchers: clients that connect.
+    Connect,
+}
+
+/// Builds the zenoh config for `role` on `endpoint`.
+pub fn config(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<Config> {
+    let mut c = match &net.zenoh_config {
+        Some(path) => Config::from_file(path)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("cannot read the zenoh config file {path}"))?,
+        None => Config::default(),
+    };
+    let set = |c: &mut Config, key: &str, value: &str| -> Result<()> {
+        c.insert_json5(key, value)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("cannot set zenoh `{key}` to {value}"))
+    };
+    let ep = serde_quote(endpoint);
+    match role {
+        Role::Listen => {
+            set(&mut c, "mode", "\"peer\"")?;
+            set(&mut c, "listen/endpoints", &format!("[{ep}]"))?;
+        }
+        Role::Connect => {
+            set(&mut c, "mode", "\"client\"")?;
+            set(&mut c, "connect/endpoints", &format!("[{ep}]"))?;
+            // do not fail while the server is not up yet; keep retrying
+            // (also after it restarts)
+            set(&mut c, "connect/exit_on_failure", "false")?;
+            set(&mut c, "connect/timeout_ms", "0")?;
+            set(
+                &mut c,
+                "connect/retry",
+                r#"{"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}"#,
+            )?;
+        }
+    }
+    set(&mut c, "scouting/multicast/enabled", "false")?;
+    Ok(c)
+}
+
+/// Opens a session for `role` on `endpoint`.
+pub async fn open(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<zenoh::Session> {
+    let cfg = config(net, role, endpoint)?;
+    zenoh::open(cfg)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| match role {
+            Role::Listen => format!("cannot listen on {endpoint}: is another server using it? (choose another with --listen)"),
+            Role::Connect => format!("cannot connect to {endpoint}"),
+        })
+}
+
+fn serde_quote(s: &str) -> String {
+    let escaped = s.replace('\\', "\\\\").replace('"', "\\\"");
+    format!("\"{escaped}\"")
+}

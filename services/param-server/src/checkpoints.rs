@@ -1,0 +1,73 @@
+//! Checkpoint files: written atomically (write, fsync, rename, fsync the
+//! directory), loaded newest-valid-first, corrupt ones named and skipped.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use agent::checkpoint::Checkpoint;
+use anyhow::{Context, Result};
+
+fn name(version: u64) -> String {
+    format!("ckpt-{version:012}.bin")
+}
+
+/// Writes `ck` into `dir` atomically and keeps the newest `keep` files.
+pub fn save(dir: &Path, ck: &Checkpoint, keep: usize) -> Result<PathBuf> {
+    fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let bytes = ck.encode().context("cannot encode checkpoint")?;
+    let path = dir.join(name(ck.version));
+    let tmp = dir.join(format!(".{}.tmp", name(ck.version)));
+    {
+        let mut f =
+            fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.write_all(&bytes)?;
+        f.sync_all()?;
+    }
+    fs::rename(&tmp, &path).with_context(|| format!("cannot rename to {}", path.display()))?;
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    let mut all = list(dir);
+    all.sort();
+    while all.len() > keep {
+        let old = all.remove(0);
+        let _ = fs::remove_file(old);
+    }
+    Ok(path)
+}
+
+fn list(dir: &Path) -> Vec<PathBuf> {
+    let Ok(rd) = fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    rd.flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("ckpt-") && n.ends_with(".bin"))
+        })
+        .collect()
+}
+
+/// What [`load_newest`] found.
+pub type Found = (Option<(PathBuf, Checkpoint)>, Vec<(PathBuf, String)>);
+
+/// The newest checkpoint in `dir` that decodes, with every newer one that
+/// did not (path and reason).
+pub fn load_newest(dir: &Path) -> Found {
+    let mut all = list(dir);
+    all.sort();
+    let mut skipped = Vec::new();
+    while let Some(p) = all.pop() {
+        match fs::read(&p) {
+            Ok(bytes) => match Checkpoint::decode(&bytes) {
+                Ok(ck) => return (Some((p, ck)), skipped),
+                Err(e) => skipped.push((p, e.to_string())),
+            },
+            Err(e) => skipped.push((p, e.to_string())),
+        }
+    }
+    (None, skipped)
+}

@@ -1,0 +1,299 @@
+//! The server's state machine, free of zenoh: decode, apply, count, judge.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::time::Instant;
+
+use agent::checkpoint::Checkpoint;
+use agent::{Learner, Policy, RunConfig};
+use proto::{DecodeError, EpisodeReport, Progress, Rejections};
+use serde::Serialize;
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, Serialize)]
+pub struct MetricLine<'a> {
+    /// Global episode number, from 1.
+    pub episode: u64,
+    /// Worker id.
+    pub worker: &'a str,
+    /// Reward.
+    pub reward: f64,
+    /// Steps attempted.
+    pub steps: u64,
+    /// How it ended.
+    pub end: proto::EpisodeEnd,
+    /// Mean step time (s).
+    pub mean_step_time: f64,
+    /// Weights version at the server when counted.
+    pub version: u64,
+    /// The worker's segment length.
+    pub period: u32,
+    /// Seconds since this server incarnation started.
+    pub t: f64,
+}
+
+/// What the server knows.
+#[derive(Debug)]
+pub struct Core {
+    /// Run configuration.
+    pub cfg: RunConfig,
+    /// Weights, version, optimizer.
+    pub learner: Learner,
+    /// For judging and the final model.
+    pub policy: Policy,
+    /// This process's random id.
+    pub incarnation: u64,
+    /// Episodes counted.
+    pub episodes: u64,
+    /// Dropped messages.
+    pub rejected: Rejections,
+    /// Members alive.
+    pub alive: BTreeMap<String, bool>,
+    /// Latest segment length per worker.
+    pub periods: BTreeMap<String, u32>,
+    recent_rewards: VecDeque<f64>,
+    /// Best episode reward.
+    pub best_reward: f64,
+    /// First episode at the target reward.
+    pub first_at_target: Option<u64>,
+    /// Steps walked at the last judgement.
+    pub judged_steps: Option<u64>,
+    /// Best judged weights (steps, weights).
+    pub best: Option<(u64, Vec<f32>)>,
+    /// Episodes counted when first solved.
+    pub solved_at: Option<u64>,
+    staleness: VecDeque<u64>,
+    rate: VecDeque<(Instant, u64, u64)>,
+    steps_total: u64,
+    /// Start of this incarnation.
+    pub started: Instant,
+    /// Weights changed since the last broadcast.
+    pub dirty: bool,
+}
+
+/// Why a gradient was not applied.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GradOutcome {
+    /// Applied; the staleness it had.
+    Applied(u64),
+    /// Dropped and counted.
+    Dropped(String),
+}
+
+impl Core {
+    /// A fresh or resumed state.
+    pub fn new(
+        cfg: RunConfig,
+        resume: Option<Checkpoint>,
+        incarnation: u64,
+    ) -> anyhow::Result<Self> {
+        let policy = Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?;
+        let mut learner = Learner::new(&cfg.agent, &policy)?;
+        let mut episodes = 0;
+        if let Some(ck) = resume {
+            if ck.weights.len() != learner.weights.len() {
+                anyhow::bail!(
+                    "the checkpoint has {} weights but the config's networks have {}: it belongs to another configuration",
+                    ck.weights.len(),
+                    learner.weights.len()
+                );
+            }
+            learner.weights = ck.weights;
+            learner.version = ck.version;
+            learner.optimizer = ck.optimizer;
+            episodes = ck.episodes;
+        }
+        Ok(Self {
+            cfg,
+            learner,
+            policy,
+            incarnation,
+            episodes,
+            rejected: Rejections::default(),
+            alive: BTreeMap::new(),
+            periods: BTreeMap::new(),
+            recent_rewards: VecDeque::new(),
+            best_reward: 0.0,
+            first_at_target: None,
+            judged_steps: None,
+            best: None,
+            solved_at: None,
+            staleness: VecDeque::new(),
+            rate: VecDeque::new(),
+            steps_total: 0,
+            started: Instant::now(),
+            dirty: true,
+        })
+    }
+
+    fn count(&mut self, e: &DecodeError) {
+        let r = &mut self.rejected;
+        match e {
+            DecodeError::Malformed(_) | DecodeError::BadMagic | DecodeError::WrongKind { .. } => {
+                r.malformed += 1
+            }
+            DecodeError::Oversized(_) => r.oversized += 1,
+            DecodeError::WrongVersion { .. } => r.wrong_version += 1,
+            DecodeError::ForeignRun { .. } => r.foreign_run += 1,
+            DecodeError::WrongLength { .. } => r.wrong_length += 1,
+            DecodeError::NonFinite(_) => r.non_finite += 1,
+        }
+    }
+
+    /// A gradient arrived on `grad/<worker>`.
+    pub fn on_gradient(&mut self, worker: &str, bytes: &[u8]) -> GradOutcome {
+        let n = self.learner.weights.len();
+        let g = match proto::decode_gradient(bytes, &self.cfg.run.name, Some(n)) {
+            Ok((_, g)) => g,
+            Err(e) => {
+                self.count(&e);
+                return GradOutcome::Dropped(e.to_string());
+            }
+        };
+        if g.incarnation != self.incarnation {
+            self.rejected.stale += 1;
+            return GradOutcome::Dropped("computed on another server incarnation's weights".into());
+        }
+        let staleness = self.learner.version.saturating_sub(g.base_version);
+        let bound = self.cfg.train.max_staleness;
+        if bound > 0 && staleness > bound {
+            self.rejected.stale += 1;
+            return GradOutcome::Dropped(format!("staleness {staleness} over {bound}"));
+        }
+        if let Err(e) = self.learner.apply(&g.grad) {
+            self.rejected.non_finite += 1;
+            return GradOutcome::Dropped(e.to_string());
+        }
+        self.dirty = true;
+        self.periods.insert(worker.to_string(), g.period);
+        self.steps_total += g.steps as u64;
+        self.staleness.push_back(staleness);
+        if self.staleness.len() > 100 {
+            self.staleness.pop_front();
+        }
+        GradOutcome::Applied(staleness)
+    }
+
+    /// An episode report arrived; returns the metrics line if it counted.
+    pub fn on_episode(&mut self, worker: &str, bytes: &[u8]) -> Option<String> {
+        let rep: EpisodeReport = match proto::decode_json(bytes, &self.cfg.run.name) {
+            Ok((_, r)) => r,
+            Err(e) => {
+                self.count(&e);
+                return None;
+            }
+        };
+        if !(rep.reward.is_finite() && rep.mean_step_time.is_finite() && rep.distance.is_finite()) {
+            self.rejected.non_finite += 1;
+            return None;
+        }
+        self.episodes += 1;
+        self.recent_rewards.push_back(rep.reward);
+        if self.recent_rewards.len() > 20 {
+            self.recent_rewards.pop_front();
+        }
+        self.best_reward = self.best_reward.max(rep.reward);
+        if rep.reward >= self.cfg.agent.target_reward && self.first_at_target.is_none() {
+            self.first_at_target = Some(self.episodes);
+        }
+        let line = MetricLine {
+            episode: self.episodes,
+            worker,
+            reward: rep.reward,
+            steps: rep.steps,
+            end: rep.end,
+            mean_step_time: rep.mean_step_time,
+            version: self.learner.version,
+            period: rep.period,
+            t: self.started.elapsed().as_secs_f64(),
+        };
+        serde_json::to_string(&line).ok()
+    }
+
+    /// Whether a judgement is due after the latest episode.
+    pub fn judge_due(&self) -> bool {
+        let k = self.cfg.train.judge_every;
+        k > 0 && self.episodes > 0 && self.episodes.is_multiple_of(k)
+    }
+
+    /// Judges the deterministic policy at the current weights.
+    pub fn judge(&mut self) -> anyhow::Result<u64> {
+        let t = &self.cfg.train;
+        self.policy.net.set_weights(&self.learner.weights)?;
+        let r = agent::evaluate(
+            &self.policy,
+            &self.cfg.walker,
+            t.judge_theta_dot0,
+            t.judge_steps,
+            0,
+            None,
+        )?;
+        self.judged_steps = Some(r.steps_walked);
+        if self.best.as_ref().is_none_or(|(s, _)| r.steps_walked >= *s) {
+            self.best = Some((r.steps_walked, self.learner.weights.clone()));
+        }
+        if r.steps_walked >= t.judge_steps && self.solved_at.is_none() {
+            self.solved_at = Some(self.episodes);
+        }
+        Ok(r.steps_walked)
+    }
+
+    /// Whether training is over.
+    pub fn finished(&self) -> bool {
+        self.episodes >= self.cfg.train.episodes
+            || (self.cfg.train.stop_when_solved && self.solved_at.is_some())
+    }
+
+    /// The checkpoint of the current state.
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            version: self.learner.version,
+            episodes: self.episodes,
+            shape: self.policy.net.shape().clone(),
+            weights: self.learner.weights.clone(),
+            optimizer: self.learner.optimizer.clone(),
+            rng_state: self.incarnation.to_le_bytes().to_vec(),
+            config_hash: self.cfg.hash(),
+        }
+    }
+
+    /// The progress message now.
+    pub fn progress(&mut self, done: bool) -> Progress {
+        let now = Instant::now();
+        self.rate
+            .push_back((now, self.learner.version, self.steps_total));
+        while self.rate.len() > 2 && now.duration_since(self.rate[0].0).as_secs_f64() > 3.0 {
+            self.rate.pop_front();
+        }
+        let (t0, v0, s0) = self.rate[0];
+        let dt = now.duration_since(t0).as_secs_f64();
+        let (ups, sps) = if dt > 0.0 {
+            (
+                (self.learner.version - v0) as f64 / dt,
+                (self.steps_total - s0) as f64 / dt,
+            )
+        } else {
+            (0.0, 0.0)
+        };
+        let n = self.recent_rewards.len().max(1) as f64;
+        let stale_n = self.staleness.len().max(1) as f64;
+        Progress {
+            episodes: self.episodes,
+            total_episodes: self.cfg.train.episodes,
+            version: self.learner.version,
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+            updates_per_s: ups,
+            steps_per_s: sps,
+            mean_reward: self.recent_rewards.iter().sum::<f64>() / n,
+            best_reward: self.best_reward,
+            first_at_target: self.first_at_target,
+            workers_alive: self.alive.values().filter(|&&a| a).count() as u32,
+            staleness_mean: self.staleness.iter().sum::<u64>() as f64 / stale_n,
+            staleness_max: self.staleness.iter().copied().max().unwrap_or(0),
+            periods: self.periods.clone(),
+            judged_steps: self.judged_steps,
+            solved_at: self.solved_at,
+            rejected: self.rejected.clone(),
+            done,
+        }
+    }
+}

@@ -1,0 +1,82 @@
+//! Command line of a worker (also `biped worker`).
+
+use std::ffi::OsString;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+
+/// Options of a worker.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "biped-worker", about = "An A3C worker: one simulated biped")]
+pub struct Args {
+    /// The run's TOML config.
+    #[arg(long, default_value = "configs/default.toml")]
+    pub config: PathBuf,
+    /// zenoh endpoint of the parameter server (overrides net.connect).
+    #[arg(long)]
+    pub connect: Option<String>,
+    /// Run id (overrides run.name).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// This worker's id (default: w-<pid>).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// A zenoh config file (JSON5) for TLS or authentication.
+    #[arg(long)]
+    pub zenoh_config: Option<String>,
+}
+
+/// Runs a worker with already-parsed arguments until told to stop or signalled.
+pub fn main_with(args: Args) -> Result<()> {
+    let mut cfg = param_server::cli::load_config(&args.config)?;
+    if let Some(c) = args.connect {
+        cfg.net.connect = c;
+    }
+    if let Some(r) = args.run {
+        cfg.run.name = r;
+    }
+    if let Some(z) = args.zenoh_config {
+        cfg.net.zenoh_config = Some(z);
+    }
+    cfg.validate().context("invalid options")?;
+    let id = args
+        .id
+        .unwrap_or_else(|| format!("w-{}", std::process::id()));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?;
+        let (tx, rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            param_server::cli::shutdown_signal().await;
+            let _ = tx.send(true);
+        });
+        let s = crate::run(
+            session.clone(),
+            crate::WorkerOptions {
+                config: cfg,
+                id: id.clone(),
+            },
+            rx,
+        )
+        .await?;
+        tracing::info!(
+            "worker {id}: {} gradients, {} episodes, {} weight updates{}",
+            s.gradients,
+            s.episodes,
+            s.weight_updates,
+            if s.told_to_stop { ", told to stop" } else { "" }
+        );
+        let _ = session.close().await;
+        Ok(())
+    })
+}
+
+/// `main` of the binary.
+pub fn main_from_args(args: impl IntoIterator<Item = OsString>) -> Result<()> {
+    param_server::cli::init_tracing();
+    main_with(Args::parse_from(args))
+}
