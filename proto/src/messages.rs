@@ -11,6 +11,8 @@ pub struct Gradient {
     pub base_version: u64,
     /// Incarnation of the server whose weights those were.
     pub incarnation: u64,
+    /// The worker's own gradient counter, acknowledged in [`Weights::acks`].
+    pub seq: u64,
     /// Steps in the segment.
     pub steps: u32,
     /// Segment length eq. (5) asked for.
@@ -32,6 +34,8 @@ pub struct Weights {
     pub incarnation: u64,
     /// Episodes counted.
     pub episodes: u64,
+    /// The last gradient `seq` processed from each worker.
+    pub acks: BTreeMap<String, u64>,
     /// The flat weights (raw bytes on the wire).
     #[serde(skip)]
     pub weights: Vec<f32>,

@@ -14,6 +14,7 @@ fn grad(n: usize) -> Gradient {
     Gradient {
         base_version: 7,
         incarnation: 99,
+        seq: 4,
         steps: 10,
         period: 10,
         episode_reward: 3.0,
@@ -32,6 +33,7 @@ fn binary_round_trips() {
         version: 3,
         incarnation: 5,
         episodes: 12,
+        acks: [("w0".to_string(), 3u64)].into_iter().collect(),
         weights: vec![1.0, -2.0, 3.5],
     };
     let bytes = encode_weights(&env(), &w);

@@ -236,6 +236,10 @@ pub struct TrainConfig {
     pub stop_when_solved: bool,
     /// Drop gradients more than this many versions old (0: keep all).
     pub max_staleness: u64,
+    /// After sending a gradient, a worker waits up to this long (ms) for the
+    /// weights that include it before its next segment (A3C's per-segment
+    /// synchronisation); 0: never wait, fully asynchronous.
+    pub sync_timeout_ms: u64,
     /// Seconds between checkpoints.
     pub checkpoint_every_s: f64,
     /// Checkpoints kept.
@@ -247,13 +251,14 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            episodes: 800,
+            episodes: 2000,
             workers: 3,
             judge_every: 5,
             judge_steps: 5500,
             judge_theta_dot0: 1.25,
             stop_when_solved: true,
             max_staleness: 0,
+            sync_timeout_ms: 1000,
             checkpoint_every_s: 2.0,
             keep_checkpoints: 3,
             progress_hz: 4.0,

@@ -50,16 +50,38 @@ pub fn config(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<Conf
     Ok(c)
 }
 
-/// Opens a session for `role` on `endpoint`.
+/// How long a connecting process waits for the server to come up.
+pub const CONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Opens a session for `role` on `endpoint`. A connecting process retries
+/// for up to [`CONNECT_WAIT`] while nothing listens there yet.
 pub async fn open(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<zenoh::Session> {
     let cfg = config(net, role, endpoint)?;
-    zenoh::open(cfg)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| match role {
-            Role::Listen => format!("cannot listen on {endpoint}: is another server using it? (choose another with --listen)"),
-            Role::Connect => format!("cannot connect to {endpoint}"),
-        })
+    let t0 = std::time::Instant::now();
+    let mut said = false;
+    loop {
+        match zenoh::open(cfg.clone()).await {
+            Ok(s) => return Ok(s),
+            Err(e) if role == Role::Connect && t0.elapsed() < CONNECT_WAIT => {
+                if !said {
+                    eprintln!("waiting for a server at {endpoint} ({e})");
+                    said = true;
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+            }
+            Err(e) => {
+                return Err(anyhow::anyhow!("{e}")).with_context(|| match role {
+                    Role::Listen => format!(
+                        "cannot listen on {endpoint}: is another server using it? (choose another with --listen)"
+                    ),
+                    Role::Connect => format!(
+                        "cannot connect to {endpoint} within {} s: is the param-server running there?",
+                        CONNECT_WAIT.as_secs()
+                    ),
+                })
+            }
+        }
+    }
 }
 
 fn serde_quote(s: &str) -> String {

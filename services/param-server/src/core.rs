@@ -50,6 +50,8 @@ pub struct Core {
     pub alive: BTreeMap<String, bool>,
     /// Latest segment length per worker.
     pub periods: BTreeMap<String, u32>,
+    /// Last gradient seq processed per worker.
+    pub acks: BTreeMap<String, u64>,
     recent_rewards: VecDeque<f64>,
     /// Best episode reward.
     pub best_reward: f64,
@@ -111,6 +113,7 @@ impl Core {
             rejected: Rejections::default(),
             alive: BTreeMap::new(),
             periods: BTreeMap::new(),
+            acks: BTreeMap::new(),
             recent_rewards: VecDeque::new(),
             best_reward: 0.0,
             first_at_target: None,
@@ -149,6 +152,8 @@ impl Core {
                 return GradOutcome::Dropped(e.to_string());
             }
         };
+        self.acks.insert(worker.to_string(), g.seq);
+        self.dirty = true;
         if g.incarnation != self.incarnation {
             self.rejected.stale += 1;
             return GradOutcome::Dropped("computed on another server incarnation's weights".into());

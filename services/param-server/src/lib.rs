@@ -244,6 +244,7 @@ fn encode_weights(me: &Envelope, core: &Core) -> Vec<u8> {
             version: core.learner.version,
             incarnation: core.incarnation,
             episodes: core.episodes,
+            acks: core.acks.clone(),
             weights: core.learner.weights.clone(),
         },
     )

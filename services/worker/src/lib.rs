@@ -6,7 +6,7 @@
 pub mod cli;
 
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 use agent::rollout::{EpisodeEnd as AgentEnd, Rollout};
@@ -71,7 +71,7 @@ pub async fn run(
         );
     }
     let run = cfg.run.name.clone();
-    let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
+    let latest: Arc<Slot> = Arc::new(Slot::default());
     let stop = Arc::new(AtomicBool::new(false));
     let told = Arc::new(AtomicBool::new(false));
     let servers = Arc::new(AtomicU32::new(0));
@@ -79,11 +79,7 @@ pub async fn run(
     let l2 = latest.clone();
     let _wsub = session
         .declare_subscriber(keys::weights(&run))
-        .callback(move |s| {
-            if let Ok(mut slot) = l2.lock() {
-                *slot = Some(s.payload().to_bytes().into_owned());
-            }
-        })
+        .callback(move |s| l2.put(s.payload().to_bytes().into_owned()))
         .await
         .map_err(zerr)?;
     let (stop2, told2, run2) = (stop.clone(), told.clone(), run.clone());
@@ -155,9 +151,40 @@ pub async fn run(
     Ok(s)
 }
 
+/// The newest weights message, handed from the subscriber to the walker.
+#[derive(Debug, Default)]
+struct Slot {
+    bytes: Mutex<Option<Vec<u8>>>,
+    arrived: Condvar,
+}
+
+impl Slot {
+    fn put(&self, b: Vec<u8>) {
+        if let Ok(mut g) = self.bytes.lock() {
+            *g = Some(b);
+            self.arrived.notify_all();
+        }
+    }
+
+    fn take(&self) -> Option<Vec<u8>> {
+        self.bytes.lock().ok().and_then(|mut g| g.take())
+    }
+
+    /// Waits up to `d` for a message, and takes it.
+    fn wait_take(&self, d: Duration) -> Option<Vec<u8>> {
+        let g = self.bytes.lock().ok()?;
+        let (mut g, _) = self
+            .arrived
+            .wait_timeout_while(g, d, |b| b.is_none())
+            .ok()?;
+        g.take()
+    }
+}
+
 struct Held {
     version: u64,
     incarnation: u64,
+    ack: u64,
 }
 
 fn load(
@@ -166,6 +193,7 @@ fn load(
     run: &str,
     held: &mut Option<Held>,
     summary: &mut WorkerSummary,
+    me: &str,
 ) -> bool {
     let n = policy.net.len();
     match proto::decode_weights(bytes, run, Some(n)) {
@@ -178,6 +206,7 @@ fn load(
                 *held = Some(Held {
                     version: w.version,
                     incarnation: w.incarnation,
+                    ack: w.acks.get(me).copied().unwrap_or(0),
                 });
                 summary.weight_updates += 1;
                 return true;
@@ -195,7 +224,7 @@ fn load(
 fn compute_loop(
     session: &Session,
     opts: &WorkerOptions,
-    latest: &Mutex<Option<Vec<u8>>>,
+    latest: &Slot,
     stop: &AtomicBool,
     servers: &AtomicU32,
     grad_pub: &zenoh::pubsub::Publisher<'_>,
@@ -212,6 +241,8 @@ fn compute_loop(
     let mut held: Option<Held> = None;
     let mut summary = WorkerSummary::default();
     let mut was_alive = false;
+    let mut seq = 0u64;
+    let sync = Duration::from_millis(cfg.train.sync_timeout_ms);
     while !stop.load(Ordering::SeqCst) {
         let alive = servers.load(Ordering::SeqCst) > 0;
         if !alive {
@@ -239,13 +270,14 @@ fn compute_loop(
                             run,
                             &mut held,
                             &mut summary,
+                            &opts.id,
                         );
                     }
                 }
             }
         }
-        if let Some(bytes) = latest.lock().ok().and_then(|mut s| s.take()) {
-            load(&policy, &bytes, run, &mut held, &mut summary);
+        if let Some(bytes) = latest.take() {
+            load(&policy, &bytes, run, &mut held, &mut summary, &opts.id);
         }
         let Some(h) = &held else {
             std::thread::sleep(Duration::from_millis(20));
@@ -254,9 +286,11 @@ fn compute_loop(
         };
         let (base_version, incarnation) = (h.version, h.incarnation);
         let seg = rollout.segment(&policy)?;
+        seq += 1;
         let g = Gradient {
             base_version,
             incarnation,
+            seq,
             steps: seg.steps as u32,
             period: seg.period as u32,
             episode_reward: rollout.episode_reward(),
@@ -288,6 +322,23 @@ fn compute_loop(
                 .wait()
                 .map_err(zerr)?;
             summary.episodes += 1;
+        }
+        // wait (bounded) for the weights that include this gradient
+        if !sync.is_zero() {
+            let t0 = std::time::Instant::now();
+            while !stop.load(Ordering::SeqCst) {
+                let left = sync.saturating_sub(t0.elapsed());
+                if left.is_zero() {
+                    break;
+                }
+                if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
+                    load(&policy, &bytes, run, &mut held, &mut summary, &opts.id);
+                }
+                match &held {
+                    Some(h) if h.incarnation != incarnation || h.ack >= seq => break,
+                    _ => {}
+                }
+            }
         }
     }
     Ok(summary)

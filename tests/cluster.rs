@@ -1,0 +1,481 @@
+//! End-to-end: a param-server and workers as real processes on loopback
+//! (free ports, multicast scouting off), with faults.
+//!
+//! The tests run one at a time (each starts its own cluster) and every wait
+//! is bounded: a timeout fails the test with the processes' logs.
+
+use std::fs;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+const BIPED: &str = env!("CARGO_BIN_EXE_biped");
+
+struct Proc {
+    name: String,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+struct Cluster {
+    dir: tempfile::TempDir,
+    port: u16,
+    run: String,
+    procs: Vec<Proc>,
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+impl Cluster {
+    fn new(train: &str) -> Self {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let port = free_port();
+        let run = format!("t{port}");
+        let cfg = format!(
+            "[run]\nname = \"{run}\"\nseed = 3\ndir = \"{}\"\n\n[train]\ncheckpoint_every_s = 0.2\nprogress_hz = 10.0\n{train}\n\n[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n",
+            dir.path().display()
+        );
+        fs::write(dir.path().join("config.toml"), cfg).expect("write config");
+        Self {
+            dir,
+            port,
+            run,
+            procs: Vec::new(),
+        }
+    }
+
+    fn config(&self) -> String {
+        self.dir.path().join("config.toml").display().to_string()
+    }
+
+    fn run_dir(&self) -> PathBuf {
+        self.dir.path().join(&self.run)
+    }
+
+    fn endpoint(&self) -> String {
+        format!("tcp/127.0.0.1:{}", self.port)
+    }
+
+    fn spawn(&mut self, name: &str, args: &[&str]) -> usize {
+        let log = self.dir.path().join(format!("{name}.log"));
+        let out = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .expect("log file");
+        let child = Command::new(BIPED)
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .env("RUST_BACKTRACE", "0")
+            .stdin(Stdio::null())
+            .stdout(out.try_clone().expect("log"))
+            .stderr(out)
+            .spawn()
+            .expect("biped starts");
+        self.procs.push(Proc {
+            name: name.into(),
+            child,
+            log,
+        });
+        self.procs.len() - 1
+    }
+
+    fn server(&mut self) -> usize {
+        let (cfg, dir) = (self.config(), self.run_dir().display().to_string());
+        self.spawn(
+            "server",
+            &["param-server", "--config", &cfg, "--run-dir", &dir],
+        )
+    }
+
+    fn worker(&mut self, id: &str) -> usize {
+        let cfg = self.config();
+        self.spawn(id, &["worker", "--config", &cfg, "--id", id])
+    }
+
+    fn kill9(&mut self, i: usize) {
+        let p = &mut self.procs[i];
+        p.child.kill().expect("SIGKILL");
+        p.child.wait().expect("reaped");
+    }
+
+    fn logs(&self) -> String {
+        let mut s = String::new();
+        for p in &self.procs {
+            let text = fs::read_to_string(&p.log).unwrap_or_default();
+            let tail: Vec<&str> = text.lines().rev().take(15).collect();
+            s.push_str(&format!("--- {} ---\n", p.name));
+            for l in tail.into_iter().rev() {
+                s.push_str(l);
+                s.push('\n');
+            }
+        }
+        s
+    }
+
+    /// Polls `cond` every 50 ms for at most `secs`; fails with the logs.
+    fn wait_for<T>(&self, what: &str, secs: u64, mut cond: impl FnMut() -> Option<T>) -> T {
+        let t0 = Instant::now();
+        loop {
+            if let Some(v) = cond() {
+                return v;
+            }
+            if t0.elapsed() > Duration::from_secs(secs) {
+                panic!(
+                    "timed out after {secs} s waiting for {what}\n{}",
+                    self.logs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn episodes(&self) -> u64 {
+        fs::read_to_string(self.run_dir().join("metrics.jsonl"))
+            .map(|t| t.lines().count() as u64)
+            .unwrap_or(0)
+    }
+
+    fn summary(&self) -> Option<Value> {
+        let text = fs::read_to_string(self.run_dir().join("summary.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    fn wait_summary(&self, secs: u64) -> Value {
+        self.wait_for("the server's summary.json", secs, || self.summary())
+    }
+
+    fn newest_checkpoint(&self) -> Option<(u64, u64)> {
+        let mut files: Vec<PathBuf> = fs::read_dir(self.run_dir().join("checkpoints"))
+            .ok()?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "bin"))
+            .collect();
+        files.sort();
+        let bytes = fs::read(files.last()?).ok()?;
+        let ck = agent::checkpoint::Checkpoint::decode(&bytes).ok()?;
+        Some((ck.version, ck.episodes))
+    }
+
+    fn eval_model(&self, steps: u64) -> Value {
+        let model = self.run_dir().join("model.safetensors");
+        let out = Command::new(BIPED)
+            .args([
+                "eval",
+                "--model",
+                &model.display().to_string(),
+                "--steps",
+                &steps.to_string(),
+                "--json",
+            ])
+            .env("RUST_BACKTRACE", "0")
+            .output()
+            .expect("biped eval runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).expect("eval JSON")
+    }
+}
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+#[test]
+fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 3000\nstop_when_solved = true");
+    c.server();
+    for i in 0..3 {
+        c.worker(&format!("w{i}"));
+    }
+    let s = c.wait_summary(240);
+    assert_eq!(s["completed"], true, "{s}");
+    assert!(s["solved_at"].as_u64().is_some(), "{s}");
+    assert_eq!(s["rejected"]["malformed"], 0);
+    let e = c.eval_model(5500);
+    assert_eq!(e["steps_walked"], 5500, "{e}");
+    // the workers were told to stop and exit by themselves
+    for p in c.procs.iter_mut().skip(1) {
+        let t0 = Instant::now();
+        while p.child.try_wait().expect("status").is_none() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "worker {} did not stop",
+                p.name
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+#[test]
+fn a_worker_killed_with_sigkill_does_not_stop_training() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 400\nstop_when_solved = false");
+    c.server();
+    let victim = c.worker("w0");
+    c.worker("w1");
+    c.worker("w2");
+    c.wait_for("60 episodes", 120, || (c.episodes() >= 60).then_some(()));
+    c.kill9(victim);
+    let at_kill = c.episodes();
+    let s = c.wait_summary(300);
+    assert_eq!(s["completed"], true, "{s}");
+    assert_eq!(s["episodes"], 400);
+    assert!(c.episodes() == 400 && at_kill < 400);
+}
+
+#[test]
+fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 400\nstop_when_solved = false");
+    let server = c.server();
+    c.worker("w0");
+    c.worker("w1");
+    c.wait_for("80 episodes and a checkpoint", 120, || {
+        (c.episodes() >= 80)
+            .then(|| c.newest_checkpoint())
+            .flatten()
+            .filter(|(_, e)| *e > 0)
+    });
+    c.kill9(server);
+    let (version, episodes) = c
+        .newest_checkpoint()
+        .expect("a checkpoint survives SIGKILL");
+    assert!(version > 0 && episodes > 0);
+    c.server();
+    let s = c.wait_summary(300);
+    assert_eq!(s["completed"], true, "{s}");
+    assert_eq!(
+        s["resumed_from"],
+        serde_json::json!([version, episodes]),
+        "{s}"
+    );
+    assert_eq!(s["episodes"], 400);
+    // the workers reconnected: gradients were applied after the restart
+    assert!(s["version"].as_u64().unwrap() > version, "{s}");
+    let lines = fs::read_to_string(c.run_dir().join("metrics.jsonl")).unwrap();
+    let numbers: Vec<u64> = lines
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["episode"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(
+        numbers,
+        (1..=400).collect::<Vec<_>>(),
+        "episode numbers continue without gaps or repeats"
+    );
+}
+
+#[test]
+fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
+    let _g = lock();
+    // the bad messages go first, before any worker starts, so that they are
+    // all processed whatever the length of the run
+    let mut c = Cluster::new("episodes = 3000\nstop_when_solved = true");
+    c.server();
+    let cfg = agent::RunConfig::default();
+    let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)
+        .unwrap()
+        .net
+        .len();
+    let run = c.run.clone();
+    let me = proto::Envelope {
+        run: run.clone(),
+        sender: "evil".into(),
+    };
+    let good = |grad: Vec<f32>| proto::Gradient {
+        base_version: 0,
+        incarnation: 0,
+        seq: 1,
+        steps: 10,
+        period: 10,
+        episode_reward: 0.0,
+        grad,
+    };
+    let mut nan = vec![0.0f32; n];
+    nan[5] = f32::NAN;
+    let mut wrong_version = proto::encode_gradient(&me, &good(vec![0.0; n]));
+    wrong_version[4] = 77;
+    let foreign = proto::encode_gradient(
+        &proto::Envelope {
+            run: "someone-else".into(),
+            sender: "evil".into(),
+        },
+        &good(vec![0.0; n]),
+    );
+    let messages: Vec<(String, Vec<u8>)> = vec![
+        (proto::keys::grad(&run, "evil"), b"\x00\x01garbage".to_vec()),
+        (proto::keys::grad(&run, "evil"), foreign),
+        (
+            proto::keys::grad(&run, "evil"),
+            proto::encode_gradient(&me, &good(nan)),
+        ),
+        (
+            proto::keys::grad(&run, "evil"),
+            proto::encode_gradient(&me, &good(vec![0.0; n - 1])),
+        ),
+        (proto::keys::grad(&run, "evil"), wrong_version),
+        (
+            proto::keys::episode(&run, "evil"),
+            b"{\"magic\":\"BA3C\",\"protocol\":1}".to_vec(),
+        ),
+    ];
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let endpoint = c.endpoint();
+    rt.block_on(async {
+        let net = agent::NetConfig {
+            connect: endpoint.clone(),
+            ..agent::NetConfig::default()
+        };
+        let session = net::open(&net, net::Role::Connect, &endpoint)
+            .await
+            .unwrap();
+        // wait for the server to be reachable, then publish everything once
+        let t0 = Instant::now();
+        loop {
+            let replies = session
+                .liveliness()
+                .get(proto::keys::alive_all(&run, "server"))
+                .await
+                .unwrap();
+            if replies.recv_async().await.is_ok() {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "server not reachable"
+            );
+        }
+        for (key, bytes) in &messages {
+            session
+                .put(key, bytes.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .unwrap();
+        }
+        // a progress message counting all of them proves they were processed
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        let t0 = Instant::now();
+        loop {
+            let sample = tokio::time::timeout(Duration::from_secs(30), sub.recv_async())
+                .await
+                .expect("progress within 30 s")
+                .unwrap();
+            let (_, p): (_, proto::Progress) =
+                proto::decode_json(&sample.payload().to_bytes(), &run).unwrap();
+            if p.rejected.total() >= messages.len() as u64 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "rejections not counted: {:?}",
+                p.rejected
+            );
+        }
+        session.close().await.unwrap();
+    });
+    c.worker("w0");
+    c.worker("w1");
+    let s = c.wait_summary(300);
+    assert_eq!(s["completed"], true, "{s}");
+    let r = &s["rejected"];
+    assert_eq!(r["malformed"], 2, "{s}");
+    assert_eq!(r["foreign_run"], 1, "{s}");
+    assert_eq!(r["non_finite"], 1, "{s}");
+    assert_eq!(r["wrong_length"], 1, "{s}");
+    assert_eq!(r["wrong_version"], 1, "{s}");
+    let counted = fs::read_to_string(c.run_dir().join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .count() as u64;
+    assert_eq!(
+        s["episodes"].as_u64(),
+        Some(counted),
+        "the bad episode report was not counted"
+    );
+    assert!(s["solved_at"].as_u64().is_some(), "{s}");
+    let e = c.eval_model(5500);
+    assert_eq!(e["steps_walked"], 5500, "training unaffected: {e}");
+}
+
+#[test]
+fn watch_attached_mid_run_sees_the_servers_episode_count() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
+    c.server();
+    c.worker("w0");
+    c.worker("w1");
+    c.wait_for("30 episodes", 120, || (c.episodes() >= 30).then_some(()));
+    let out = Command::new(BIPED)
+        .args([
+            "watch",
+            "--connect",
+            &c.endpoint(),
+            "--run",
+            &c.run,
+            "--json",
+            "--idle-timeout",
+            "60",
+        ])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .expect("biped watch runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(
+        lines.len() >= 2,
+        "watch saw {} progress messages",
+        lines.len()
+    );
+    let first = &lines[0];
+    assert!(
+        first["episodes"].as_u64().unwrap() >= 30,
+        "attached mid-run: {first}"
+    );
+    let last = lines.last().unwrap();
+    assert_eq!(last["done"], true);
+    let s = c.wait_summary(60);
+    assert_eq!(last["episodes"], s["episodes"]);
+    assert_eq!(last["version"], s["version"]);
+}
