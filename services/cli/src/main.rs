@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod args;
+mod bench;
 mod eval;
 mod simulate;
 mod train;
@@ -79,6 +80,19 @@ enum Command {
         /// One JSON object.
         #[arg(long)]
         json: bool,
+    },
+    /// Measure the parameter server: gradients applied per second with N
+    /// synthetic workers, and one gradient's round trip.
+    BenchServer {
+        /// Synthetic workers, e.g. --workers 1,2,4.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+        workers: Vec<usize>,
+        /// Seconds of publishing per measurement.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Loopback port to use.
+        #[arg(long, default_value_t = 17999)]
+        port: u16,
     },
     /// The parameter server (what `biped train` starts).
     ParamServer(param_server::cli::Args),
@@ -225,6 +239,12 @@ fn main() -> Result<()> {
                     r.step_time_max,
                     r.speed_kmh
                 );
+            }
+        }
+        Command::BenchServer { workers, seconds, port } => {
+            for w in workers {
+                let r = bench::run(w, seconds, port)?;
+                println!("{}", serde_json::to_string(&r)?);
             }
         }
         Command::ParamServer(a) => param_server::cli::main_with(a)?,
