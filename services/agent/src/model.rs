@@ -144,12 +144,12 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
     let net = Net::new(meta.shape.clone(), init, DType::F32)?;
     net.set_weights(&flat)
         .map_err(|e| file_err(format!("bad weights: {e}")))?;
-    let policy = Policy {
+    let policy = Policy::from_parts(
         net,
-        variant: meta.variant,
-        obs: meta.obs,
-        ranges: meta.ranges,
-        nominal_step_time: meta.nominal_step_time,
-    };
+        meta.variant,
+        meta.obs,
+        meta.ranges,
+        meta.nominal_step_time,
+    );
     Ok((policy, meta))
 }

@@ -22,6 +22,9 @@
 //! row-major. The actor's parameters come first; [`Net::actor_len`] is where
 //! the critic's begin.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
 use candle_core::{DType, Device, Tensor, Var};
 use rand::Rng;
 use rand::SeedableRng;
@@ -103,6 +106,51 @@ pub struct Net {
     sigma_min: f64,
     dtype: DType,
     device: Device,
+    /// Bumped by every weight load, so that copies of the weights (the
+    /// plain actor used for acting) know when they are out of date.
+    generation: Arc<AtomicU64>,
+}
+
+/// The actor's weights as plain f32 rows, for batch-1 acting without
+/// building a tensor graph (candle's per-op overhead dominates at batch 1).
+#[derive(Debug, Clone)]
+pub struct PlainActor {
+    /// `(weights out × in row-major, bias, in, out)` per layer, head last.
+    layers: Vec<(Vec<f32>, Vec<f32>, usize, usize)>,
+    act: usize,
+    sigma_min: f32,
+    /// The net generation these weights were taken at.
+    pub generation: (usize, u64),
+}
+
+impl PlainActor {
+    /// `(μ, σ)` of one observation; the same function as [`Net::actor`].
+    pub fn forward(&self, obs: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let mut x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let last = self.layers.len() - 1;
+        for (k, (w, b, n_in, n_out)) in self.layers.iter().enumerate() {
+            let mut y = b.clone();
+            for (j, yj) in y.iter_mut().enumerate().take(*n_out) {
+                let row = &w[j * n_in..(j + 1) * n_in];
+                let dot: f32 = row.iter().zip(&x).map(|(a, b)| a * b).sum();
+                *yj += dot;
+                if k < last {
+                    *yj = yj.max(0.0);
+                }
+            }
+            x = y;
+        }
+        let act = self.act;
+        let mu = x[..act].iter().map(|&v| (v as f64).tanh()).collect();
+        let sigma = x[act..2 * act]
+            .iter()
+            .map(|&v| {
+                let v = v as f64;
+                v.max(0.0) + (-v.abs()).exp().ln_1p() + self.sigma_min as f64
+            })
+            .collect();
+        (mu, sigma)
+    }
 }
 
 fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
@@ -181,6 +229,40 @@ impl Net {
             sigma_min: init.sigma_min,
             dtype,
             device,
+            generation: Arc::new(AtomicU64::new(0)),
+        })
+    }
+
+    /// Identifies the current weights: which variables (their counter's
+    /// address) and how many loads they have seen.
+    pub fn generation(&self) -> (usize, u64) {
+        (
+            Arc::as_ptr(&self.generation) as usize,
+            self.generation.load(Ordering::SeqCst),
+        )
+    }
+
+    /// The actor's current weights as plain rows.
+    pub fn plain_actor(&self) -> Result<PlainActor, AgentError> {
+        let generation = self.generation();
+        let mut layers = Vec::new();
+        for i in 0..=self.n_hidden() {
+            let w = &self.vars[2 * i];
+            let b = &self.vars[2 * i + 1];
+            let dims = w.as_tensor().dims().to_vec();
+            let wv = w
+                .as_tensor()
+                .flatten_all()?
+                .to_dtype(DType::F32)?
+                .to_vec1::<f32>()?;
+            let bv = b.as_tensor().to_dtype(DType::F32)?.to_vec1::<f32>()?;
+            layers.push((wv, bv, dims[1], dims[0]));
+        }
+        Ok(PlainActor {
+            layers,
+            act: self.shape.act_dim,
+            sigma_min: self.sigma_min as f32,
+            generation,
         })
     }
 
@@ -325,6 +407,7 @@ impl Net {
             v.set(&t)?;
             off += n;
         }
+        self.generation.fetch_add(1, Ordering::SeqCst);
         Ok(())
     }
 
@@ -340,6 +423,7 @@ impl Net {
             sigma_min: self.sigma_min,
             dtype: self.dtype,
             device: self.device.clone(),
+            generation: Arc::new(AtomicU64::new(0)),
         })
     }
 }

@@ -8,7 +8,9 @@ use walker::{Action, Range, StepStart, WalkerConfig};
 
 use crate::config::{AgentConfig, ObsScaling};
 use crate::error::AgentError;
-use crate::net::{Init, Net, NetShape};
+use std::sync::{Arc, Mutex};
+
+use crate::net::{Init, Net, NetShape, PlainActor};
 use crate::variant::Variant;
 
 /// Physical ranges of the actions; `[−1, 1]` maps linearly onto each.
@@ -34,7 +36,7 @@ impl ActionRanges {
 }
 
 /// Networks plus everything needed to run them on the walker.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Policy {
     /// Actor and critic.
     pub net: Net,
@@ -46,6 +48,22 @@ pub struct Policy {
     pub ranges: ActionRanges,
     /// `T_s` shown at an episode start.
     pub nominal_step_time: f64,
+    /// Plain copy of the actor for batch-1 acting, refreshed when the net's
+    /// generation moves.
+    plain: Mutex<Option<Arc<PlainActor>>>,
+}
+
+impl Clone for Policy {
+    fn clone(&self) -> Self {
+        Self {
+            net: self.net.clone(),
+            variant: self.variant,
+            obs: self.obs,
+            ranges: self.ranges,
+            nominal_step_time: self.nominal_step_time,
+            plain: Mutex::new(None),
+        }
+    }
 }
 
 /// One chosen action.
@@ -88,7 +106,53 @@ impl Policy {
             obs: cfg.obs,
             ranges: ActionRanges::of(walker),
             nominal_step_time: cfg.nominal_step_time,
+            plain: Mutex::new(None),
         })
+    }
+
+    /// Assembles a policy from its parts.
+    pub fn from_parts(
+        net: Net,
+        variant: Variant,
+        obs: ObsScaling,
+        ranges: ActionRanges,
+        nominal_step_time: f64,
+    ) -> Self {
+        Self {
+            net,
+            variant,
+            obs,
+            ranges,
+            nominal_step_time,
+            plain: Mutex::new(None),
+        }
+    }
+
+    /// A copy with its own variables.
+    pub fn deep_clone(&self) -> Result<Self, AgentError> {
+        Ok(Self::from_parts(
+            self.net.deep_clone()?,
+            self.variant,
+            self.obs,
+            self.ranges,
+            self.nominal_step_time,
+        ))
+    }
+
+    fn plain_actor(&self) -> Result<Arc<PlainActor>, AgentError> {
+        let generation = self.net.generation();
+        let mut slot = self
+            .plain
+            .lock()
+            .map_err(|_| AgentError::Shape("policy cache poisoned".into()))?;
+        match slot.as_ref() {
+            Some(p) if p.generation == generation => Ok(p.clone()),
+            _ => {
+                let p = Arc::new(self.net.plain_actor()?);
+                *slot = Some(p.clone());
+                Ok(p)
+            }
+        }
     }
 
     /// The scaled observation of a step start, given the previous step time.
@@ -119,7 +183,21 @@ impl Policy {
         }
     }
 
-    /// `(μ, σ)` for one observation.
+    /// `(μ, σ)` for one observation, on the plain f32 copy of the actor
+    /// (the path acting takes; equal to [`Policy::distribution`] to f32
+    /// rounding).
+    pub fn distribution_fast(&self, obs: &[f64]) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
+        if obs.len() != self.net.shape().obs_dim {
+            return Err(AgentError::Shape(format!(
+                "observation has {} numbers, expected {}",
+                obs.len(),
+                self.net.shape().obs_dim
+            )));
+        }
+        Ok(self.plain_actor()?.forward(obs))
+    }
+
+    /// `(μ, σ)` for one observation, through candle.
     pub fn distribution(&self, obs: &[f64]) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
         let x = self.net.batch(obs, 1)?;
         let (mu, sigma) = self.net.actor(&x)?;
@@ -134,7 +212,7 @@ impl Policy {
     /// Samples an action from `N(μ, σ)` with `rng`, or takes `μ` when `rng`
     /// is `None` (the deterministic mode of evaluation).
     pub fn act<R: Rng>(&self, obs: &[f64], rng: Option<&mut R>) -> Result<Choice, AgentError> {
-        let (mu, sigma) = self.distribution(obs)?;
+        let (mu, sigma) = self.distribution_fast(obs)?;
         let raw: Vec<f64> = match rng {
             Some(rng) => mu
                 .iter()

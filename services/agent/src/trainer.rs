@@ -171,12 +171,7 @@ pub fn train_in_process(
     let mut learner = Learner::new(cfg, &policy)?;
     let mut history = Vec::new();
     let mut steps = 0u64;
-    let judge = policy.clone();
-    let judge_net = policy.net.deep_clone()?;
-    let judge = Policy {
-        net: judge_net,
-        ..judge
-    };
+    let judge = policy.deep_clone()?;
     let mut judgements: Vec<Judgement> = Vec::new();
     let mut best: Option<(u64, Vec<f32>)> = None;
     let mut solved_at = None;
@@ -186,8 +181,7 @@ pub fn train_in_process(
         for i in 0..run.workers {
             let (wtx, wrx) = mpsc::channel::<Option<Arc<Vec<f32>>>>();
             let (ltx, lrx) = mpsc::channel::<ToLearner>();
-            let mut local = policy.clone();
-            local.net = policy.net.deep_clone()?;
+            let local = policy.deep_clone()?;
             let worker_seed = run
                 .seed
                 .wrapping_add(1 + i as u64)

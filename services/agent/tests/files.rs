@@ -166,3 +166,32 @@ fn corrupt_checkpoints_are_detected_and_named() {
         Err(CheckpointError::Payload(_))
     ));
 }
+
+/// The plain f32 actor that acting uses is the candle actor, and follows
+/// weight loads.
+#[test]
+fn fast_acting_path_matches_candle_and_follows_new_weights() {
+    for v in [Variant::S1, Variant::S2, Variant::S4] {
+        let p = policy(v, 11);
+        let other = policy(v, 12);
+        let od = v.obs_dim();
+        for k in 0..20 {
+            let obs: Vec<f64> = (0..od)
+                .map(|i| ((k * 7 + i * 3) % 11) as f64 / 5.0 - 1.0)
+                .collect();
+            let (m1, s1) = p.distribution(&obs).unwrap();
+            let (m2, s2) = p.distribution_fast(&obs).unwrap();
+            for j in 0..m1.len() {
+                assert!((m1[j] - m2[j]).abs() < 1e-5 && (s1[j] - s2[j]).abs() < 1e-5);
+            }
+        }
+        let obs = vec![0.3; od];
+        let before = p.distribution_fast(&obs).unwrap();
+        p.net.set_weights(&other.net.weights().unwrap()).unwrap();
+        let after = p.distribution_fast(&obs).unwrap();
+        assert_ne!(before, after);
+        let (m, _) = other.distribution(&obs).unwrap();
+        assert!((after.0[0] - m[0]).abs() < 1e-5);
+        assert!(p.distribution_fast(&vec![0.0; od + 1]).is_err());
+    }
+}

@@ -38,7 +38,10 @@ async fn incarnation(session: &zenoh::Session, run: &str, n: usize) -> Result<(u
                 return Ok((w.incarnation, w.version));
             }
         }
-        anyhow::ensure!(t0.elapsed() < Duration::from_secs(30), "the server did not answer");
+        anyhow::ensure!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the server did not answer"
+        );
     }
 }
 
@@ -53,7 +56,10 @@ pub fn run(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
     cfg.train.checkpoint_every_s = 3600.0;
     let dir = tempfile_dir()?;
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     rt.block_on(async move {
         let server_session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -71,13 +77,19 @@ pub fn run(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
         // round trip: one publisher waiting for each acknowledgement
         let rtt = {
             let s = &sessions[0];
-            let sub = s.declare_subscriber(keys::weights(&run)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+            let sub = s
+                .declare_subscriber(keys::weights(&run))
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let publ = s
                 .declare_publisher(keys::grad(&run, "rtt"))
                 .congestion_control(CongestionControl::Block)
                 .await
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let me = Envelope { run: run.clone(), sender: "rtt".into() };
+            let me = Envelope {
+                run: run.clone(),
+                sender: "rtt".into(),
+            };
             let mut total = Duration::ZERO;
             let k = 200u64;
             for seq in 1..=k {
@@ -91,13 +103,16 @@ pub fn run(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                     grad: vec![1e-6; n],
                 };
                 let t0 = Instant::now();
-                publ.put(proto::encode_gradient(&me, &g)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                publ.put(proto::encode_gradient(&me, &g))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
                 loop {
                     let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
                         .await
                         .context("no weights within 5 s")?
                         .map_err(|e| anyhow::anyhow!("{e}"))?;
-                    let (_, w) = proto::decode_weights(&sample.payload().to_bytes(), &run, Some(n))?;
+                    let (_, w) =
+                        proto::decode_weights(&sample.payload().to_bytes(), &run, Some(n))?;
                     if w.acks.get("rtt").copied().unwrap_or(0) >= seq {
                         break;
                     }
@@ -121,7 +136,10 @@ pub fn run(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                     .congestion_control(CongestionControl::Block)
                     .await
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
-                let me = Envelope { run: run.clone(), sender: id };
+                let me = Envelope {
+                    run: run.clone(),
+                    sender: id,
+                };
                 let mut g = Gradient {
                     base_version: va,
                     incarnation: inc,
@@ -133,7 +151,9 @@ pub fn run(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                 };
                 while t0.elapsed() < deadline {
                     g.seq += 1;
-                    publ.put(proto::encode_gradient(&me, &g)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                    publ.put(proto::encode_gradient(&me, &g))
+                        .await
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
                 }
                 anyhow::Ok(())
             }));

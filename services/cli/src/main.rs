@@ -241,7 +241,11 @@ fn main() -> Result<()> {
                 );
             }
         }
-        Command::BenchServer { workers, seconds, port } => {
+        Command::BenchServer {
+            workers,
+            seconds,
+            port,
+        } => {
             for w in workers {
                 let r = bench::run(w, seconds, port)?;
                 println!("{}", serde_json::to_string(&r)?);
