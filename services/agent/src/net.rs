@@ -123,6 +123,23 @@ pub struct PlainActor {
     pub generation: (usize, u64),
 }
 
+/// A dot product in eight independent lanes, so that the compiler can use
+/// SIMD (a plain `sum()` of f32 must keep its order and stays scalar).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; 8];
+    let mut ca = a.chunks_exact(8);
+    let mut cb = b.chunks_exact(8);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f32>() + tail
+}
+
 impl PlainActor {
     /// `(μ, σ)` of one observation; the same function as [`Net::actor`].
     pub fn forward(&self, obs: &[f64]) -> (Vec<f64>, Vec<f64>) {
@@ -132,8 +149,7 @@ impl PlainActor {
             let mut y = b.clone();
             for (j, yj) in y.iter_mut().enumerate().take(*n_out) {
                 let row = &w[j * n_in..(j + 1) * n_in];
-                let dot: f32 = row.iter().zip(&x).map(|(a, b)| a * b).sum();
-                *yj += dot;
+                *yj += dot(row, &x);
                 if k < last {
                     *yj = yj.max(0.0);
                 }
