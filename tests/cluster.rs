@@ -346,11 +346,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             b"{\"magic\":\"BA3C\",\"protocol\":1}".to_vec(),
         ),
     ];
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = net::runtime().unwrap();
     let endpoint = c.endpoint();
     rt.block_on(async {
         let net = agent::NetConfig {

@@ -11,27 +11,13 @@ use crate::error::AgentError;
 use crate::loss::{self, Batch, LossParts, LossWeights};
 use crate::policy::Policy;
 
-/// How an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum EpisodeEnd {
-    /// The reward reached the target (a time limit).
-    Target,
-    /// A backward fall.
-    Backward,
-    /// A forward fall.
-    Forward,
-    /// A step timeout.
-    Timeout,
-}
+pub use proto::EpisodeEnd;
 
-impl From<FallKind> for EpisodeEnd {
-    fn from(k: FallKind) -> Self {
-        match k {
-            FallKind::Backward => EpisodeEnd::Backward,
-            FallKind::Forward => EpisodeEnd::Forward,
-            FallKind::Timeout => EpisodeEnd::Timeout,
-        }
+fn end_of(k: FallKind) -> EpisodeEnd {
+    match k {
+        FallKind::Backward => EpisodeEnd::Backward,
+        FallKind::Forward => EpisodeEnd::Forward,
+        FallKind::Timeout => EpisodeEnd::Timeout,
     }
 }
 
@@ -171,7 +157,7 @@ impl Rollout {
                 }
                 StepOutcome::Fell { kind, .. } => {
                     rewards.push(0.0);
-                    end = Some(kind.into());
+                    end = Some(end_of(kind));
                     break;
                 }
             }

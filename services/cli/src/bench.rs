@@ -56,10 +56,7 @@ pub fn run(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
     cfg.train.checkpoint_every_s = 3600.0;
     let dir = tempfile_dir()?;
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = net::runtime()?;
     rt.block_on(async move {
         let server_session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);

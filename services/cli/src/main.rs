@@ -181,10 +181,7 @@ fn main() -> Result<()> {
                 zenoh_config,
                 ..agent::NetConfig::default()
             };
-            let rt = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(2)
-                .enable_all()
-                .build()?;
+            let rt = net::runtime()?;
             rt.block_on(async {
                 let session = net::open(&net, net::Role::Connect, &connect).await?;
                 let view = if json {

@@ -108,10 +108,7 @@ pub fn run(opts: TrainOpts) -> Result<()> {
         cfg.net.listen,
         logs.display()
     );
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = net::runtime()?;
     let interrupted = rt.block_on(async {
         let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.listen).await?;
         let (int_tx, int_rx) = tokio::sync::oneshot::channel::<()>();

@@ -50,6 +50,16 @@ pub fn config(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<Conf
     Ok(c)
 }
 
+/// The multi-threaded tokio runtime every process runs zenoh on (zenoh
+/// needs one; two threads, as the machine has two cores).
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")
+}
+
 /// How long a connecting process waits for the server to come up.
 pub const CONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 

@@ -65,10 +65,7 @@ pub fn main_with(args: Args) -> Result<()> {
     let run_dir = args
         .run_dir
         .unwrap_or_else(|| PathBuf::from(&cfg.run.dir).join(&cfg.run.name));
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = net::runtime()?;
     rt.block_on(async move {
         let session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
         let (tx, rx) = tokio::sync::watch::channel(false);

@@ -43,10 +43,7 @@ pub fn main_with(args: Args) -> Result<()> {
     let id = args
         .id
         .unwrap_or_else(|| format!("w-{}", std::process::id()));
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = net::runtime()?;
     rt.block_on(async move {
         let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?;
         let (tx, rx) = tokio::sync::watch::channel(false);

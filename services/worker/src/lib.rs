@@ -9,10 +9,10 @@ use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
-use agent::rollout::{EpisodeEnd as AgentEnd, Rollout};
+use agent::rollout::Rollout;
 use agent::{Policy, RunConfig};
 use anyhow::{Context, Result};
-use proto::{keys, Control, Envelope, EpisodeEnd, EpisodeReport, Gradient};
+use proto::{keys, Control, Envelope, EpisodeReport, Gradient};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 use zenoh::qos::CongestionControl;
@@ -306,12 +306,7 @@ fn compute_loop(
                 index: ep.index,
                 reward: ep.reward,
                 steps: ep.steps,
-                end: match ep.end {
-                    AgentEnd::Target => EpisodeEnd::Target,
-                    AgentEnd::Backward => EpisodeEnd::Backward,
-                    AgentEnd::Forward => EpisodeEnd::Forward,
-                    AgentEnd::Timeout => EpisodeEnd::Timeout,
-                },
+                end: ep.end,
                 mean_step_time: ep.mean_step_time,
                 distance: ep.distance,
                 version: base_version,
