@@ -310,17 +310,20 @@ impl RunConfig {
     /// that names the key (the caller adds the file).
     pub fn from_toml(text: &str) -> Result<Self, AgentError> {
         let cfg: RunConfig = toml::from_str(text).map_err(|e| {
-            let at = e
-                .span()
-                .map(|s| {
-                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-                    let key = text[s.start.min(text.len())..s.end.min(text.len())].trim();
-                    format!("line {line}: `{key}`")
-                })
-                .unwrap_or_else(|| "(file)".into());
-            AgentError::Config {
-                key: at,
-                reason: e.message().trim().to_string(),
+            let reason = e.message().trim().to_string();
+            match e.span() {
+                Some(sp) => {
+                    let (a, b) = (sp.start.min(text.len()), sp.end.min(text.len()));
+                    let line = text[..a].matches('\n').count() + 1;
+                    AgentError::Config {
+                        key: text[a..b].trim().to_string(),
+                        reason: format!("(line {line}): {reason}"),
+                    }
+                }
+                None => AgentError::Config {
+                    key: "(file)".into(),
+                    reason,
+                },
             }
         })?;
         cfg.validate()?;
