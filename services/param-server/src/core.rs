@@ -31,6 +31,17 @@ pub struct MetricLine<'a> {
     pub t: f64,
 }
 
+/// At most this many distinct worker ids are tracked (acks, periods,
+/// liveliness), so that a peer inventing ids cannot grow the server's memory
+/// or the weights message without bound.
+pub const MAX_MEMBERS: usize = 1024;
+
+fn bounded_insert<V>(map: &mut BTreeMap<String, V>, key: &str, value: V) {
+    if map.len() < MAX_MEMBERS || map.contains_key(key) {
+        map.insert(key.to_string(), value);
+    }
+}
+
 /// What the server knows.
 #[derive(Debug)]
 pub struct Core {
@@ -152,7 +163,7 @@ impl Core {
                 return GradOutcome::Dropped(e.to_string());
             }
         };
-        self.acks.insert(worker.to_string(), g.seq);
+        bounded_insert(&mut self.acks, worker, g.seq);
         self.dirty = true;
         if g.incarnation != self.incarnation {
             self.rejected.stale += 1;
@@ -169,7 +180,7 @@ impl Core {
             return GradOutcome::Dropped(e.to_string());
         }
         self.dirty = true;
-        self.periods.insert(worker.to_string(), g.period);
+        bounded_insert(&mut self.periods, worker, g.period);
         self.steps_total += g.steps as u64;
         self.staleness.push_back(staleness);
         if self.staleness.len() > 100 {
@@ -218,6 +229,11 @@ impl Core {
     pub fn judge_due(&self) -> bool {
         let k = self.cfg.train.judge_every;
         k > 0 && self.episodes > 0 && self.episodes.is_multiple_of(k)
+    }
+
+    /// A liveliness change of a worker.
+    pub fn on_member(&mut self, id: &str, alive: bool) {
+        bounded_insert(&mut self.alive, id, alive);
     }
 
     /// Judges the deterministic policy at the current weights.
@@ -300,5 +316,96 @@ impl Core {
             rejected: self.rejected.clone(),
             done,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn core() -> Core {
+        let mut cfg = RunConfig::default();
+        cfg.agent.hidden = vec![8, 6];
+        cfg.run.name = "r".into();
+        Core::new(cfg, None, 42).unwrap()
+    }
+
+    fn grad(c: &Core, seq: u64, base: u64, incarnation: u64, value: f32) -> Vec<u8> {
+        let env = proto::Envelope {
+            run: "r".into(),
+            sender: "w".into(),
+        };
+        proto::encode_gradient(
+            &env,
+            &proto::Gradient {
+                base_version: base,
+                incarnation,
+                seq,
+                steps: 3,
+                period: 10,
+                episode_reward: 0.0,
+                grad: vec![value; c.learner.weights.len()],
+            },
+        )
+    }
+
+    #[test]
+    fn gradients_are_applied_acked_and_staleness_is_bounded() {
+        let mut c = core();
+        let w0 = c.learner.weights.clone();
+        assert_eq!(
+            c.on_gradient("w", &grad(&c, 1, 0, 42, 0.1)),
+            GradOutcome::Applied(0)
+        );
+        assert_eq!(c.learner.version, 1);
+        assert_ne!(c.learner.weights, w0);
+        assert_eq!(c.acks["w"], 1);
+        // another incarnation's gradient: dropped as stale, still acknowledged
+        assert!(matches!(
+            c.on_gradient("w", &grad(&c, 2, 0, 7, 0.1)),
+            GradOutcome::Dropped(_)
+        ));
+        assert_eq!(c.rejected.stale, 1);
+        assert_eq!(c.acks["w"], 2);
+        // a staleness bound
+        c.cfg.train.max_staleness = 2;
+        for i in 0..3 {
+            c.on_gradient("w", &grad(&c, 3 + i, c.learner.version, 42, 0.1));
+        }
+        assert!(matches!(
+            c.on_gradient("w", &grad(&c, 9, 0, 42, 0.1)),
+            GradOutcome::Dropped(_)
+        ));
+        assert_eq!(c.rejected.stale, 2);
+        assert_eq!(
+            c.on_gradient("w", &grad(&c, 10, c.learner.version - 2, 42, 0.1)),
+            GradOutcome::Applied(2)
+        );
+        // NaN and garbage
+        let v = c.learner.version;
+        assert!(matches!(
+            c.on_gradient("w", &grad(&c, 11, v, 42, f32::NAN)),
+            GradOutcome::Dropped(_)
+        ));
+        assert!(matches!(
+            c.on_gradient("w", b"junk"),
+            GradOutcome::Dropped(_)
+        ));
+        assert_eq!((c.rejected.non_finite, c.rejected.malformed), (1, 1));
+        assert_eq!(c.learner.version, v);
+    }
+
+    #[test]
+    fn invented_worker_ids_cannot_grow_the_server_without_bound() {
+        let mut c = core();
+        for i in 0..(MAX_MEMBERS + 500) {
+            let id = format!("x{i}");
+            let g = grad(&c, 1, c.learner.version, 42, 0.0);
+            c.on_gradient(&id, &g);
+            c.on_member(&id, true);
+        }
+        assert_eq!(c.acks.len(), MAX_MEMBERS);
+        assert_eq!(c.periods.len(), MAX_MEMBERS);
+        assert_eq!(c.alive.len(), MAX_MEMBERS);
     }
 }

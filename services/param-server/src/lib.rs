@@ -339,9 +339,7 @@ fn compute_loop(
                         }
                     }
                 }
-                Inbound::Member(id, up) => {
-                    core.alive.insert(id, up);
-                }
+                Inbound::Member(id, up) => core.on_member(&id, up),
             }
         }
         if core.dirty {
