@@ -232,6 +232,12 @@ pub fn encode_weights(env: &Envelope, w: &Weights) -> Vec<u8> {
     encode_binary(KIND_WEIGHTS, env, w, &w.weights)
 }
 
+/// Encodes weights whose vector lives elsewhere (`w.weights` is ignored),
+/// saving a copy of the vector.
+pub fn encode_weights_from(env: &Envelope, w: &Weights, weights: &[f32]) -> Vec<u8> {
+    encode_binary(KIND_WEIGHTS, env, w, weights)
+}
+
 /// Decodes weights for `run`.
 pub fn decode_weights(
     bytes: &[u8],

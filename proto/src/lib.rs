@@ -15,6 +15,7 @@ mod messages;
 
 pub use codec::{
     decode_gradient, decode_json, decode_weights, encode_gradient, encode_json, encode_weights,
-    DecodeError, Envelope, JsonMessage, MAGIC, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
+    encode_weights_from, DecodeError, Envelope, JsonMessage, MAGIC, MAX_MESSAGE_BYTES,
+    PROTOCOL_VERSION,
 };
 pub use messages::{Control, EpisodeEnd, EpisodeReport, Gradient, Progress, Rejections, Weights};

@@ -38,6 +38,11 @@ fn binary_round_trips() {
     };
     let bytes = encode_weights(&env(), &w);
     assert_eq!(decode_weights(&bytes, "run1", None).unwrap().1, w);
+    let meta = Weights {
+        weights: Vec::new(),
+        ..w.clone()
+    };
+    assert_eq!(encode_weights_from(&env(), &meta, &w.weights), bytes);
     // a weights message is not a gradient
     assert!(matches!(
         decode_gradient(&bytes, "run1", None),

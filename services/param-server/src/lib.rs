@@ -24,6 +24,7 @@ use anyhow::{Context, Result};
 use proto::{keys, Control, Envelope, Weights};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
+use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -117,8 +118,10 @@ pub async fn run(
     };
 
     let (tx, rx) = mpsc::channel::<Inbound>();
-    let current: Arc<Mutex<Arc<Vec<u8>>>> =
-        Arc::new(Mutex::new(Arc::new(encode_weights(&me, &core))));
+    // the encoded weights, shared by the publisher and the queryable
+    // (ZBytes clones share the buffer)
+    let current: Arc<Mutex<ZBytes>> =
+        Arc::new(Mutex::new(ZBytes::from(encode_weights(&me, &core))));
 
     let txg = tx.clone();
     let _grad_sub = session
@@ -155,8 +158,9 @@ pub async fn run(
     let _queryable = session
         .declare_queryable(&wkey)
         .callback(move |q| {
-            let bytes = cur_q.lock().map(|b| b.as_ref().clone()).unwrap_or_default();
-            let _ = q.reply(&wkey_q, bytes).wait();
+            if let Ok(bytes) = cur_q.lock().map(|b| b.clone()) {
+                let _ = q.reply(&wkey_q, bytes).wait();
+            }
         })
         .await
         .map_err(zerr)?;
@@ -238,15 +242,16 @@ fn summary(core: &Core, completed: bool, resumed_from: Option<(u64, u64)>) -> Su
 }
 
 fn encode_weights(me: &Envelope, core: &Core) -> Vec<u8> {
-    proto::encode_weights(
+    proto::encode_weights_from(
         me,
         &Weights {
             version: core.learner.version,
             incarnation: core.incarnation,
             episodes: core.episodes,
             acks: core.acks.clone(),
-            weights: core.learner.weights.clone(),
+            weights: Vec::new(),
         },
+        &core.learner.weights,
     )
 }
 
@@ -270,10 +275,10 @@ fn compute_loop(
     rx: &mpsc::Receiver<Inbound>,
     dir: &Path,
     me: &Envelope,
-    current: &Mutex<Arc<Vec<u8>>>,
+    current: &Mutex<ZBytes>,
     stop: &AtomicBool,
     resumed_from: Option<(u64, u64)>,
-    publish_weights: impl Fn(Vec<u8>) -> Result<()>,
+    publish_weights: impl Fn(ZBytes) -> Result<()>,
     publish_progress: impl Fn(Vec<u8>) -> Result<()>,
     publish_control: impl Fn(Vec<u8>) -> Result<()>,
 ) -> Result<bool> {
@@ -292,7 +297,8 @@ fn compute_loop(
     let mut ck_episodes = core.episodes;
     // publish the starting weights at once, for workers already waiting
     let w = encode_weights(me, core);
-    *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Arc::new(w.clone());
+    let w = ZBytes::from(w);
+    *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
     publish_weights(w)?;
     core.dirty = false;
     let completed = loop {
@@ -344,7 +350,8 @@ fn compute_loop(
         }
         if core.dirty {
             let w = encode_weights(me, core);
-            *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Arc::new(w.clone());
+            let w = ZBytes::from(w);
+            *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
             publish_weights(w)?;
             core.dirty = false;
         }
