@@ -40,3 +40,37 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
         .to_string();
     assert!(e.contains("line 4"), "{e}");
 }
+
+/// The experiment configs are the paper's Table 2 and section 4.2.
+#[test]
+fn experiment_configs_are_the_papers() {
+    use agent::period::PeriodMode;
+    use agent::Variant;
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
+    let load = |name: &str| {
+        let text = std::fs::read_to_string(format!("{dir}/{name}.toml")).unwrap();
+        RunConfig::from_toml(&text).unwrap_or_else(|e| panic!("{name}.toml: {e}"))
+    };
+    for (name, variant, episodes) in [
+        ("s1", Variant::S1, 200),
+        ("s2", Variant::S2, 400),
+        ("s3", Variant::S3, 200),
+        ("s4", Variant::S4, 200),
+    ] {
+        let c = load(name);
+        assert_eq!(c.run.name, name);
+        assert_eq!(c.agent.variant, variant);
+        assert_eq!(c.agent.target_reward, 150.0);
+        assert_eq!(c.train.episodes, episodes);
+        assert_eq!(c.agent.period.mode, PeriodMode::Fixed);
+        assert!(!c.train.stop_when_solved);
+    }
+    for (name, mode) in [("a", PeriodMode::Reward), ("b", PeriodMode::Fixed)] {
+        let c = load(name);
+        assert_eq!(c.agent.variant, Variant::S4);
+        assert_eq!(c.agent.target_reward, 250.0);
+        assert_eq!(c.train.episodes, 400);
+        assert_eq!(c.agent.period.mode, mode);
+        assert_eq!((c.agent.period.base, c.agent.period.factor), (10, 0.8));
+    }
+}
