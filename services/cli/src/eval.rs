@@ -5,11 +5,41 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+/// Disturbance presets of `biped eval` (DESIGN.md §1: a normal deviate
+/// added to θ̇⁺ at each impact, and a relative one on the push P).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Disturbance {
+    /// None, as in the paper.
+    None,
+    /// σ 0.02 rad/s on θ̇⁺, 5 % on P.
+    Light,
+    /// σ 0.05 rad/s on θ̇⁺, 20 % on P.
+    Heavy,
+}
+
+impl Disturbance {
+    /// `(velocity_noise, push_noise)`.
+    pub fn noise(self) -> (f64, f64) {
+        match self {
+            Disturbance::None => (0.0, 0.0),
+            Disturbance::Light => (0.02, 0.05),
+            Disturbance::Heavy => (0.05, 0.20),
+        }
+    }
+}
+
 /// The JSON `biped eval --json` prints.
 #[derive(Debug, Serialize)]
 pub struct EvalReport {
     /// The model file.
     pub model: String,
+    /// The disturbance preset.
+    pub disturbance: Disturbance,
+    /// Seed of the disturbances.
+    pub seed: u64,
+    /// The step-time series (CSV) and its plot (SVG), the paper's Fig. 12.
+    pub series: Option<[String; 2]>,
     /// Variant of the model.
     pub variant: String,
     /// Completed steps before a fall (or the cap).
@@ -28,13 +58,24 @@ pub struct EvalReport {
     pub speed_kmh: f64,
 }
 
+/// Options of `biped eval`.
+#[derive(Debug, Clone)]
+pub struct EvalOpts {
+    /// Most steps.
+    pub steps: u64,
+    /// Reset θ̇₀.
+    pub theta_dot0: f64,
+    /// Disturbances.
+    pub disturbance: Disturbance,
+    /// Their seed.
+    pub seed: u64,
+    /// Where to write the series and plot (None: do not write).
+    pub out: Option<std::path::PathBuf>,
+}
+
 /// Loads and runs a model.
-pub fn run(
-    model: &Path,
-    steps: u64,
-    theta_dot0: f64,
-    walker: &walker::WalkerConfig,
-) -> Result<EvalReport> {
+pub fn run(model: &Path, o: &EvalOpts, walker: &walker::WalkerConfig) -> Result<EvalReport> {
+    let (steps, theta_dot0) = (o.steps, o.theta_dot0);
     let bytes = std::fs::read(model)
         .with_context(|| format!("cannot read the model file {}", model.display()))?;
     let (policy, meta) = agent::model::decode(&bytes)
@@ -43,11 +84,19 @@ pub fn run(
     w.vp = meta.ranges.vp;
     w.vk = meta.ranges.vk;
     w.sa = meta.ranges.sa;
-    let r = agent::evaluate(&policy, &w, theta_dot0, steps, 0, None)?;
+    (w.velocity_noise, w.push_noise) = o.disturbance.noise();
+    let r = agent::evaluate(&policy, &w, theta_dot0, steps, o.seed, None)?;
+    let series = match &o.out {
+        Some(dir) => Some(write_series(dir, &r.step_times, model, o)?),
+        None => None,
+    };
     let times = &r.step_times;
     let n = times.len().max(1) as f64;
     Ok(EvalReport {
         model: model.display().to_string(),
+        disturbance: o.disturbance,
+        seed: o.seed,
+        series,
         variant: meta.variant.as_str().to_string(),
         steps_walked: r.steps_walked,
         steps_asked: steps,
@@ -61,4 +110,28 @@ pub fn run(
         step_time_max: times.iter().copied().fold(0.0, f64::max),
         speed_kmh: r.speed_kmh(),
     })
+}
+
+fn write_series(dir: &Path, times: &[f64], model: &Path, o: &EvalOpts) -> Result<[String; 2]> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let csv = dir.join("step_times.csv");
+    let mut text = String::from("step,step_time_s\n");
+    for (i, t) in times.iter().enumerate() {
+        text.push_str(&format!("{},{t}\n", i + 1));
+    }
+    std::fs::write(&csv, text).with_context(|| format!("cannot write {}", csv.display()))?;
+    let svg = dir.join("step_times.svg");
+    let pts: Vec<(f64, f64)> = times
+        .iter()
+        .enumerate()
+        .map(|(i, &t)| ((i + 1) as f64, t * 1e3))
+        .collect();
+    let title = format!(
+        "Step time under {} ({} steps, disturbance {:?}) — cf. the paper's Fig. 12",
+        model.display(),
+        times.len(),
+        o.disturbance
+    );
+    crate::plot::lines(&svg, &title, "step", "step time [ms]", &[("T_s", &pts)])?;
+    Ok([csv.display().to_string(), svg.display().to_string()])
 }

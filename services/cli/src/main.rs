@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod args;
 mod bench;
 mod eval;
+mod plot;
 mod simulate;
 mod train;
 mod watch;
@@ -77,6 +78,16 @@ enum Command {
         /// Initial stance angular velocity θ̇₀ in rad/s, in [0, 10].
         #[arg(long = "theta-dot0", value_parser = args::theta_dot0, default_value_t = 1.25)]
         theta_dot0: f64,
+        /// Disturbances: none (the paper's), light or heavy.
+        #[arg(long, value_enum, default_value_t = eval::Disturbance::None)]
+        disturbance: eval::Disturbance,
+        /// Seed of the disturbances.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Directory for the step-time series and plot (default: beside the
+        /// model, eval-<disturbance>/).
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// One JSON object.
         #[arg(long)]
         json: bool,
@@ -219,9 +230,23 @@ fn main() -> Result<()> {
             model,
             steps,
             theta_dot0,
+            disturbance,
+            seed,
+            out,
             json,
         } => {
-            let r = eval::run(&model, steps, theta_dot0, &walker::WalkerConfig::default())?;
+            let out = out.unwrap_or_else(|| {
+                let name = format!("eval-{}", format!("{disturbance:?}").to_lowercase());
+                model.parent().unwrap_or(Path::new(".")).join(name)
+            });
+            let opts = eval::EvalOpts {
+                steps,
+                theta_dot0,
+                disturbance,
+                seed,
+                out: Some(out),
+            };
+            let r = eval::run(&model, &opts, &walker::WalkerConfig::default())?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -236,6 +261,9 @@ fn main() -> Result<()> {
                     r.step_time_max,
                     r.speed_kmh
                 );
+                if let Some([csv, svg]) = &r.series {
+                    println!("step times: {csv}, plot: {svg}");
+                }
             }
         }
         Command::BenchServer {
