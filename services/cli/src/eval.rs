@@ -12,9 +12,10 @@ use serde::Serialize;
 pub enum Disturbance {
     /// None, as in the paper.
     None,
-    /// σ 0.02 rad/s on θ̇⁺, 5 % on P.
+    /// σ 0.005 rad/s on θ̇⁺, 5 % on P: the best constant actions still
+    /// walk 5,500 steps.
     Light,
-    /// σ 0.05 rad/s on θ̇⁺, 20 % on P.
+    /// σ 0.01 rad/s on θ̇⁺, 20 % on P: no constant action walks 5,500 steps.
     Heavy,
 }
 
@@ -23,8 +24,8 @@ impl Disturbance {
     pub fn noise(self) -> (f64, f64) {
         match self {
             Disturbance::None => (0.0, 0.0),
-            Disturbance::Light => (0.02, 0.05),
-            Disturbance::Heavy => (0.05, 0.20),
+            Disturbance::Light => (0.005, 0.05),
+            Disturbance::Heavy => (0.01, 0.20),
         }
     }
 }
