@@ -10,6 +10,7 @@ mod args;
 mod bench;
 mod eval;
 mod plot;
+mod report;
 mod simulate;
 mod train;
 mod watch;
@@ -89,6 +90,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// One JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The paper's late-training statistics and reward/steps plots of runs.
+    Report {
+        /// Run directories (runs/<run>), one or more.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// JSON instead of a markdown table.
         #[arg(long)]
         json: bool,
     },
@@ -263,6 +273,20 @@ fn main() -> Result<()> {
                 );
                 if let Some([csv, svg]) = &r.series {
                     println!("step times: {csv}, plot: {svg}");
+                }
+            }
+        }
+        Command::Report { runs, json } => {
+            let mut all = Vec::new();
+            for r in &runs {
+                all.push(report::one(r)?);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&all)?);
+            } else {
+                print!("{}", report::table(&all));
+                for r in &all {
+                    println!("plot: {}", r.plot);
                 }
             }
         }

@@ -1,0 +1,170 @@
+//! `biped report RUN_DIR...`: the paper's late-training statistics and the
+//! reward/steps curves (its Figs. 7–11) of finished runs.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+/// One run's statistics.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// The run directory.
+    pub run: String,
+    /// Target reward `T_v` of the run.
+    pub target_reward: f64,
+    /// Episodes in `metrics.jsonl`.
+    pub episodes: u64,
+    /// First episode whose reward reached 70 % of the target (the start of
+    /// "late training" in the paper's Table 3 note 1).
+    pub late_from: Option<u64>,
+    /// Mean reward of late training.
+    pub late_reward_mean: Option<f64>,
+    /// Variance of the reward in late training.
+    pub late_reward_var: Option<f64>,
+    /// Mean steps of late training.
+    pub late_steps_mean: Option<f64>,
+    /// Variance of the steps in late training.
+    pub late_steps_var: Option<f64>,
+    /// First episode at the target reward.
+    pub first_at_target: Option<u64>,
+    /// The plot.
+    pub plot: String,
+}
+
+fn mean_var(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let m = xs.iter().sum::<f64>() / n;
+    let v = if xs.len() > 1 {
+        xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (m, v)
+}
+
+/// The statistics of one run directory; writes `report/curves.svg` and
+/// `report/report.json` into it.
+pub fn one(dir: &Path) -> Result<RunReport> {
+    let cfg_path = dir.join("config.toml");
+    let cfg = param_server::cli::load_config(&cfg_path)?;
+    let t_v = cfg.agent.target_reward;
+    let metrics = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&metrics)
+        .with_context(|| format!("cannot read {}", metrics.display()))?;
+    let mut rows: Vec<(u64, f64, f64)> = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line)
+            .with_context(|| format!("{} line {}: not JSON", metrics.display(), i + 1))?;
+        let field = |k: &str| {
+            v[k].as_f64()
+                .with_context(|| format!("{} line {}: no number `{k}`", metrics.display(), i + 1))
+        };
+        rows.push((field("episode")? as u64, field("reward")?, field("steps")?));
+    }
+    let late_from = rows.iter().find(|r| r.1 >= 0.7 * t_v).map(|r| r.0);
+    let late: Vec<&(u64, f64, f64)> = match late_from {
+        Some(e) => rows.iter().filter(|r| r.0 >= e).collect(),
+        None => Vec::new(),
+    };
+    let (rm, rv, sm, sv) = if late.is_empty() {
+        (None, None, None, None)
+    } else {
+        let (rm, rv) = mean_var(&late.iter().map(|r| r.1).collect::<Vec<_>>());
+        let (sm, sv) = mean_var(&late.iter().map(|r| r.2).collect::<Vec<_>>());
+        (Some(rm), Some(rv), Some(sm), Some(sv))
+    };
+    let out = dir.join("report");
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let reward: Vec<(f64, f64)> = rows.iter().map(|r| (r.0 as f64, r.1)).collect();
+    let steps: Vec<(f64, f64)> = rows.iter().map(|r| (r.0 as f64, r.2)).collect();
+    let plot = out.join("curves.svg");
+    crate::plot::lines(
+        &plot,
+        &format!(
+            "{}: reward and steps per episode (target {t_v})",
+            dir.display()
+        ),
+        "episode",
+        "reward / steps",
+        &[("reward", &reward), ("steps", &steps)],
+    )?;
+    let r = RunReport {
+        run: dir.display().to_string(),
+        target_reward: t_v,
+        episodes: rows.len() as u64,
+        late_from,
+        late_reward_mean: rm,
+        late_reward_var: rv,
+        late_steps_mean: sm,
+        late_steps_var: sv,
+        first_at_target: rows.iter().find(|r| r.1 >= t_v).map(|r| r.0),
+        plot: plot.display().to_string(),
+    };
+    std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&r)?)?;
+    Ok(r)
+}
+
+fn cell(x: Option<f64>) -> String {
+    x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "–".into())
+}
+
+/// A markdown table of several runs, side by side.
+pub fn table(rs: &[RunReport]) -> String {
+    let mut s = String::from(
+        "| run | T_v | episodes | late from | mean reward | var reward | mean steps | var steps | first at T_v |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rs {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.run,
+            r.target_reward,
+            r.episodes,
+            r.late_from
+                .map(|e| e.to_string())
+                .unwrap_or_else(|| "–".into()),
+            cell(r.late_reward_mean),
+            cell(r.late_reward_var),
+            cell(r.late_steps_mean),
+            cell(r.late_steps_var),
+            r.first_at_target
+                .map(|e| e.to_string())
+                .unwrap_or_else(|| "–".into()),
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn late_training_statistics_by_hand() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = agent::RunConfig::default();
+        cfg.agent.target_reward = 10.0;
+        std::fs::write(dir.path().join("config.toml"), cfg.to_toml()).unwrap();
+        // rewards 1, 3, 7 (= 70 % of 10: late training starts here), 5, 10
+        let rows = [(1, 1.0), (2, 3.0), (3, 7.0), (4, 5.0), (5, 10.0)];
+        let text: String = rows
+            .iter()
+            .map(|(e, r)| format!("{{\"episode\":{e},\"reward\":{r},\"steps\":{}}}\n", r + 1.0))
+            .collect();
+        std::fs::write(dir.path().join("metrics.jsonl"), text).unwrap();
+        let r = one(dir.path()).unwrap();
+        assert_eq!(r.late_from, Some(3));
+        assert_eq!(r.first_at_target, Some(5));
+        // late rewards 7, 5, 10: mean 22/3, sample variance ((−1/3)² + (−7/3)² + (8/3)²)/2 = 19/3
+        assert!((r.late_reward_mean.unwrap() - 22.0 / 3.0).abs() < 1e-12);
+        assert!((r.late_reward_var.unwrap() - 19.0 / 3.0).abs() < 1e-12);
+        assert!((r.late_steps_mean.unwrap() - 25.0 / 3.0).abs() < 1e-12);
+        assert!(std::path::Path::new(&r.plot).exists());
+        let t = table(&[r]);
+        assert!(t.contains("| 7.33 | 6.33 |"), "{t}");
+        // a corrupt metrics line is named
+        std::fs::write(dir.path().join("metrics.jsonl"), "{\"episode\":1}\n").unwrap();
+        let e = format!("{:#}", one(dir.path()).unwrap_err());
+        assert!(e.contains("line 1") && e.contains("reward"), "{e}");
+    }
+}
