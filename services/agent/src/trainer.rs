@@ -284,7 +284,6 @@ pub fn train_in_process(
             tx.send(None).ok();
         }
         drop(to_workers);
-        // drain so that no worker blocks on a full channel (they are unbounded)
         result
     })?;
     match &best {
