@@ -342,7 +342,7 @@ impl RunConfig {
 
     /// Checks every section.
     pub fn validate(&self) -> Result<(), AgentError> {
-        if !proto_id_ok(&self.run.name) {
+        if !proto::keys::valid_id(&self.run.name) {
             return Err(bad(
                 "run.name",
                 format!(
@@ -414,12 +414,4 @@ impl RunConfig {
         }
         Ok(())
     }
-}
-
-fn proto_id_ok(id: &str) -> bool {
-    !id.is_empty()
-        && id.len() <= 64
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
 }

@@ -369,32 +369,27 @@ impl Net {
         Ok(self.mlp(x, first)?.squeeze(1)?)
     }
 
-    /// All parameters as one flat f64 vector in the documented order.
-    pub fn weights_f64(&self) -> Result<Vec<f64>, AgentError> {
+    fn flat<T: candle_core::WithDType>(&self) -> Result<Vec<T>, AgentError> {
         let mut out = Vec::with_capacity(self.len());
         for v in &self.vars {
             out.extend(
                 v.as_tensor()
                     .flatten_all()?
-                    .to_dtype(DType::F64)?
-                    .to_vec1::<f64>()?,
+                    .to_dtype(T::DTYPE)?
+                    .to_vec1::<T>()?,
             );
         }
         Ok(out)
     }
 
+    /// All parameters as one flat f64 vector in the documented order.
+    pub fn weights_f64(&self) -> Result<Vec<f64>, AgentError> {
+        self.flat()
+    }
+
     /// All parameters as one flat f32 vector in the documented order.
     pub fn weights(&self) -> Result<Vec<f32>, AgentError> {
-        let mut out = Vec::with_capacity(self.len());
-        for v in &self.vars {
-            out.extend(
-                v.as_tensor()
-                    .flatten_all()?
-                    .to_dtype(DType::F32)?
-                    .to_vec1::<f32>()?,
-            );
-        }
-        Ok(out)
+        self.flat()
     }
 
     /// Loads a flat vector; a wrong length or a non-finite number is an
