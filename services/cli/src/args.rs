@@ -51,6 +51,11 @@ pub fn count(s: &str) -> Result<u64, String> {
     Ok(v)
 }
 
+/// Frames per second of `biped render`, in [1, 240].
+pub fn fps(s: &str) -> Result<f64, String> {
+    finite_in(s, 1.0, 240.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

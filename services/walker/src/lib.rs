@@ -17,7 +17,9 @@ mod env;
 mod error;
 pub mod ode;
 mod params;
+pub mod pose;
 
 pub use env::{swing, Action, FallKind, StepOutcome, StepReport, StepStart, SwingEnd, Walker};
 pub use error::WalkerError;
 pub use params::{Range, WalkerConfig};
+pub use pose::{pose, Pose};
