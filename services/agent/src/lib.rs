@@ -23,5 +23,5 @@ pub use config::{AgentConfig, NetConfig, ObsScaling, RunConfig, RunSection, Trai
 pub use error::AgentError;
 pub use eval::{evaluate, EvalResult};
 pub use policy::{ActionRanges, Policy};
-pub use trainer::{train_in_process, InProcess, Learner, TrainOutcome};
+pub use trainer::{train_in_process, EpisodeRecord, InProcess, Judgement, Learner, TrainOutcome};
 pub use variant::Variant;

@@ -9,7 +9,10 @@ use clap::{Parser, Subcommand};
 mod args;
 mod bench;
 mod eval;
+mod experiments;
+mod health;
 mod plot;
+mod render;
 mod report;
 mod simulate;
 mod train;
@@ -102,6 +105,44 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run one of the paper's experiment suites (Table 3: S1–S4; Table 4:
+    /// A and B), K seeds each, and write a markdown table beside the
+    /// paper's figures, with plots.
+    Experiments {
+        /// table3 or table4.
+        #[arg(value_enum)]
+        table: experiments::Table,
+        /// Seeds per experiment.
+        #[arg(long, value_parser = args::count, default_value_t = 5)]
+        seeds: u64,
+        /// Directory of the experiment configs (s1.toml … b.toml).
+        #[arg(long, default_value = "configs")]
+        configs: PathBuf,
+        /// Parent directory of the runs and tables.
+        #[arg(long, default_value = "runs/experiments")]
+        out: PathBuf,
+        /// Print the results as JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// An animated SVG (a browser plays it) of the walker under a model.
+    Render {
+        /// A model.safetensors written by a run.
+        #[arg(long)]
+        model: PathBuf,
+        /// Most steps to walk.
+        #[arg(long, value_parser = args::count, default_value_t = 20)]
+        steps: u64,
+        /// Initial stance angular velocity θ̇₀ in rad/s, in [0, 10].
+        #[arg(long = "theta-dot0", value_parser = args::theta_dot0, default_value_t = 1.25)]
+        theta_dot0: f64,
+        /// Frames per second of the animation, in [1, 240].
+        #[arg(long, value_parser = args::fps, default_value_t = 30.0)]
+        fps: f64,
+        /// The SVG file to write.
+        #[arg(long, default_value = "gait.svg")]
+        out: PathBuf,
+    },
     /// Measure the parameter server: gradients applied per second with N
     /// synthetic workers, and one gradient's round trip.
     BenchServer {
@@ -114,6 +155,25 @@ enum Command {
         /// Loopback port to use.
         #[arg(long, default_value_t = 17999)]
         port: u16,
+    },
+    /// Health check (for containers): exit 0 when the run's server, or the
+    /// worker of this host, is alive.
+    Health {
+        /// Endpoint of the param-server.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: String,
+        /// Run id.
+        #[arg(long, default_value = "default")]
+        run: String,
+        /// server or worker.
+        #[arg(long, value_enum, default_value_t = health::Role::Server)]
+        role: health::Role,
+        /// Seconds to wait for an answer.
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+        /// A zenoh config file (JSON5) for TLS or authentication.
+        #[arg(long)]
+        zenoh_config: Option<String>,
     },
     /// The parameter server (what `biped train` starts).
     ParamServer(param_server::cli::Args),
@@ -290,6 +350,57 @@ fn main() -> Result<()> {
                 }
             }
         }
+        Command::Experiments {
+            table,
+            seeds,
+            configs,
+            out,
+            json,
+        } => {
+            let opts = experiments::ExperimentOpts {
+                table,
+                seeds,
+                configs,
+                out,
+            };
+            let rs = experiments::run(&opts)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rs)?);
+            } else {
+                print!("{}", experiments::markdown(&rs));
+                let root = opts.out.join(format!("{table:?}").to_lowercase());
+                println!(
+                    "table: {}, plot: {}",
+                    root.join("table.md").display(),
+                    root.join("curves.svg").display()
+                );
+            }
+        }
+        Command::Render {
+            model,
+            steps,
+            theta_dot0,
+            fps,
+            out,
+        } => {
+            let g = render::run(
+                &model,
+                &walker::WalkerConfig::default(),
+                steps,
+                theta_dot0,
+                fps,
+                &out,
+            )?;
+            println!(
+                "{}: {} frames, {} steps walked{}",
+                out.display(),
+                g.frames.len(),
+                g.steps_walked,
+                g.fell
+                    .map(|k| format!(", then a {k} fall"))
+                    .unwrap_or_default()
+            );
+        }
         Command::BenchServer {
             workers,
             seconds,
@@ -299,6 +410,25 @@ fn main() -> Result<()> {
                 let r = bench::run(w, seconds, port)?;
                 println!("{}", serde_json::to_string(&r)?);
             }
+        }
+        Command::Health {
+            connect,
+            run,
+            role,
+            timeout,
+            zenoh_config,
+        } => {
+            if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
+                anyhow::bail!("--timeout must be in (0, 3600] seconds, got {timeout}");
+            }
+            let k = health::run(
+                &connect,
+                &run,
+                role,
+                zenoh_config,
+                std::time::Duration::from_secs_f64(timeout),
+            )?;
+            println!("alive: {k}");
         }
         Command::ParamServer(a) => param_server::cli::main_with(a)?,
         Command::Worker(a) => worker::cli::main_with(a)?,

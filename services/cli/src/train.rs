@@ -173,7 +173,19 @@ pub fn run(opts: TrainOpts) -> Result<()> {
     Ok(())
 }
 
-fn in_process(cfg: &RunConfig, dir: &Path) -> Result<()> {
+/// One in-process training run into `dir`: writes `config.toml`,
+/// `metrics.jsonl` (the same lines the param-server writes), the best judged
+/// `model.safetensors` and `summary.json`. `tick` sees every episode.
+pub fn learn(
+    cfg: &RunConfig,
+    dir: &Path,
+    mut tick: impl FnMut(&agent::EpisodeRecord),
+) -> Result<agent::TrainOutcome> {
+    fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create the run directory {}", dir.display()))?;
+    let cfg_path = dir.join("config.toml");
+    fs::write(&cfg_path, cfg.to_toml())
+        .with_context(|| format!("cannot write {}", cfg_path.display()))?;
     let t = &cfg.train;
     let run = agent::InProcess {
         workers: t.workers,
@@ -184,18 +196,9 @@ fn in_process(cfg: &RunConfig, dir: &Path) -> Result<()> {
         eval_theta_dot0: t.judge_theta_dot0,
         stop_when_solved: t.stop_when_solved,
     };
-    let bar = indicatif::ProgressBar::new(t.episodes);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:30.cyan/blue} {pos}/{len} episodes  {elapsed} ETA {eta}  {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
     let mut metrics = String::new();
-    let t0 = Instant::now();
     let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |r| {
-        bar.set_position(r.episode);
-        bar.set_message(format!("reward {:.0}", r.summary.reward));
+        tick(r);
         metrics.push_str(
             &serde_json::json!({
                 "episode": r.episode, "worker": format!("w{}", r.worker), "reward": r.summary.reward,
@@ -206,19 +209,71 @@ fn in_process(cfg: &RunConfig, dir: &Path) -> Result<()> {
         );
         metrics.push('\n');
     })?;
-    bar.finish();
-    fs::write(dir.join("metrics.jsonl"), metrics)?;
-    fs::write(
-        dir.join("model.safetensors"),
-        agent::model::encode(&out.policy, &cfg.hash())?,
+    let write = |name: &str, bytes: &[u8]| {
+        let p = dir.join(name);
+        fs::write(&p, bytes).with_context(|| format!("cannot write {}", p.display()))
+    };
+    write("metrics.jsonl", metrics.as_bytes())?;
+    write(
+        "model.safetensors",
+        &agent::model::encode(&out.policy, &cfg.hash())?,
     )?;
+    let best = out.judgements.iter().map(|j| j.steps_walked).max();
+    let summary = serde_json::json!({
+        "run": cfg.run.name,
+        "in_process": true,
+        "completed": true,
+        "episodes": out.history.len(),
+        "version": out.updates,
+        "steps": out.steps,
+        "first_at_target": out.first_at_target(cfg.agent.target_reward),
+        "solved_at": out.solved_at,
+        "best_judged_steps": best,
+    });
+    write(
+        "summary.json",
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    Ok(out)
+}
+
+fn in_process(cfg: &RunConfig, dir: &Path) -> Result<()> {
+    let bar = indicatif::ProgressBar::new(cfg.train.episodes);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30.cyan/blue} {pos}/{len} episodes  {elapsed} ETA {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let out = learn(cfg, dir, |r| {
+        bar.set_position(r.episode);
+        bar.set_message(format!("reward {:.0}", r.summary.reward));
+    })?;
+    bar.finish();
+    let judged = match (
+        out.solved_at,
+        out.judgements.iter().map(|j| j.steps_walked).max(),
+    ) {
+        (Some(e), _) => format!(
+            "a judged policy first walked {} steps at episode {e}",
+            cfg.train.judge_steps
+        ),
+        (None, Some(b)) => format!(
+            "no judged policy walked {} steps (best {b})",
+            cfg.train.judge_steps
+        ),
+        (None, None) => "nothing judged".to_string(),
+    };
     println!(
-        "in-process run finished after {:.1} s: {} episodes, {} updates; a judged policy walked {} steps at episode {}",
+        "in-process run finished after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; {judged}",
         t0.elapsed().as_secs_f64(),
         out.history.len(),
         out.updates,
-        t.judge_steps,
-        out.solved_at.map(|e| e.to_string()).unwrap_or_else(|| "-".into())
+        cfg.agent.target_reward,
+        out.first_at_target(cfg.agent.target_reward)
+            .map(|e| e.to_string())
+            .unwrap_or_else(|| "-".into()),
     );
     println!("model: {}", dir.join("model.safetensors").display());
     Ok(())
