@@ -309,20 +309,36 @@ impl RunConfig {
     /// Parses TOML; an unknown key, a wrong type or a bad value is an error
     /// that names the key (the caller adds the file).
     pub fn from_toml(text: &str) -> Result<Self, AgentError> {
-        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
+        let de = toml::Deserializer::new(text);
+        let cfg: RunConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let e = e.into_inner();
             let reason = e.message().trim().to_string();
-            match e.span() {
-                Some(sp) => {
+            let line = e.span().map(|sp| {
+                let a = sp.start.min(text.len());
+                (text[..a].matches('\n').count() + 1, sp)
+            });
+            // the key's path (`agent.sigma_init`), or for an unknown key the
+            // text the parser points at
+            let key = match (&line, path.as_str()) {
+                (Some((_, sp)), p)
+                    if reason.starts_with("unknown field") || p == "." || p.is_empty() =>
+                {
                     let (a, b) = (sp.start.min(text.len()), sp.end.min(text.len()));
-                    let line = text[..a].matches('\n').count() + 1;
-                    AgentError::Config {
-                        key: text[a..b].trim().to_string(),
-                        reason: format!("(line {line}): {reason}"),
+                    let at = text[a..b].trim();
+                    if p == "." || p.is_empty() {
+                        at.to_string()
+                    } else {
+                        format!("{p}.{at}")
                     }
                 }
-                None => AgentError::Config {
-                    key: "(file)".into(),
-                    reason,
+                (_, p) => p.to_string(),
+            };
+            AgentError::Config {
+                key: if key.is_empty() { "(file)".into() } else { key },
+                reason: match line {
+                    Some((l, _)) => format!("(line {l}): {reason}"),
+                    None => reason,
                 },
             }
         })?;

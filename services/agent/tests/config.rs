@@ -20,8 +20,11 @@ fn configs_default_toml_is_the_built_in_default() {
 #[test]
 fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
     for (text, key) in [
-        ("[train]\nepisodez = 3\n", "episodez"),
-        ("[walker]\nleg_length = \"long\"\n", "long"),
+        ("[train]\nepisodez = 3\n", "train.episodez"),
+        ("[walker]\nleg_length = \"long\"\n", "walker.leg_length"),
+        ("[agent]\nsigma_init = \"wide\"\n", "agent.sigma_init"),
+        ("[agent.period]\nbase = 2.5\n", "agent.period.base"),
+        ("[train]\nworkers = -1\n", "train.workers"),
         ("[agent]\ngamma = 1.5\n", "agent.gamma"),
         (
             "[agent.optimizer]\nactor_lr = -1.0\n",
