@@ -74,9 +74,12 @@ pub struct EvalOpts {
     pub out: Option<std::path::PathBuf>,
 }
 
-/// Loads and runs a model.
-pub fn run(model: &Path, o: &EvalOpts, walker: &walker::WalkerConfig) -> Result<EvalReport> {
-    let (steps, theta_dot0) = (o.steps, o.theta_dot0);
+/// Loads a model file; the walker takes the action ranges the model was
+/// trained with.
+pub fn load_model(
+    model: &Path,
+    walker: &walker::WalkerConfig,
+) -> Result<(agent::Policy, agent::model::ModelMeta, walker::WalkerConfig)> {
     let bytes = std::fs::read(model)
         .with_context(|| format!("cannot read the model file {}", model.display()))?;
     let (policy, meta) = agent::model::decode(&bytes)
@@ -85,6 +88,13 @@ pub fn run(model: &Path, o: &EvalOpts, walker: &walker::WalkerConfig) -> Result<
     w.vp = meta.ranges.vp;
     w.vk = meta.ranges.vk;
     w.sa = meta.ranges.sa;
+    Ok((policy, meta, w))
+}
+
+/// Loads and runs a model.
+pub fn run(model: &Path, o: &EvalOpts, walker: &walker::WalkerConfig) -> Result<EvalReport> {
+    let (steps, theta_dot0) = (o.steps, o.theta_dot0);
+    let (policy, meta, mut w) = load_model(model, walker)?;
     (w.velocity_noise, w.push_noise) = o.disturbance.noise();
     let r = agent::evaluate(&policy, &w, theta_dot0, steps, o.seed, None)?;
     let series = match &o.out {
@@ -127,9 +137,13 @@ fn write_series(dir: &Path, times: &[f64], model: &Path, o: &EvalOpts) -> Result
         .enumerate()
         .map(|(i, &t)| ((i + 1) as f64, t * 1e3))
         .collect();
+    let name = model
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| model.display().to_string());
     let title = format!(
-        "Step time under {} ({} steps, disturbance {:?}) — cf. the paper's Fig. 12",
-        model.display(),
+        "Step time per step (cf. Fig. 12): {name}, {} steps, disturbance {:?}",
         times.len(),
         o.disturbance
     );
