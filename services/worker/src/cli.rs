@@ -19,7 +19,8 @@ pub struct Args {
     /// Run id (overrides run.name).
     #[arg(long)]
     pub run: Option<String>,
-    /// This worker's id (default: w-<pid>).
+    /// This worker's id (default: w-<hostname>-<pid>, unique in containers
+    /// too, where every worker is pid 1).
     #[arg(long)]
     pub id: Option<String>,
     /// A zenoh config file (JSON5) for TLS or authentication.
@@ -40,9 +41,7 @@ pub fn main_with(args: Args) -> Result<()> {
         cfg.net.zenoh_config = Some(z);
     }
     cfg.validate().context("invalid options")?;
-    let id = args
-        .id
-        .unwrap_or_else(|| format!("w-{}", std::process::id()));
+    let id = args.id.unwrap_or_else(default_id);
     let rt = net::runtime()?;
     rt.block_on(async move {
         let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?;
@@ -76,4 +75,23 @@ pub fn main_with(args: Args) -> Result<()> {
 pub fn main_from_args(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     param_server::cli::init_tracing();
     main_with(Args::parse_from(args))
+}
+
+/// `w-<hostname>-<pid>` with only the characters a key allows.
+fn default_id() -> String {
+    let host = std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+        .unwrap_or_default();
+    let host: String = host
+        .trim()
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+        .take(40)
+        .collect();
+    if host.is_empty() {
+        format!("w-{}", std::process::id())
+    } else {
+        format!("w-{host}-{}", std::process::id())
+    }
 }

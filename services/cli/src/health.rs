@@ -1,0 +1,66 @@
+//! `biped health`: a container health check. Exit 0 when the server (or
+//! this host's worker) shows its liveliness token on the run's keys.
+
+use std::time::Duration;
+
+use anyhow::{bail, Result};
+
+/// What to check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Role {
+    /// A param-server of the run is alive.
+    Server,
+    /// A worker started on this host (id `w-<hostname>-…`) is alive.
+    Worker,
+}
+
+/// Checks within `within`; returns the key found.
+pub fn run(
+    connect: &str,
+    run: &str,
+    role: Role,
+    zenoh_config: Option<String>,
+    within: Duration,
+) -> Result<String> {
+    let net = agent::NetConfig {
+        connect: connect.to_string(),
+        zenoh_config,
+        ..agent::NetConfig::default()
+    };
+    let host = std::env::var("HOSTNAME").unwrap_or_default();
+    let rt = net::runtime()?;
+    let found = rt.block_on(async {
+        tokio::time::timeout(within, async {
+            let session = net::open(&net, net::Role::Connect, connect).await?;
+            let (key, prefix) = match role {
+                Role::Server => (proto::keys::alive_all(run, "server"), String::new()),
+                Role::Worker => (proto::keys::alive_all(run, "worker"), format!("w-{host}-")),
+            };
+            let replies = session
+                .liveliness()
+                .get(&key)
+                .timeout(within)
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut found = None;
+            while let Ok(r) = replies.recv_async().await {
+                if let Ok(s) = r.result() {
+                    let k = s.key_expr().as_str().to_string();
+                    if proto::keys::last(&k).starts_with(&prefix) {
+                        found = Some(k);
+                        break;
+                    }
+                }
+            }
+            let _ = session.close().await;
+            anyhow::Ok(found)
+        })
+        .await
+    });
+    match found {
+        Ok(Ok(Some(k))) => Ok(k),
+        Ok(Ok(None)) => bail!("no {role:?} of run `{run}` is alive at {connect}"),
+        Ok(Err(e)) => Err(e),
+        Err(_) => bail!("no answer from {connect} within {within:?}"),
+    }
+}
