@@ -75,6 +75,9 @@ pub struct EpisodeReport {
     pub version: u64,
     /// The worker's current segment length.
     pub period: u32,
+    /// Messages this worker has refused so far (weights, control).
+    #[serde(default)]
+    pub dropped: u64,
 }
 
 /// Messages dropped by the server, by reason.
@@ -140,6 +143,13 @@ pub struct Progress {
     pub staleness_max: u64,
     /// Each worker's current segment length.
     pub periods: BTreeMap<String, u32>,
+    /// Gradients applied per worker since this server incarnation started.
+    #[serde(default)]
+    pub gradients: BTreeMap<String, u64>,
+    /// Messages each worker has refused (weights, control), as it last
+    /// reported.
+    #[serde(default)]
+    pub worker_dropped: BTreeMap<String, u64>,
     /// Steps the deterministic policy walked at the last judgement.
     pub judged_steps: Option<u64>,
     /// Episodes counted when a judged policy first walked the goal.

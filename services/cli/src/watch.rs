@@ -20,6 +20,7 @@ fn line(p: &Progress) -> String {
     let periods: Vec<String> = p.periods.iter().map(|(w, n)| format!("{w}:{n}")).collect();
     format!(
         "v{} | reward mean {:.1} best {:.0} | {:.0} steps/s {:.0} upd/s | workers {} | staleness {:.1} (max {}) | N [{}] | judged {} | dropped {}",
+        // dropped: at the server by reason, then at the workers
         p.version,
         p.mean_reward,
         p.best_reward,
@@ -30,8 +31,35 @@ fn line(p: &Progress) -> String {
         p.staleness_max,
         periods.join(" "),
         p.judged_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into()),
-        p.rejected.total()
+        dropped(p)
     )
+}
+
+/// `3 (malformed 2, non_finite 1) + 1 at workers`, or `0`.
+fn dropped(p: &Progress) -> String {
+    let r = &p.rejected;
+    let parts: Vec<String> = [
+        ("malformed", r.malformed),
+        ("foreign_run", r.foreign_run),
+        ("wrong_version", r.wrong_version),
+        ("wrong_length", r.wrong_length),
+        ("non_finite", r.non_finite),
+        ("stale", r.stale),
+        ("oversized", r.oversized),
+    ]
+    .iter()
+    .filter(|(_, n)| *n > 0)
+    .map(|(k, n)| format!("{k} {n}"))
+    .collect();
+    let mut s = r.total().to_string();
+    if !parts.is_empty() {
+        s.push_str(&format!(" ({})", parts.join(", ")));
+    }
+    let at_workers: u64 = p.worker_dropped.values().sum();
+    if at_workers > 0 {
+        s.push_str(&format!(" + {at_workers} at workers"));
+    }
+    s
 }
 
 /// Follows `biped/<run>/progress` until a message says done, `stop` resolves,

@@ -61,6 +61,10 @@ pub struct Core {
     pub alive: BTreeMap<String, bool>,
     /// Latest segment length per worker.
     pub periods: BTreeMap<String, u32>,
+    /// Gradients applied per worker (this incarnation).
+    pub gradients: BTreeMap<String, u64>,
+    /// Messages each worker has refused, as it last reported.
+    pub worker_dropped: BTreeMap<String, u64>,
     /// Last gradient seq processed per worker.
     pub acks: BTreeMap<String, u64>,
     recent_rewards: VecDeque<f64>,
@@ -124,6 +128,8 @@ impl Core {
             rejected: Rejections::default(),
             alive: BTreeMap::new(),
             periods: BTreeMap::new(),
+            gradients: BTreeMap::new(),
+            worker_dropped: BTreeMap::new(),
             acks: BTreeMap::new(),
             recent_rewards: VecDeque::new(),
             best_reward: 0.0,
@@ -181,6 +187,8 @@ impl Core {
         }
         self.dirty = true;
         bounded_insert(&mut self.periods, worker, g.period);
+        let n = self.gradients.get(worker).copied().unwrap_or(0) + 1;
+        bounded_insert(&mut self.gradients, worker, n);
         self.steps_total += g.steps as u64;
         self.staleness.push_back(staleness);
         if self.staleness.len() > 100 {
@@ -203,6 +211,7 @@ impl Core {
             return None;
         }
         self.episodes += 1;
+        bounded_insert(&mut self.worker_dropped, worker, rep.dropped);
         self.recent_rewards.push_back(rep.reward);
         if self.recent_rewards.len() > 20 {
             self.recent_rewards.pop_front();
@@ -311,6 +320,8 @@ impl Core {
             staleness_mean: self.staleness.iter().sum::<u64>() as f64 / stale_n,
             staleness_max: self.staleness.iter().copied().max().unwrap_or(0),
             periods: self.periods.clone(),
+            gradients: self.gradients.clone(),
+            worker_dropped: self.worker_dropped.clone(),
             judged_steps: self.judged_steps,
             solved_at: self.solved_at,
             rejected: self.rejected.clone(),
@@ -393,6 +404,9 @@ mod tests {
         ));
         assert_eq!((c.rejected.non_finite, c.rejected.malformed), (1, 1));
         assert_eq!(c.learner.version, v);
+        // only applied gradients are counted per worker, and shown
+        assert_eq!(c.gradients["w"], v);
+        assert_eq!(c.progress(false).gradients["w"], v);
     }
 
     #[test]
@@ -406,6 +420,7 @@ mod tests {
         }
         assert_eq!(c.acks.len(), MAX_MEMBERS);
         assert_eq!(c.periods.len(), MAX_MEMBERS);
+        assert_eq!(c.gradients.len(), MAX_MEMBERS);
         assert_eq!(c.alive.len(), MAX_MEMBERS);
     }
 }

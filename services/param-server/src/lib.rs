@@ -59,6 +59,9 @@ pub struct Summary {
     pub resumed_from: Option<(u64, u64)>,
     /// Dropped messages.
     pub rejected: proto::Rejections,
+    /// Messages each worker refused (weights, control), as last reported.
+    #[serde(default)]
+    pub worker_dropped: std::collections::BTreeMap<String, u64>,
     /// Wall time of this incarnation (s).
     pub wall_s: f64,
 }
@@ -237,6 +240,7 @@ fn summary(core: &Core, completed: bool, resumed_from: Option<(u64, u64)>) -> Su
         completed,
         resumed_from,
         rejected: core.rejected.clone(),
+        worker_dropped: core.worker_dropped.clone(),
         wall_s: core.started.elapsed().as_secs_f64(),
     }
 }
@@ -295,6 +299,7 @@ fn compute_loop(
     let mut last_ck = Instant::now();
     let mut ck_version = core.learner.version;
     let mut ck_episodes = core.episodes;
+    let mut last_judged = u64::MAX;
     // publish the starting weights at once, for workers already waiting
     let w = encode_weights(me, core);
     let w = ZBytes::from(w);
@@ -335,10 +340,19 @@ fn compute_loop(
                         writeln!(metrics, "{line}")?;
                         if core.judge_due() {
                             let steps = core.judge()?;
-                            tracing::info!(
-                                "episode {}: the deterministic policy walks {steps} steps",
-                                core.episodes
-                            );
+                            // every 100 episodes, and whenever it changes, at info
+                            if steps != last_judged || core.episodes.is_multiple_of(100) {
+                                tracing::info!(
+                                    "episode {}: the deterministic policy walks {steps} steps",
+                                    core.episodes
+                                );
+                            } else {
+                                tracing::debug!(
+                                    "episode {}: the deterministic policy walks {steps} steps",
+                                    core.episodes
+                                );
+                            }
+                            last_judged = steps;
                         }
                         if core.finished() {
                             finished = true;

@@ -5,7 +5,7 @@
 
 pub mod cli;
 
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
@@ -74,7 +74,7 @@ pub async fn run(
     let latest: Arc<Slot> = Arc::new(Slot::default());
     let stop = Arc::new(AtomicBool::new(false));
     let told = Arc::new(AtomicBool::new(false));
-    let servers = Arc::new(AtomicU32::new(0));
+    let shared = Arc::new(Shared::default());
 
     let l2 = latest.clone();
     let _wsub = session
@@ -83,30 +83,42 @@ pub async fn run(
         .await
         .map_err(zerr)?;
     let (stop2, told2, run2) = (stop.clone(), told.clone(), run.clone());
+    let bad2 = shared.clone();
     let _csub = session
         .declare_subscriber(keys::control(&run))
-        .callback(move |s| {
-            if let Ok((_, Control::Stop)) =
-                proto::decode_json::<Control>(&s.payload().to_bytes(), &run2)
-            {
-                told2.store(true, Ordering::SeqCst);
-                stop2.store(true, Ordering::SeqCst);
-            }
-        })
+        .callback(
+            move |s| match proto::decode_json::<Control>(&s.payload().to_bytes(), &run2) {
+                Ok((_, Control::Stop)) => {
+                    told2.store(true, Ordering::SeqCst);
+                    stop2.store(true, Ordering::SeqCst);
+                }
+                Err(e) => {
+                    bad2.bad_control.fetch_add(1, Ordering::SeqCst);
+                    tracing::warn!("refused a control message: {e}");
+                }
+            },
+        )
         .await
         .map_err(zerr)?;
-    let sv = servers.clone();
+    let sv = shared.clone();
     let _ssub = session
         .liveliness()
         .declare_subscriber(keys::alive_all(&run, "server"))
         .history(true)
         .callback(move |s| {
             if s.kind() == SampleKind::Put {
-                sv.fetch_add(1, Ordering::SeqCst);
+                let n = sv.servers.fetch_add(1, Ordering::SeqCst) + 1;
+                tracing::info!(
+                    "server {} alive ({n} known)",
+                    keys::last(s.key_expr().as_str())
+                );
             } else {
-                let _ = sv.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
-                    Some(n.saturating_sub(1))
-                });
+                let _ = sv
+                    .servers
+                    .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
+                        Some(n.saturating_sub(1))
+                    });
+                tracing::info!("server {} gone", keys::last(s.key_expr().as_str()));
             }
         })
         .await
@@ -133,7 +145,7 @@ pub async fn run(
     let thread = std::thread::Builder::new()
         .name(format!("worker-{}", opts.id))
         .spawn(move || {
-            let r = compute_loop(&s2, &opts, &latest, &stop3, &servers, &grad_pub, &ep_pub);
+            let r = compute_loop(&s2, &opts, &latest, &stop3, &shared, &grad_pub, &ep_pub);
             let _ = done_tx.send(r);
         })
         .context("cannot start the compute thread")?;
@@ -149,6 +161,15 @@ pub async fn run(
     let mut s = result.map_err(|_| anyhow::anyhow!("the compute thread died"))??;
     s.told_to_stop = told.load(Ordering::SeqCst);
     Ok(s)
+}
+
+/// What the zenoh callbacks tell the walker thread.
+#[derive(Debug, Default)]
+struct Shared {
+    /// Parameter servers alive (liveliness).
+    servers: AtomicU32,
+    /// Control messages refused.
+    bad_control: AtomicU64,
 }
 
 /// The newest weights message, handed from the subscriber to the walker.
@@ -226,7 +247,7 @@ fn compute_loop(
     opts: &WorkerOptions,
     latest: &Slot,
     stop: &AtomicBool,
-    servers: &AtomicU32,
+    shared: &Shared,
     grad_pub: &zenoh::pubsub::Publisher<'_>,
     ep_pub: &zenoh::pubsub::Publisher<'_>,
 ) -> Result<WorkerSummary> {
@@ -244,7 +265,7 @@ fn compute_loop(
     let mut seq = 0u64;
     let sync = Duration::from_millis(cfg.train.sync_timeout_ms);
     while !stop.load(Ordering::SeqCst) {
-        let alive = servers.load(Ordering::SeqCst) > 0;
+        let alive = shared.servers.load(Ordering::SeqCst) > 0;
         if !alive {
             if was_alive {
                 tracing::warn!("no parameter server alive: pausing");
@@ -301,6 +322,13 @@ fn compute_loop(
             .wait()
             .map_err(zerr)?;
         summary.gradients += 1;
+        if summary.gradients.is_multiple_of(500) {
+            tracing::info!(
+                "{} gradients sent, {} episodes, weights version {base_version}",
+                summary.gradients,
+                summary.episodes
+            );
+        }
         if let Some(ep) = seg.episode {
             let rep = EpisodeReport {
                 index: ep.index,
@@ -311,6 +339,7 @@ fn compute_loop(
                 distance: ep.distance,
                 version: base_version,
                 period: seg.period as u32,
+                dropped: summary.weights_rejected + shared.bad_control.load(Ordering::SeqCst),
             };
             ep_pub
                 .put(proto::encode_json(&me, &rep))
