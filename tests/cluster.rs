@@ -345,6 +345,31 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             proto::keys::episode(&run, "evil"),
             b"{\"magic\":\"BA3C\",\"protocol\":1}".to_vec(),
         ),
+        // truncated: a valid gradient cut in the middle of its vector
+        (proto::keys::grad(&run, "evil"), {
+            let g = proto::encode_gradient(&me, &good(vec![0.0; n]));
+            g[..g.len() / 2].to_vec()
+        }),
+        // oversized: over the 64 MiB limit, rejected before decoding
+        (
+            proto::keys::grad(&run, "evil"),
+            vec![0u8; proto::MAX_MESSAGE_BYTES + 1],
+        ),
+        // an episode report with a NaN reward
+        (proto::keys::episode(&run, "evil"), {
+            let rep = proto::EpisodeReport {
+                index: 0,
+                reward: f64::NAN,
+                steps: 3,
+                end: proto::EpisodeEnd::Forward,
+                mean_step_time: 0.5,
+                distance: 1.0,
+                version: 0,
+                period: 10,
+                dropped: 0,
+            };
+            proto::encode_json(&me, &rep)
+        }),
     ];
     let rt = net::runtime().unwrap();
     let endpoint = c.endpoint();
@@ -405,14 +430,63 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     });
     c.worker("w0");
     c.worker("w1");
+    // garbage on the keys the workers listen to, once both are subscribed
+    // (a worker declares its liveliness after its subscribers)
+    rt.block_on(async {
+        let net = agent::NetConfig {
+            connect: endpoint.clone(),
+            ..agent::NetConfig::default()
+        };
+        let session = net::open(&net, net::Role::Connect, &endpoint)
+            .await
+            .unwrap();
+        let t0 = Instant::now();
+        loop {
+            let replies = session
+                .liveliness()
+                .get(proto::keys::alive_all(&run, "worker"))
+                .await
+                .unwrap();
+            let mut n = 0;
+            while replies.recv_async().await.is_ok() {
+                n += 1;
+            }
+            if n >= 2 {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(60), "workers not up");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        for (key, bytes) in [
+            (proto::keys::weights(&run), b"\x00garbage weights".to_vec()),
+            (proto::keys::weights(&run), vec![0u8; 1000]),
+            (
+                proto::keys::control(&run),
+                b"{\"command\":\"explode\"}".to_vec(),
+            ),
+        ] {
+            session
+                .put(key, bytes)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .unwrap();
+        }
+        session.close().await.unwrap();
+    });
     let s = c.wait_summary(300);
     assert_eq!(s["completed"], true, "{s}");
     let r = &s["rejected"];
-    assert_eq!(r["malformed"], 2, "{s}");
+    assert_eq!(r["malformed"], 3, "{s}");
     assert_eq!(r["foreign_run"], 1, "{s}");
-    assert_eq!(r["non_finite"], 1, "{s}");
+    assert_eq!(r["non_finite"], 2, "{s}");
     assert_eq!(r["wrong_length"], 1, "{s}");
     assert_eq!(r["wrong_version"], 1, "{s}");
+    assert_eq!(r["oversized"], 1, "{s}");
+    // each worker refused the 2 bad weights and the bad control message,
+    // and said so in its episode reports
+    let wd = &s["worker_dropped"];
+    assert_eq!(wd["w0"], 3, "{s}");
+    assert_eq!(wd["w1"], 3, "{s}");
     let counted = fs::read_to_string(c.run_dir().join("metrics.jsonl"))
         .unwrap()
         .lines()
@@ -474,4 +548,216 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
     let s = c.wait_summary(60);
     assert_eq!(last["episodes"], s["episodes"]);
     assert_eq!(last["version"], s["version"]);
+}
+
+/// The documented TLS + user/password example (deploy/zenoh/), with
+/// certificates made by its own script: a worker with the credentials
+/// trains; peers without them (plain TCP, no client certificate, a foreign
+/// CA, a wrong password) cannot read the weights or get a gradient applied.
+#[test]
+fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 100000\nstop_when_solved = false");
+    let d = c.dir.path().to_path_buf();
+    let repo = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
+    let make = |dir: &std::path::Path| {
+        let out = Command::new("bash")
+            .arg(repo.join("deploy/zenoh/make-certs"))
+            .arg(dir)
+            .output()
+            .expect("bash runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    make(&d.join("certs"));
+    make(&d.join("other"));
+    let certs = d.join("certs").display().to_string();
+    let from_example = |file: &str, name: &str, edit: &dyn Fn(String) -> String| {
+        let text = fs::read_to_string(repo.join("deploy/zenoh").join(file)).unwrap();
+        let p = d.join(name);
+        fs::write(&p, edit(text.replace("deploy/zenoh/certs", &certs))).unwrap();
+        p.display().to_string()
+    };
+    let server_cfg = from_example("server.json5", "server.json5", &|t| t);
+    let client_cfg = from_example("client.json5", "client.json5", &|t| t);
+    let no_cert = from_example("client.json5", "no-cert.json5", &|t| {
+        t.lines()
+            .filter(|l| !l.contains("connect_certificate") && !l.contains("connect_private_key"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
+    let other = d.join("other").display().to_string();
+    let foreign_ca = from_example("client.json5", "foreign-ca.json5", &|t| {
+        t.replace(&certs, &other)
+    });
+    let wrong_pwd = from_example("client.json5", "wrong-password.json5", &|t| {
+        t.replace("change-me-worker", "guess")
+    });
+    let port = c.port;
+    let tls = format!("tls/localhost:{port}");
+    let cfg = fs::read_to_string(c.config()).unwrap().replace(
+        &format!("[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n"),
+        &format!(
+            "[net]\nlisten = \"tls/127.0.0.1:{port}\"\nconnect = \"{tls}\"\nzenoh_config = \"{server_cfg}\"\nrequire_auth = true\n"
+        ),
+    );
+    assert!(cfg.contains("require_auth"), "{cfg}");
+    fs::write(c.config(), &cfg).unwrap();
+    // require_auth refuses a plain TCP listener, and says what to do
+    let out = Command::new(BIPED)
+        .args([
+            "param-server",
+            "--config",
+            &c.config(),
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+        ])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("require_auth") && err.contains("tls/"),
+        "{err}"
+    );
+
+    c.server();
+    let cfgp = c.config();
+    c.spawn(
+        "legit",
+        &[
+            "worker",
+            "--config",
+            &cfgp,
+            "--id",
+            "legit",
+            "--zenoh-config",
+            &client_cfg,
+        ],
+    );
+    let run = c.run.clone();
+    let rt = net::runtime().unwrap();
+    let logs = c.logs();
+    rt.block_on(async {
+        let net_ok = agent::NetConfig {
+            connect: tls.clone(),
+            zenoh_config: Some(client_cfg.clone()),
+            ..agent::NetConfig::default()
+        };
+        let session = net::open(&net_ok, net::Role::Connect, &tls).await.unwrap();
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        let progress = || async {
+            let s = tokio::time::timeout(Duration::from_secs(30), sub.recv_async())
+                .await
+                .unwrap_or_else(|_| panic!("no progress within 30 s\n{logs}"))
+                .unwrap();
+            proto::decode_json::<proto::Progress>(&s.payload().to_bytes(), &run)
+                .unwrap()
+                .1
+        };
+        let t0 = Instant::now();
+        let before = loop {
+            let p = progress().await;
+            if p.gradients.get("legit").copied().unwrap_or(0) >= 5 {
+                break p;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(90),
+                "the worker with credentials trains: {p:?}\n{logs}"
+            );
+        };
+        // a peer with the credentials reads the weights
+        let replies = session.get(proto::keys::weights(&run)).await.unwrap();
+        let reply = replies.recv_async().await.expect("a weights reply");
+        let bytes = reply.result().expect("weights").payload().to_bytes();
+        let (_, w) = proto::decode_weights(&bytes, &run, None).expect("weights decode");
+        assert!(w.version > 0);
+        let n = w.weights.len();
+        // strangers, all at once
+        let strangers: Vec<(&str, Option<String>, String)> = vec![
+            ("plain-tcp", None, format!("tcp/127.0.0.1:{port}")),
+            ("no-client-cert", Some(no_cert.clone()), tls.clone()),
+            ("foreign-ca", Some(foreign_ca.clone()), tls.clone()),
+            ("wrong-password", Some(wrong_pwd.clone()), tls.clone()),
+        ];
+        let mut tasks = Vec::new();
+        for (name, zc, ep) in strangers {
+            let run = run.clone();
+            tasks.push(tokio::spawn(async move {
+                let netc = agent::NetConfig {
+                    connect: ep.clone(),
+                    zenoh_config: zc,
+                    ..agent::NetConfig::default()
+                };
+                let cfg = net::config(&netc, net::Role::Connect, &ep).unwrap();
+                match tokio::time::timeout(Duration::from_secs(8), zenoh::open(cfg)).await {
+                    Ok(Ok(s)) => {
+                        // opened: it must still see nothing and change nothing
+                        let replies = s
+                            .get(proto::keys::weights(&run))
+                            .timeout(Duration::from_secs(2))
+                            .await
+                            .unwrap();
+                        let got = replies
+                            .recv_async()
+                            .await
+                            .ok()
+                            .and_then(|r| r.result().ok().cloned());
+                        assert!(got.is_none(), "{name} read the weights");
+                        let g = proto::Gradient {
+                            base_version: 0,
+                            incarnation: 0,
+                            seq: 1,
+                            steps: 10,
+                            period: 10,
+                            episode_reward: 0.0,
+                            grad: vec![0.0; n],
+                        };
+                        let env = proto::Envelope {
+                            run: run.clone(),
+                            sender: name.into(),
+                        };
+                        let _ = s
+                            .put(
+                                proto::keys::grad(&run, name),
+                                proto::encode_gradient(&env, &g),
+                            )
+                            .await;
+                        let _ = s.close().await;
+                        format!("{name}: session opened, saw nothing")
+                    }
+                    Ok(Err(e)) => format!("{name}: refused ({e})"),
+                    Err(_) => format!("{name}: not connected within 8 s"),
+                }
+            }));
+        }
+        for t in tasks {
+            eprintln!("{}", t.await.expect("stranger task"));
+        }
+        // the legit worker goes on; no stranger's gradient was applied
+        let t0 = Instant::now();
+        loop {
+            let p = progress().await;
+            assert!(
+                p.gradients.keys().all(|k| k == "legit"),
+                "a stranger's gradient was applied: {:?}",
+                p.gradients
+            );
+            if p.gradients["legit"] > before.gradients["legit"] + 5 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "training stalled: {p:?}"
+            );
+        }
+        session.close().await.unwrap();
+    });
 }

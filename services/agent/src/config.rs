@@ -277,6 +277,9 @@ pub struct NetConfig {
     /// An optional zenoh config file (JSON5) for TLS or authentication;
     /// the endpoints above are set on top of it.
     pub zenoh_config: Option<String>,
+    /// The param-server refuses to start unless it listens on a `tls/`
+    /// endpoint with a zenoh config that names a user/password dictionary.
+    pub require_auth: bool,
 }
 
 impl Default for NetConfig {
@@ -285,6 +288,7 @@ impl Default for NetConfig {
             listen: "tcp/127.0.0.1:7447".into(),
             connect: "tcp/127.0.0.1:7447".into(),
             zenoh_config: None,
+            require_auth: false,
         }
     }
 }

@@ -47,7 +47,41 @@ pub fn config(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<Conf
         }
     }
     set(&mut c, "scouting/multicast/enabled", "false")?;
+    if role == Role::Listen && net.require_auth {
+        require_auth(&c, net, endpoint)?;
+    }
     Ok(c)
+}
+
+/// `net.require_auth`: a `tls/` endpoint, and a zenoh config with a
+/// user/password dictionary (so that every peer must present a user and a
+/// password over an encrypted link).
+fn require_auth(c: &Config, net: &agent::NetConfig, endpoint: &str) -> Result<()> {
+    if !endpoint.starts_with("tls/") {
+        anyhow::bail!(
+            "net.require_auth is set but the server would listen on `{endpoint}`: listen on a tls/ endpoint (e.g. --listen tls/0.0.0.0:7447)"
+        );
+    }
+    let file = net.zenoh_config.as_deref().unwrap_or("(none)");
+    let dict = c
+        .get_json("transport/auth/usrpwd/dictionary_file")
+        .unwrap_or_default();
+    if dict.is_empty() || dict == "null" {
+        anyhow::bail!(
+            "net.require_auth is set but the zenoh config {file} names no transport.auth.usrpwd.dictionary_file: add one (see deploy/zenoh/README.md)"
+        );
+    }
+    for key in ["listen_certificate", "listen_private_key"] {
+        let v = c
+            .get_json(&format!("transport/link/tls/{key}"))
+            .unwrap_or_default();
+        if v.is_empty() || v == "null" {
+            anyhow::bail!(
+                "net.require_auth is set but the zenoh config {file} has no transport.link.tls.{key}"
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The multi-threaded tokio runtime every process runs zenoh on (zenoh
