@@ -15,6 +15,7 @@ mod plot;
 mod render;
 mod report;
 mod simulate;
+mod soak;
 mod train;
 mod watch;
 
@@ -174,6 +175,32 @@ enum Command {
         /// A zenoh config file (JSON5) for TLS or authentication.
         #[arg(long)]
         zenoh_config: Option<String>,
+    },
+    /// A long run under churn: N workers, one killed (SIGKILL) and restarted
+    /// every K seconds, the param-server killed and restarted once; then
+    /// checks episodes, checkpoints and the server's memory.
+    Soak {
+        /// The run's TOML config (its [net] gets a free loopback port).
+        #[arg(long, default_value = DEFAULT_CONFIG)]
+        config: PathBuf,
+        /// Run id (a fresh run directory is required).
+        #[arg(long, default_value = "soak")]
+        run: String,
+        /// Minutes to run, in (0, 1440].
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Worker processes.
+        #[arg(long, value_parser = args::count, default_value_t = 4)]
+        workers: u64,
+        /// Seconds between worker kills, in [1, 3600].
+        #[arg(long, default_value_t = 30.0)]
+        kill_every: f64,
+        /// Seconds after each server start excluded from the memory check.
+        #[arg(long, default_value_t = 60.0)]
+        warmup: f64,
+        /// Largest allowed growth of the server's memory after warm-up.
+        #[arg(long, default_value_t = 0.10)]
+        max_growth: f64,
     },
     /// The parameter server (what `biped train` starts).
     ParamServer(param_server::cli::Args),
@@ -429,6 +456,46 @@ fn main() -> Result<()> {
                 std::time::Duration::from_secs_f64(timeout),
             )?;
             println!("alive: {k}");
+        }
+        Command::Soak {
+            config,
+            run,
+            minutes,
+            workers,
+            kill_every,
+            warmup,
+            max_growth,
+        } => {
+            let secs = |name: &str, v: f64, lo: f64, hi: f64| -> Result<std::time::Duration> {
+                if !(v.is_finite() && v >= lo && v <= hi) {
+                    anyhow::bail!("--{name} must be in [{lo}, {hi}], got {v}");
+                }
+                Ok(std::time::Duration::from_secs_f64(v))
+            };
+            if minutes <= 0.0 {
+                anyhow::bail!("--minutes must be above 0, got {minutes}");
+            }
+            let duration = secs("minutes", minutes * 60.0, 1.0, 86_400.0)?;
+            let kill_every = secs("kill-every", kill_every, 1.0, 3600.0)?;
+            let warmup = secs("warmup", warmup, 0.0, 86_400.0)?;
+            if !(max_growth.is_finite() && max_growth >= 0.0) {
+                anyhow::bail!("--max-growth must be a fraction >= 0, got {max_growth}");
+            }
+            let mut cfg = load_config(&config)?;
+            cfg.run.name = run;
+            cfg.validate()?;
+            let r = soak::run(&soak::SoakOpts {
+                config: cfg,
+                duration,
+                workers: workers as usize,
+                kill_every,
+                warmup,
+                max_growth,
+            })?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+            if !r.passed {
+                anyhow::bail!("the soak failed a check (see above)");
+            }
         }
         Command::ParamServer(a) => param_server::cli::main_with(a)?,
         Command::Worker(a) => worker::cli::main_with(a)?,

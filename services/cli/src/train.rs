@@ -26,7 +26,7 @@ fn run_dir(cfg: &RunConfig) -> PathBuf {
     PathBuf::from(&cfg.run.dir).join(&cfg.run.name)
 }
 
-fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
+pub(crate) fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
     let out = fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
     let err = out.try_clone()?;
     Command::new(exe)
@@ -38,7 +38,7 @@ fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
         .with_context(|| format!("cannot start {}", exe.display()))
 }
 
-fn terminate(child: &mut Child) {
+pub(crate) fn terminate(child: &mut Child) {
     if let Ok(None) = child.try_wait() {
         let _ = Command::new("kill")
             .args(["-TERM", &child.id().to_string()])
@@ -47,7 +47,7 @@ fn terminate(child: &mut Child) {
     }
 }
 
-fn wait_or_kill(child: &mut Child, within: Duration) {
+pub(crate) fn wait_or_kill(child: &mut Child, within: Duration) {
     let t0 = Instant::now();
     while t0.elapsed() < within {
         if let Ok(Some(_)) = child.try_wait() {
