@@ -56,6 +56,15 @@ pub fn fps(s: &str) -> Result<f64, String> {
     finite_in(s, 1.0, 240.0)
 }
 
+/// A duration in seconds, in (0, 86400].
+pub fn seconds(s: &str) -> Result<f64, String> {
+    let v = finite_in(s, 0.0, 86_400.0)?;
+    if v == 0.0 {
+        return Err("0 is out of range; expected a number of seconds in (0, 86400]".into());
+    }
+    Ok(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

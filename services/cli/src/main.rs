@@ -65,8 +65,9 @@ enum Command {
         /// Print progress as JSON lines instead of a bar.
         #[arg(long)]
         json: bool,
-        /// Give up after this many seconds without a progress message.
-        #[arg(long)]
+        /// Give up after this many seconds without a progress message, in
+        /// (0, 86400].
+        #[arg(long, value_parser = args::seconds)]
         idle_timeout: Option<f64>,
         /// A zenoh config file (JSON5) for TLS or authentication.
         #[arg(long)]
@@ -150,8 +151,8 @@ enum Command {
         /// Synthetic workers, e.g. --workers 1,2,4.
         #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
         workers: Vec<usize>,
-        /// Seconds of publishing per measurement.
-        #[arg(long, default_value_t = 3.0)]
+        /// Seconds of publishing per measurement, in (0, 86400].
+        #[arg(long, value_parser = args::seconds, default_value_t = 3.0)]
         seconds: f64,
         /// Loopback port to use.
         #[arg(long, default_value_t = 17999)]
@@ -169,8 +170,8 @@ enum Command {
         /// server or worker.
         #[arg(long, value_enum, default_value_t = health::Role::Server)]
         role: health::Role,
-        /// Seconds to wait for an answer.
-        #[arg(long, default_value_t = 5.0)]
+        /// Seconds to wait for an answer, in (0, 86400].
+        #[arg(long, value_parser = args::seconds, default_value_t = 5.0)]
         timeout: f64,
         /// A zenoh config file (JSON5) for TLS or authentication.
         #[arg(long)]
@@ -445,9 +446,6 @@ fn main() -> Result<()> {
             timeout,
             zenoh_config,
         } => {
-            if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
-                anyhow::bail!("--timeout must be in (0, 3600] seconds, got {timeout}");
-            }
             let k = health::run(
                 &connect,
                 &run,

@@ -42,6 +42,9 @@ pub fn main_with(args: Args) -> Result<()> {
     }
     cfg.validate().context("invalid options")?;
     let id = args.id.unwrap_or_else(default_id);
+    if !proto::keys::valid_id(&id) {
+        anyhow::bail!("--id `{id}` must be 1–64 characters of [A-Za-z0-9_.-]");
+    }
     let rt = net::runtime()?;
     rt.block_on(async move {
         let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?;
