@@ -476,17 +476,23 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     let s = c.wait_summary(300);
     assert_eq!(s["completed"], true, "{s}");
     let r = &s["rejected"];
-    assert_eq!(r["malformed"], 3, "{s}");
+    // malformed: the garbage, the bad report, the truncated gradient, and
+    // the NaN report (JSON has no NaN: it travels as null and is refused)
+    assert_eq!(r["malformed"], 4, "{s}");
     assert_eq!(r["foreign_run"], 1, "{s}");
-    assert_eq!(r["non_finite"], 2, "{s}");
+    assert_eq!(r["non_finite"], 1, "{s}");
     assert_eq!(r["wrong_length"], 1, "{s}");
     assert_eq!(r["wrong_version"], 1, "{s}");
     assert_eq!(r["oversized"], 1, "{s}");
-    // each worker refused the 2 bad weights and the bad control message,
-    // and said so in its episode reports
+    // each worker refused the bad control message and the bad weights it
+    // saw, and said so in its episode reports (a weights message that a
+    // newer one replaced before the walker looked is neither used nor
+    // counted: the worker keeps only the newest)
     let wd = &s["worker_dropped"];
-    assert_eq!(wd["w0"], 3, "{s}");
-    assert_eq!(wd["w1"], 3, "{s}");
+    for w in ["w0", "w1"] {
+        let n = wd[w].as_u64().unwrap_or(0);
+        assert!((2..=3).contains(&n), "{w}: {s}");
+    }
     let counted = fs::read_to_string(c.run_dir().join("metrics.jsonl"))
         .unwrap()
         .lines()
@@ -550,10 +556,11 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
     assert_eq!(last["version"], s["version"]);
 }
 
-/// The documented TLS + user/password example (deploy/zenoh/), with
-/// certificates made by its own script: a worker with the credentials
-/// trains; peers without them (plain TCP, no client certificate, a foreign
-/// CA, a wrong password) cannot read the weights or get a gradient applied.
+/// The documented encryption + user/password example (deploy/zenoh/: QUIC
+/// with client certificates), with certificates made by its own script: a
+/// worker with the credentials trains; peers without them (plain TCP, no
+/// client certificate, a foreign CA, a wrong password, no password) cannot
+/// read the weights or get a gradient applied.
 #[test]
 fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     let _g = lock();
@@ -596,12 +603,18 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     let wrong_pwd = from_example("client.json5", "wrong-password.json5", &|t| {
         t.replace("change-me-worker", "guess")
     });
+    let no_pwd = from_example("client.json5", "no-password.json5", &|t| {
+        t.lines()
+            .filter(|l| !l.contains("user:") && !l.contains("password:"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
     let port = c.port;
-    let tls = format!("tls/localhost:{port}");
+    let tls = format!("quic/127.0.0.1:{port}");
     let cfg = fs::read_to_string(c.config()).unwrap().replace(
         &format!("[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n"),
         &format!(
-            "[net]\nlisten = \"tls/127.0.0.1:{port}\"\nconnect = \"{tls}\"\nzenoh_config = \"{server_cfg}\"\nrequire_auth = true\n"
+            "[net]\nlisten = \"quic/127.0.0.1:{port}\"\nconnect = \"{tls}\"\nzenoh_config = \"{server_cfg}\"\nrequire_auth = true\n"
         ),
     );
     assert!(cfg.contains("require_auth"), "{cfg}");
@@ -621,7 +634,7 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("require_auth") && err.contains("tls/"),
+        err.contains("require_auth") && err.contains("quic/"),
         "{err}"
     );
 
@@ -681,11 +694,15 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
         assert!(w.version > 0);
         let n = w.weights.len();
         // strangers, all at once
+        // the first entry is the control: the same code path with the
+        // credentials must open a session and read the weights
         let strangers: Vec<(&str, Option<String>, String)> = vec![
+            ("control", Some(client_cfg.clone()), tls.clone()),
             ("plain-tcp", None, format!("tcp/127.0.0.1:{port}")),
             ("no-client-cert", Some(no_cert.clone()), tls.clone()),
             ("foreign-ca", Some(foreign_ca.clone()), tls.clone()),
             ("wrong-password", Some(wrong_pwd.clone()), tls.clone()),
+            ("no-password", Some(no_pwd.clone()), tls.clone()),
         ];
         let mut tasks = Vec::new();
         for (name, zc, ep) in strangers {
@@ -710,6 +727,11 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
                             .await
                             .ok()
                             .and_then(|r| r.result().ok().cloned());
+                        if name == "control" {
+                            assert!(got.is_some(), "the control could not read the weights");
+                            let _ = s.close().await;
+                            return "control: session opened, read the weights".to_string();
+                        }
                         assert!(got.is_none(), "{name} read the weights");
                         let g = proto::Gradient {
                             base_version: 0,
@@ -739,7 +761,11 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
             }));
         }
         for t in tasks {
-            eprintln!("{}", t.await.expect("stranger task"));
+            let said = t.await.expect("stranger task");
+            eprintln!("{said}");
+            if said.starts_with("control") {
+                assert!(said.contains("read the weights"), "{said}");
+            }
         }
         // the legit worker goes on; no stranger's gradient was applied
         let t0 = Instant::now();

@@ -277,8 +277,9 @@ pub struct NetConfig {
     /// An optional zenoh config file (JSON5) for TLS or authentication;
     /// the endpoints above are set on top of it.
     pub zenoh_config: Option<String>,
-    /// The param-server refuses to start unless it listens on a `tls/`
-    /// endpoint with a zenoh config that names a user/password dictionary.
+    /// The param-server refuses to start unless it listens on an encrypted
+    /// (`quic/`) endpoint with a zenoh config that names a user/password
+    /// dictionary and a listen certificate.
     pub require_auth: bool,
 }
 

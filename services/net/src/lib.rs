@@ -53,13 +53,13 @@ pub fn config(net: &agent::NetConfig, role: Role, endpoint: &str) -> Result<Conf
     Ok(c)
 }
 
-/// `net.require_auth`: a `tls/` endpoint, and a zenoh config with a
+/// `net.require_auth`: a `quic/` (or `tls/`) endpoint, and a zenoh config with a
 /// user/password dictionary (so that every peer must present a user and a
 /// password over an encrypted link).
 fn require_auth(c: &Config, net: &agent::NetConfig, endpoint: &str) -> Result<()> {
-    if !endpoint.starts_with("tls/") {
+    if !endpoint.starts_with("quic/") && !endpoint.starts_with("tls/") {
         anyhow::bail!(
-            "net.require_auth is set but the server would listen on `{endpoint}`: listen on a tls/ endpoint (e.g. --listen tls/0.0.0.0:7447)"
+            "net.require_auth is set but the server would listen on `{endpoint}`: listen on an encrypted endpoint (e.g. --listen quic/0.0.0.0:7447)"
         );
     }
     let file = net.zenoh_config.as_deref().unwrap_or("(none)");
