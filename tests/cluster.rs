@@ -471,6 +471,29 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
                 .await
                 .unwrap();
         }
+        // the workers' episode reports carry their counts to the server
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        let t0 = Instant::now();
+        loop {
+            let sample = tokio::time::timeout(Duration::from_secs(30), sub.recv_async())
+                .await
+                .expect("progress within 30 s")
+                .unwrap();
+            let (_, p): (_, proto::Progress) =
+                proto::decode_json(&sample.payload().to_bytes(), &run).unwrap();
+            let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
+            if seen("w0") >= 3 && seen("w1") >= 3 {
+                break;
+            }
+            assert!(
+                !p.done && t0.elapsed() < Duration::from_secs(60),
+                "the workers did not report their refusals: {:?}",
+                p.worker_dropped
+            );
+        }
         session.close().await.unwrap();
     });
     let s = c.wait_summary(300);
@@ -484,15 +507,11 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     assert_eq!(r["wrong_length"], 1, "{s}");
     assert_eq!(r["wrong_version"], 1, "{s}");
     assert_eq!(r["oversized"], 1, "{s}");
-    // each worker refused the bad control message and the bad weights it
-    // saw, and said so in its episode reports (a weights message that a
-    // newer one replaced before the walker looked is neither used nor
-    // counted: the worker keeps only the newest)
+    // each worker refused the 2 bad weights and the bad control message,
+    // and said so in its episode reports
     let wd = &s["worker_dropped"];
-    for w in ["w0", "w1"] {
-        let n = wd[w].as_u64().unwrap_or(0);
-        assert!((2..=3).contains(&n), "{w}: {s}");
-    }
+    assert_eq!(wd["w0"], 3, "{s}");
+    assert_eq!(wd["w1"], 3, "{s}");
     let counted = fs::read_to_string(c.run_dir().join("metrics.jsonl"))
         .unwrap()
         .lines()

@@ -132,6 +132,70 @@ impl<'a> Reader<'a> {
     }
 }
 
+/// Checks a binary message's frame without decoding its body or vector:
+/// size, magic, version, kind, run, and that the lengths add up to the
+/// message's size. O(header); for a subscriber callback that must stay
+/// cheap. A message that passes can still fail a full decode (a bad body,
+/// a NaN).
+fn check_frame(
+    bytes: &[u8],
+    kind: u8,
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(), DecodeError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(DecodeError::Oversized(bytes.len()));
+    }
+    let mut r = Reader { b: bytes };
+    if r.take(4, "magic").map_err(|_| DecodeError::BadMagic)? != MAGIC {
+        return Err(DecodeError::BadMagic);
+    }
+    let v = r.take(2, "version")?;
+    let version = u16::from_le_bytes([v[0], v[1]]);
+    if version != PROTOCOL_VERSION {
+        return Err(DecodeError::WrongVersion { got: version });
+    }
+    let k = r.u8("kind")?;
+    if k != kind {
+        return Err(DecodeError::WrongKind {
+            got: k,
+            expected: kind,
+        });
+    }
+    let msg_run = r.string("run id")?;
+    if msg_run != run {
+        return Err(DecodeError::ForeignRun {
+            got: msg_run,
+            expected: run.to_string(),
+        });
+    }
+    r.string("sender")?;
+    let body_len = r.u32("body length")? as usize;
+    r.take(body_len, "body")?;
+    let n = r.u32("vector length")? as usize;
+    if let Some(expected) = expected_len {
+        if n != expected {
+            return Err(DecodeError::WrongLength { got: n, expected });
+        }
+    }
+    if n.checked_mul(4) != Some(r.b.len()) {
+        return Err(DecodeError::Malformed(format!(
+            "the vector of {n} floats does not fill the {} bytes left",
+            r.b.len()
+        )));
+    }
+    Ok(())
+}
+
+/// [`check_frame`] for a weights message.
+pub fn check_weights_frame(
+    bytes: &[u8],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(), DecodeError> {
+    check_frame(bytes, KIND_WEIGHTS, run, expected_len)
+}
+
 fn decode_binary<T: DeserializeOwned>(
     bytes: &[u8],
     kind: u8,

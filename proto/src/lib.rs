@@ -14,8 +14,8 @@ pub mod keys;
 mod messages;
 
 pub use codec::{
-    decode_gradient, decode_json, decode_weights, encode_gradient, encode_json, encode_weights,
-    encode_weights_from, DecodeError, Envelope, JsonMessage, MAGIC, MAX_MESSAGE_BYTES,
-    PROTOCOL_VERSION,
+    check_weights_frame, decode_gradient, decode_json, decode_weights, encode_gradient,
+    encode_json, encode_weights, encode_weights_from, DecodeError, Envelope, JsonMessage, MAGIC,
+    MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
 pub use messages::{Control, EpisodeEnd, EpisodeReport, Gradient, Progress, Rejections, Weights};

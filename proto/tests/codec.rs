@@ -168,12 +168,53 @@ fn json_messages_round_trip_and_refuse_foreign_ones() {
     );
 }
 
+#[test]
+fn the_weights_frame_check_agrees_with_the_decoder_on_framing() {
+    let w = Weights {
+        version: 3,
+        incarnation: 1,
+        episodes: 2,
+        acks: Default::default(),
+        weights: vec![0.5; 40],
+    };
+    let good = encode_weights(&env(), &w);
+    assert!(check_weights_frame(&good, "run1", Some(40)).is_ok());
+    assert!(matches!(
+        check_weights_frame(&good, "run1", Some(41)),
+        Err(DecodeError::WrongLength { .. })
+    ));
+    assert!(matches!(
+        check_weights_frame(&good, "other", None),
+        Err(DecodeError::ForeignRun { .. })
+    ));
+    assert!(matches!(
+        check_weights_frame(b"garbage", "run1", None),
+        Err(DecodeError::BadMagic)
+    ));
+    // a gradient is not weights
+    assert!(check_weights_frame(&encode_gradient(&env(), &grad(40)), "run1", None).is_err());
+    // every truncation and one extra byte break the frame
+    for cut in 0..good.len() {
+        assert!(
+            check_weights_frame(&good[..cut], "run1", None).is_err(),
+            "cut {cut}"
+        );
+    }
+    let mut long = good.clone();
+    long.push(0);
+    assert!(check_weights_frame(&long, "run1", None).is_err());
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(2000))]
     #[test]
     fn decoders_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
         let _ = decode_gradient(&bytes, "run1", None);
         let _ = decode_weights(&bytes, "run1", Some(10));
+        // whatever passes the full decoder passes the frame check
+        if decode_weights(&bytes, "run1", None).is_ok() {
+            prop_assert!(check_weights_frame(&bytes, "run1", None).is_ok());
+        }
         let _ = decode_json::<EpisodeReport>(&bytes, "run1");
         let _ = decode_json::<Progress>(&bytes, "run1");
         let _ = decode_json::<Control>(&bytes, "run1");

@@ -71,3 +71,55 @@ pub fn load_newest(dir: &Path) -> Found {
     }
     (None, skipped)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use agent::optim::Optimizer;
+
+    fn ck(version: u64) -> Checkpoint {
+        let cfg = agent::AgentConfig::default();
+        let p = agent::Policy::new(&cfg, &walker::WalkerConfig::default(), 1).unwrap();
+        let weights = p.net.weights().unwrap();
+        let optimizer = Optimizer::new(cfg.optimizer, weights.len(), p.net.actor_len());
+        Checkpoint {
+            version,
+            episodes: version / 2,
+            shape: p.net.shape().clone(),
+            weights,
+            optimizer,
+            rng_state: vec![7],
+            config_hash: "x".into(),
+        }
+    }
+
+    #[test]
+    fn a_corrupt_newest_checkpoint_is_named_and_the_previous_one_used() {
+        let dir = tempfile::tempdir().unwrap();
+        save(dir.path(), &ck(10), 5).unwrap();
+        let newest = save(dir.path(), &ck(20), 5).unwrap();
+        let good = fs::read(&newest).unwrap();
+        for (what, bytes) in [
+            ("truncated", good[..good.len() / 3].to_vec()),
+            ("bit-flipped", {
+                let mut b = good.clone();
+                let i = b.len() / 2;
+                b[i] ^= 0x10;
+                b
+            }),
+            ("emptied", Vec::new()),
+        ] {
+            fs::write(&newest, &bytes).unwrap();
+            let (found, skipped) = load_newest(dir.path());
+            let (path, c) = found.unwrap_or_else(|| panic!("{what}: nothing loaded"));
+            assert_eq!(c.version, 10, "{what}: the previous good one is used");
+            assert_ne!(path, newest);
+            assert_eq!(skipped.len(), 1, "{what}");
+            assert_eq!(skipped[0].0, newest, "{what}: the bad one is named");
+            assert!(!skipped[0].1.is_empty());
+        }
+        // intact again: the newest wins
+        fs::write(&newest, &good).unwrap();
+        assert_eq!(load_newest(dir.path()).0.unwrap().1.version, 20);
+    }
+}

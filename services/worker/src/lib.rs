@@ -77,9 +77,24 @@ pub async fn run(
     let shared = Arc::new(Shared::default());
 
     let l2 = latest.clone();
+    let (bad1, run1) = (shared.clone(), run.clone());
     let _wsub = session
         .declare_subscriber(keys::weights(&run))
-        .callback(move |s| l2.put(s.payload().to_bytes().into_owned()))
+        .callback(move |s| {
+            let bytes = s.payload().to_bytes();
+            // a message that is not even a weights frame of this run is
+            // counted here and never reaches the slot (where a newer message
+            // could replace it unseen)
+            match proto::check_weights_frame(&bytes, &run1, None) {
+                Ok(()) => l2.put(bytes.into_owned()),
+                Err(e) => {
+                    let n = bad1.bad_weights.fetch_add(1, Ordering::SeqCst) + 1;
+                    if n.is_power_of_two() {
+                        tracing::warn!("refused a weights message ({n} so far): {e}");
+                    }
+                }
+            }
+        })
         .await
         .map_err(zerr)?;
     let (stop2, told2, run2) = (stop.clone(), told.clone(), run.clone());
@@ -93,8 +108,10 @@ pub async fn run(
                     stop2.store(true, Ordering::SeqCst);
                 }
                 Err(e) => {
-                    bad2.bad_control.fetch_add(1, Ordering::SeqCst);
-                    tracing::warn!("refused a control message: {e}");
+                    let n = bad2.bad_control.fetch_add(1, Ordering::SeqCst) + 1;
+                    if n.is_power_of_two() {
+                        tracing::warn!("refused a control message ({n} so far): {e}");
+                    }
                 }
             },
         )
@@ -170,6 +187,8 @@ struct Shared {
     servers: AtomicU32,
     /// Control messages refused.
     bad_control: AtomicU64,
+    /// Weights messages refused by the frame check.
+    bad_weights: AtomicU64,
 }
 
 /// The newest weights message, handed from the subscriber to the walker.
@@ -339,7 +358,9 @@ fn compute_loop(
                 distance: ep.distance,
                 version: base_version,
                 period: seg.period as u32,
-                dropped: summary.weights_rejected + shared.bad_control.load(Ordering::SeqCst),
+                dropped: summary.weights_rejected
+                    + shared.bad_weights.load(Ordering::SeqCst)
+                    + shared.bad_control.load(Ordering::SeqCst),
             };
             ep_pub
                 .put(proto::encode_json(&me, &rep))
