@@ -132,76 +132,24 @@ impl<'a> Reader<'a> {
     }
 }
 
-/// Checks a binary message's frame without decoding its body or vector:
-/// size, magic, version, kind, run, and that the lengths add up to the
-/// message's size. O(header); for a subscriber callback that must stay
-/// cheap. A message that passes can still fail a full decode (a bad body,
-/// a NaN).
-fn check_frame(
-    bytes: &[u8],
+/// A binary message's parts, framed but not decoded.
+struct Frame<'a> {
+    run: String,
+    sender: String,
+    body: &'a [u8],
+    /// `4 · n` bytes of little-endian f32.
+    vector: &'a [u8],
+}
+
+/// Splits a binary message into its parts: size, magic, version, kind, run,
+/// and lengths that add up to the message's size. O(header): neither the
+/// body nor the vector is decoded.
+fn frame<'a>(
+    bytes: &'a [u8],
     kind: u8,
     run: &str,
     expected_len: Option<usize>,
-) -> Result<(), DecodeError> {
-    if bytes.len() > MAX_MESSAGE_BYTES {
-        return Err(DecodeError::Oversized(bytes.len()));
-    }
-    let mut r = Reader { b: bytes };
-    if r.take(4, "magic").map_err(|_| DecodeError::BadMagic)? != MAGIC {
-        return Err(DecodeError::BadMagic);
-    }
-    let v = r.take(2, "version")?;
-    let version = u16::from_le_bytes([v[0], v[1]]);
-    if version != PROTOCOL_VERSION {
-        return Err(DecodeError::WrongVersion { got: version });
-    }
-    let k = r.u8("kind")?;
-    if k != kind {
-        return Err(DecodeError::WrongKind {
-            got: k,
-            expected: kind,
-        });
-    }
-    let msg_run = r.string("run id")?;
-    if msg_run != run {
-        return Err(DecodeError::ForeignRun {
-            got: msg_run,
-            expected: run.to_string(),
-        });
-    }
-    r.string("sender")?;
-    let body_len = r.u32("body length")? as usize;
-    r.take(body_len, "body")?;
-    let n = r.u32("vector length")? as usize;
-    if let Some(expected) = expected_len {
-        if n != expected {
-            return Err(DecodeError::WrongLength { got: n, expected });
-        }
-    }
-    if n.checked_mul(4) != Some(r.b.len()) {
-        return Err(DecodeError::Malformed(format!(
-            "the vector of {n} floats does not fill the {} bytes left",
-            r.b.len()
-        )));
-    }
-    Ok(())
-}
-
-/// [`check_frame`] for a weights message.
-pub fn check_weights_frame(
-    bytes: &[u8],
-    run: &str,
-    expected_len: Option<usize>,
-) -> Result<(), DecodeError> {
-    check_frame(bytes, KIND_WEIGHTS, run, expected_len)
-}
-
-fn decode_binary<T: DeserializeOwned>(
-    bytes: &[u8],
-    kind: u8,
-    run: &str,
-    expected_len: Option<usize>,
-) -> Result<(Envelope, T, Vec<f32>), DecodeError> {
+) -> Result<Frame<'a>, DecodeError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
         return Err(DecodeError::Oversized(bytes.len()));
     }
@@ -231,18 +179,13 @@ fn decode_binary<T: DeserializeOwned>(
     let sender = r.string("sender")?;
     let body_len = r.u32("body length")? as usize;
     let body = r.take(body_len, "body")?;
-    let (meta, used): (T, usize) = bincode::serde::decode_from_slice(body, bincode_cfg())
-        .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
-    if used != body.len() {
-        return Err(DecodeError::Malformed("trailing bytes in body".into()));
-    }
     let n = r.u32("vector length")? as usize;
     if let Some(expected) = expected_len {
         if n != expected {
             return Err(DecodeError::WrongLength { got: n, expected });
         }
     }
-    let raw = r.take(
+    let vector = r.take(
         n.checked_mul(4)
             .ok_or_else(|| DecodeError::Malformed("length overflow".into()))?,
         "vector",
@@ -253,7 +196,39 @@ fn decode_binary<T: DeserializeOwned>(
             r.b.len()
         )));
     }
-    let vec: Vec<f32> = raw
+    Ok(Frame {
+        run: msg_run,
+        sender,
+        body,
+        vector,
+    })
+}
+
+/// Checks a weights message's frame without decoding its body or vector
+/// (see [`frame`]): for a subscriber callback that must stay cheap. A
+/// message that passes can still fail a full decode (a bad body, a NaN).
+pub fn check_weights_frame(
+    bytes: &[u8],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(), DecodeError> {
+    frame(bytes, KIND_WEIGHTS, run, expected_len).map(|_| ())
+}
+
+fn decode_binary<T: DeserializeOwned>(
+    bytes: &[u8],
+    kind: u8,
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(Envelope, T, Vec<f32>), DecodeError> {
+    let f = frame(bytes, kind, run, expected_len)?;
+    let (meta, used): (T, usize) = bincode::serde::decode_from_slice(f.body, bincode_cfg())
+        .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
+    if used != f.body.len() {
+        return Err(DecodeError::Malformed("trailing bytes in body".into()));
+    }
+    let vec: Vec<f32> = f
+        .vector
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
@@ -262,8 +237,8 @@ fn decode_binary<T: DeserializeOwned>(
     }
     Ok((
         Envelope {
-            run: msg_run,
-            sender,
+            run: f.run,
+            sender: f.sender,
         },
         meta,
         vec,
