@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use crate::train::{spawn, terminate, wait_or_kill};
+use crate::train::{spawn_server, spawn_worker, terminate, wait_or_kill};
 
 /// Options of `biped soak`.
 #[derive(Debug, Clone)]
@@ -125,36 +125,20 @@ pub fn run(o: &SoakOpts) -> Result<SoakReport> {
     let cfg_path = dir.join("config.toml");
     fs::write(&cfg_path, cfg.to_toml())?;
     let exe = std::env::current_exe().context("cannot find the biped executable")?;
-    let cfg_arg = cfg_path.display().to_string();
     let start_server = |n: u32| -> Result<Server> {
-        let child = spawn(
-            &exe,
-            &[
-                "param-server".into(),
-                "--config".into(),
-                cfg_arg.clone(),
-                "--run-dir".into(),
-                dir.display().to_string(),
-            ],
-            &logs.join(format!("param-server-{n}.log")),
-        )?;
+        let log = logs.join(format!("param-server-{n}.log"));
         Ok(Server {
-            child,
+            child: spawn_server(&exe, &cfg_path, &dir, &log)?,
             started: Instant::now(),
             warm_rss: None,
             max_rss: 0,
         })
     };
     let start_worker = |i: usize, n: u32| -> Result<Child> {
-        spawn(
+        spawn_worker(
             &exe,
-            &[
-                "worker".into(),
-                "--config".into(),
-                cfg_arg.clone(),
-                "--id".into(),
-                format!("w{i}"),
-            ],
+            &cfg_path,
+            &format!("w{i}"),
             &logs.join(format!("w{i}-{n}.log")),
         )
     };
@@ -177,13 +161,14 @@ pub fn run(o: &SoakOpts) -> Result<SoakReport> {
     while t0.elapsed() < o.duration {
         std::thread::sleep(Duration::from_millis(500));
         let now = t0.elapsed();
-        if let Some(r) = rss_kib(server.child.id()) {
+        let episodes = metrics_lines(&metrics).0;
+        let rss = rss_kib(server.child.id());
+        if let Some(r) = rss {
             if server.started.elapsed() >= o.warmup {
                 let w = *server.warm_rss.get_or_insert(r);
                 server.max_rss = server.max_rss.max(r).max(w);
             }
-            let eps = metrics_lines(&metrics).0 as f64;
-            samples.push((now.as_secs_f64(), r as f64 / 1024.0, eps));
+            samples.push((now.as_secs_f64(), r as f64 / 1024.0, episodes as f64));
         }
         if server_kills == 0 && now >= o.duration / 2 {
             server.child.kill().ok();
@@ -204,9 +189,8 @@ pub fn run(o: &SoakOpts) -> Result<SoakReport> {
         }
         bar.set_position(now.as_secs());
         bar.set_message(format!(
-            "{} episodes, {kills} worker kills, {server_kills} server kill, server RSS {:.0} MiB",
-            metrics_lines(&metrics).0,
-            rss_kib(server.child.id()).unwrap_or(0) as f64 / 1024.0
+            "{episodes} episodes, {kills} worker kills, {server_kills} server kill, server RSS {:.0} MiB",
+            rss.unwrap_or(0) as f64 / 1024.0
         ));
     }
     bar.finish_and_clear();

@@ -38,6 +38,36 @@ pub(crate) fn spawn(exe: &Path, args: &[String], log: &Path) -> Result<Child> {
         .with_context(|| format!("cannot start {}", exe.display()))
 }
 
+/// Starts `biped param-server` on `config` with run directory `dir`.
+pub(crate) fn spawn_server(exe: &Path, config: &Path, dir: &Path, log: &Path) -> Result<Child> {
+    spawn(
+        exe,
+        &[
+            "param-server".into(),
+            "--config".into(),
+            config.display().to_string(),
+            "--run-dir".into(),
+            dir.display().to_string(),
+        ],
+        log,
+    )
+}
+
+/// Starts `biped worker` on `config` as worker `id`.
+pub(crate) fn spawn_worker(exe: &Path, config: &Path, id: &str, log: &Path) -> Result<Child> {
+    spawn(
+        exe,
+        &[
+            "worker".into(),
+            "--config".into(),
+            config.display().to_string(),
+            "--id".into(),
+            id.to_string(),
+        ],
+        log,
+    )
+}
+
 pub(crate) fn terminate(child: &mut Child) {
     if let Ok(None) = child.try_wait() {
         let _ = Command::new("kill")
@@ -63,42 +93,28 @@ pub(crate) fn wait_or_kill(child: &mut Child, within: Duration) {
 pub fn run(opts: TrainOpts) -> Result<()> {
     let cfg = opts.config;
     let dir = run_dir(&cfg);
+    if opts.in_process {
+        // `learn` writes the run directory and its config
+        return in_process(&cfg, &dir);
+    }
     fs::create_dir_all(&dir)
         .with_context(|| format!("cannot create the run directory {}", dir.display()))?;
     let cfg_path = dir.join("config.toml");
     fs::write(&cfg_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", cfg_path.display()))?;
-    if opts.in_process {
-        return in_process(&cfg, &dir);
-    }
     let exe = std::env::current_exe().context("cannot find the biped executable")?;
     let logs = dir.join("logs");
     fs::create_dir_all(&logs)?;
-    let cfg_arg = cfg_path.display().to_string();
     let t0 = Instant::now();
-    let mut server = spawn(
-        &exe,
-        &[
-            "param-server".into(),
-            "--config".into(),
-            cfg_arg.clone(),
-            "--run-dir".into(),
-            dir.display().to_string(),
-        ],
-        &logs.join("param-server.log"),
-    )?;
+    let mut server = spawn_server(&exe, &cfg_path, &dir, &logs.join("param-server.log"))?;
     let mut workers = Vec::new();
     for i in 0..cfg.train.workers {
-        workers.push(spawn(
+        let id = format!("w{i}");
+        workers.push(spawn_worker(
             &exe,
-            &[
-                "worker".into(),
-                "--config".into(),
-                cfg_arg.clone(),
-                "--id".into(),
-                format!("w{i}"),
-            ],
-            &logs.join(format!("w{i}.log")),
+            &cfg_path,
+            &id,
+            &logs.join(format!("{id}.log")),
         )?);
     }
     eprintln!(
