@@ -202,6 +202,87 @@ fn lock() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// A client session on `endpoint`, with an optional zenoh config file.
+async fn client(endpoint: &str, zenoh_config: Option<String>) -> zenoh::Session {
+    let net = agent::NetConfig {
+        connect: endpoint.to_string(),
+        zenoh_config,
+        ..agent::NetConfig::default()
+    };
+    net::open(&net, net::Role::Connect, endpoint)
+        .await
+        .expect("a client session")
+}
+
+/// Waits (at most `secs`) until `n` liveliness tokens of `role` are visible
+/// in `run`.
+async fn wait_alive(session: &zenoh::Session, run: &str, role: &str, n: usize, secs: u64) {
+    let t0 = Instant::now();
+    loop {
+        let replies = session
+            .liveliness()
+            .get(proto::keys::alive_all(run, role))
+            .await
+            .unwrap();
+        let mut seen = 0;
+        while replies.recv_async().await.is_ok() {
+            seen += 1;
+        }
+        if seen >= n {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(secs),
+            "{n} {role}(s) of {run} not alive within {secs} s"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Publishes every `(key, bytes)` once, with `Block` congestion control.
+async fn put_all(session: &zenoh::Session, messages: &[(String, Vec<u8>)]) {
+    for (key, bytes) in messages {
+        session
+            .put(key, bytes.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
+    }
+}
+
+/// Follows `run`'s progress until `done` accepts a message (it may also
+/// assert on each one); fails after `secs`, or after 30 s without a
+/// message, naming `what`.
+async fn progress_until(
+    session: &zenoh::Session,
+    run: &str,
+    secs: u64,
+    what: &str,
+    mut done: impl FnMut(&proto::Progress) -> bool,
+) -> proto::Progress {
+    let sub = session
+        .declare_subscriber(proto::keys::progress(run))
+        .await
+        .unwrap();
+    let limit = Duration::from_secs(secs);
+    let t0 = Instant::now();
+    loop {
+        let wait = limit
+            .saturating_sub(t0.elapsed())
+            .min(Duration::from_secs(30));
+        let sample = tokio::time::timeout(wait, sub.recv_async())
+            .await
+            .unwrap_or_else(|_| panic!("no progress within {wait:?}: {what}"))
+            .unwrap();
+        let (_, p) =
+            proto::decode_json::<proto::Progress>(&sample.payload().to_bytes(), run).unwrap();
+        if done(&p) {
+            return p;
+        }
+        assert!(t0.elapsed() < limit, "not within {secs} s: {what}: {p:?}");
+    }
+}
+
 #[test]
 fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
     let _g = lock();
@@ -374,58 +455,15 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     let rt = net::runtime().unwrap();
     let endpoint = c.endpoint();
     rt.block_on(async {
-        let net = agent::NetConfig {
-            connect: endpoint.clone(),
-            ..agent::NetConfig::default()
-        };
-        let session = net::open(&net, net::Role::Connect, &endpoint)
-            .await
-            .unwrap();
+        let session = client(&endpoint, None).await;
         // wait for the server to be reachable, then publish everything once
-        let t0 = Instant::now();
-        loop {
-            let replies = session
-                .liveliness()
-                .get(proto::keys::alive_all(&run, "server"))
-                .await
-                .unwrap();
-            if replies.recv_async().await.is_ok() {
-                break;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "server not reachable"
-            );
-        }
-        for (key, bytes) in &messages {
-            session
-                .put(key, bytes.clone())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .unwrap();
-        }
+        wait_alive(&session, &run, "server", 1, 30).await;
+        put_all(&session, &messages).await;
         // a progress message counting all of them proves they were processed
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
-        let t0 = Instant::now();
-        loop {
-            let sample = tokio::time::timeout(Duration::from_secs(30), sub.recv_async())
-                .await
-                .expect("progress within 30 s")
-                .unwrap();
-            let (_, p): (_, proto::Progress) =
-                proto::decode_json(&sample.payload().to_bytes(), &run).unwrap();
-            if p.rejected.total() >= messages.len() as u64 {
-                break;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "rejections not counted: {:?}",
-                p.rejected
-            );
-        }
+        progress_until(&session, &run, 30, "rejections counted", |p| {
+            p.rejected.total() >= messages.len() as u64
+        })
+        .await;
         session.close().await.unwrap();
     });
     c.worker("w0");
@@ -433,67 +471,30 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     // garbage on the keys the workers listen to, once both are subscribed
     // (a worker declares its liveliness after its subscribers)
     rt.block_on(async {
-        let net = agent::NetConfig {
-            connect: endpoint.clone(),
-            ..agent::NetConfig::default()
-        };
-        let session = net::open(&net, net::Role::Connect, &endpoint)
-            .await
-            .unwrap();
-        let t0 = Instant::now();
-        loop {
-            let replies = session
-                .liveliness()
-                .get(proto::keys::alive_all(&run, "worker"))
-                .await
-                .unwrap();
-            let mut n = 0;
-            while replies.recv_async().await.is_ok() {
-                n += 1;
-            }
-            if n >= 2 {
-                break;
-            }
-            assert!(t0.elapsed() < Duration::from_secs(60), "workers not up");
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        for (key, bytes) in [
+        let session = client(&endpoint, None).await;
+        wait_alive(&session, &run, "worker", 2, 60).await;
+        let garbage = [
             (proto::keys::weights(&run), b"\x00garbage weights".to_vec()),
             (proto::keys::weights(&run), vec![0u8; 1000]),
             (
                 proto::keys::control(&run),
                 b"{\"command\":\"explode\"}".to_vec(),
             ),
-        ] {
-            session
-                .put(key, bytes)
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .unwrap();
-        }
+        ];
+        put_all(&session, &garbage).await;
         // the workers' episode reports carry their counts to the server
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
-        let t0 = Instant::now();
-        loop {
-            let sample = tokio::time::timeout(Duration::from_secs(30), sub.recv_async())
-                .await
-                .expect("progress within 30 s")
-                .unwrap();
-            let (_, p): (_, proto::Progress) =
-                proto::decode_json(&sample.payload().to_bytes(), &run).unwrap();
-            let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
-            if seen("w0") >= 3 && seen("w1") >= 3 {
-                break;
-            }
-            assert!(
-                !p.done && t0.elapsed() < Duration::from_secs(60),
-                "the workers did not report their refusals: {:?}",
-                p.worker_dropped
-            );
-        }
+        progress_until(
+            &session,
+            &run,
+            60,
+            "the workers report their refusals",
+            |p| {
+                assert!(!p.done, "the run ended first: {:?}", p.worker_dropped);
+                let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
+                seen("w0") >= 3 && seen("w1") >= 3
+            },
+        )
+        .await;
         session.close().await.unwrap();
     });
     let s = c.wait_summary(300);
@@ -675,36 +676,15 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     let rt = net::runtime().unwrap();
     let logs = c.logs();
     rt.block_on(async {
-        let net_ok = agent::NetConfig {
-            connect: tls.clone(),
-            zenoh_config: Some(client_cfg.clone()),
-            ..agent::NetConfig::default()
-        };
-        let session = net::open(&net_ok, net::Role::Connect, &tls).await.unwrap();
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
-        let progress = || async {
-            let s = tokio::time::timeout(Duration::from_secs(30), sub.recv_async())
-                .await
-                .unwrap_or_else(|_| panic!("no progress within 30 s\n{logs}"))
-                .unwrap();
-            proto::decode_json::<proto::Progress>(&s.payload().to_bytes(), &run)
-                .unwrap()
-                .1
-        };
-        let t0 = Instant::now();
-        let before = loop {
-            let p = progress().await;
-            if p.gradients.get("legit").copied().unwrap_or(0) >= 5 {
-                break p;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(90),
-                "the worker with credentials trains: {p:?}\n{logs}"
-            );
-        };
+        let session = client(&tls, Some(client_cfg.clone())).await;
+        let before = progress_until(
+            &session,
+            &run,
+            90,
+            &format!("the worker with credentials trains\n{logs}"),
+            |p| p.gradients.get("legit").copied().unwrap_or(0) >= 5,
+        )
+        .await;
         // a peer with the credentials reads the weights
         let replies = session.get(proto::keys::weights(&run)).await.unwrap();
         let reply = replies.recv_async().await.expect("a weights reply");
@@ -787,22 +767,15 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
             }
         }
         // the legit worker goes on; no stranger's gradient was applied
-        let t0 = Instant::now();
-        loop {
-            let p = progress().await;
+        progress_until(&session, &run, 60, "training goes on", |p| {
             assert!(
                 p.gradients.keys().all(|k| k == "legit"),
                 "a stranger's gradient was applied: {:?}",
                 p.gradients
             );
-            if p.gradients["legit"] > before.gradients["legit"] + 5 {
-                break;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(60),
-                "training stalled: {p:?}"
-            );
-        }
+            p.gradients["legit"] > before.gradients["legit"] + 5
+        })
+        .await;
         session.close().await.unwrap();
     });
 }
