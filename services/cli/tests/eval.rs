@@ -1,22 +1,12 @@
 //! `biped eval` on model files: the report, the series and plot, refusals.
 
-use std::process::Command;
-
-fn biped(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_biped"))
-        .args(args)
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .expect("biped runs")
-}
+mod common;
+use common::{biped, untrained_model};
 
 #[test]
 fn eval_reports_steps_and_writes_the_step_time_series() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = agent::AgentConfig::default();
-    let p = agent::Policy::new(&cfg, &walker::WalkerConfig::default(), 5).unwrap();
-    let model = dir.path().join("m.safetensors");
-    std::fs::write(&model, agent::model::encode(&p, "x").unwrap()).unwrap();
+    let (p, model) = untrained_model(dir.path());
     let out = dir.path().join("ev");
     let m = model.display().to_string();
     let o = out.display().to_string();

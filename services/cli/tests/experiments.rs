@@ -3,15 +3,8 @@
 //! animation is well formed, bad input is named.
 
 use std::path::Path;
-use std::process::Command;
-
-fn biped(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_biped"))
-        .args(args)
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .expect("biped runs")
-}
+mod common;
+use common::{biped, untrained_model};
 
 fn small_configs(dir: &Path) {
     for (name, mode) in [("a", "reward"), ("b", "fixed")] {
@@ -121,7 +114,7 @@ fn experiments_table4_reports_each_runs_own_statistics() {
 fn experiments_name_a_missing_or_bad_config() {
     let tmp = tempfile::tempdir().unwrap();
     let c = tmp.path().display().to_string();
-    let r = biped(&[
+    let args = [
         "experiments",
         "table3",
         "--seeds",
@@ -130,7 +123,8 @@ fn experiments_name_a_missing_or_bad_config() {
         &c,
         "--out",
         &c,
-    ]);
+    ];
+    let r = biped(&args);
     assert!(!r.status.success());
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(err.contains("s1.toml"), "{err}");
@@ -139,16 +133,7 @@ fn experiments_name_a_missing_or_bad_config() {
         "[agent]\nsigma_init = \"wide\"\n",
     )
     .unwrap();
-    let r = biped(&[
-        "experiments",
-        "table3",
-        "--seeds",
-        "1",
-        "--configs",
-        &c,
-        "--out",
-        &c,
-    ]);
+    let r = biped(&args);
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(
         err.contains("s1.toml") && err.contains("sigma_init"),
@@ -161,10 +146,7 @@ fn experiments_name_a_missing_or_bad_config() {
 #[test]
 fn render_writes_an_animation_with_one_value_per_frame() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = agent::AgentConfig::default();
-    let p = agent::Policy::new(&cfg, &walker::WalkerConfig::default(), 5).unwrap();
-    let model = tmp.path().join("m.safetensors");
-    std::fs::write(&model, agent::model::encode(&p, "x").unwrap()).unwrap();
+    let (_, model) = untrained_model(tmp.path());
     let svg = tmp.path().join("gait.svg");
     let (m, s) = (model.display().to_string(), svg.display().to_string());
     let r = biped(&["render", "--model", &m, "--steps", "5", "--out", &s]);
