@@ -108,14 +108,8 @@ fn mean_sd(xs: &[f64]) -> Option<(f64, f64)> {
     if xs.is_empty() {
         return None;
     }
-    let n = xs.len() as f64;
-    let m = xs.iter().sum::<f64>() / n;
-    let sd = if xs.len() > 1 {
-        (xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0)).sqrt()
-    } else {
-        0.0
-    };
-    Some((m, sd))
+    let (m, var) = report::mean_var(xs);
+    Some((m, var.sqrt()))
 }
 
 impl ExperimentResult {

@@ -95,31 +95,29 @@ const W: f64 = 800.0;
 const H: f64 = 360.0;
 const GROUND: f64 = 300.0; // y pixel of the ground
 
-fn values(frames: &[Frame], f: impl Fn(&Frame) -> f64) -> String {
+/// `f` of every frame, `;`-separated, with `digits` decimals (a SMIL
+/// `values` or `keyTimes` list).
+fn list(frames: &[Frame], digits: usize, f: impl Fn(&Frame) -> f64) -> String {
     let mut s = String::new();
     for (i, fr) in frames.iter().enumerate() {
         if i > 0 {
             s.push(';');
         }
-        let _ = write!(s, "{:.1}", f(fr));
+        let _ = write!(s, "{:.*}", digits, f(fr));
     }
     s
+}
+
+/// Pixel coordinates of every frame.
+fn values(frames: &[Frame], f: impl Fn(&Frame) -> f64) -> String {
+    list(frames, 1, f)
 }
 
 /// The animated SVG of a gait, with `caption` under the picture.
 pub fn svg(g: &Gait, caption: &str) -> String {
     let fr = &g.frames;
     let dur = fr.last().map(|f| f.t).unwrap_or(0.0).max(1e-3);
-    let key_times = {
-        let mut s = String::new();
-        for (i, f) in fr.iter().enumerate() {
-            if i > 0 {
-                s.push(';');
-            }
-            let _ = write!(s, "{:.5}", (f.t / dur).clamp(0.0, 1.0));
-        }
-        s
-    };
+    let key_times = list(fr, 5, |f| (f.t / dur).clamp(0.0, 1.0));
     let x = |p: (f64, f64)| p.0 * PX;
     let y = |p: (f64, f64)| GROUND - p.1 * PX;
     // the legs in fixed order: leg 0 is the stance leg on even steps

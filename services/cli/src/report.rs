@@ -32,7 +32,8 @@ pub struct RunReport {
     pub plot: String,
 }
 
-fn mean_var(xs: &[f64]) -> (f64, f64) {
+/// Mean and sample variance (0 for one value).
+pub fn mean_var(xs: &[f64]) -> (f64, f64) {
     let n = xs.len() as f64;
     let m = xs.iter().sum::<f64>() / n;
     let v = if xs.len() > 1 {
