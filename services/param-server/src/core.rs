@@ -37,7 +37,10 @@ pub struct MetricLine<'a> {
 pub const MAX_MEMBERS: usize = 1024;
 
 fn bounded_insert<V>(map: &mut BTreeMap<String, V>, key: &str, value: V) {
-    if map.len() < MAX_MEMBERS || map.contains_key(key) {
+    // a known worker (every message but its first) costs no allocation
+    if let Some(v) = map.get_mut(key) {
+        *v = value;
+    } else if map.len() < MAX_MEMBERS {
         map.insert(key.to_string(), value);
     }
 }
