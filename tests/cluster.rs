@@ -489,9 +489,14 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             60,
             "the workers report their refusals",
             |p| {
-                assert!(!p.done, "the run ended first: {:?}", p.worker_dropped);
                 let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
-                seen("w0") >= 3 && seen("w1") >= 3
+                let both = seen("w0") >= 3 && seen("w1") >= 3;
+                assert!(
+                    both || !p.done,
+                    "the run ended first: {:?}",
+                    p.worker_dropped
+                );
+                both
             },
         )
         .await;

@@ -49,8 +49,12 @@ pub enum EpisodeEnd {
     Target,
     /// Fell backward.
     Backward,
-    /// Fell forward.
+    /// Fell forward (spring).
     Forward,
+    /// The body outran the swing leg (servo).
+    Stumble,
+    /// The stance foot would leave the ground (servo).
+    Liftoff,
     /// A step timed out.
     Timeout,
 }

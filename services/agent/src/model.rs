@@ -14,6 +14,7 @@ use crate::error::AgentError;
 use crate::net::{Init, Net, NetShape};
 use crate::policy::{ActionRanges, Policy};
 use crate::variant::Variant;
+use walker::WalkerConfig;
 
 /// The format tag in every model file's metadata.
 pub const MODEL_FORMAT: &str = "biped-a3c/model/1";
@@ -37,6 +38,23 @@ pub struct ModelMeta {
     pub nominal_step_time: f64,
     /// Hash of the run's resolved config.
     pub config_hash: String,
+    /// The walker the model was trained on: hip model, parameters, ranges.
+    /// Files from before the servo model have none and are spring models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub walker: Option<WalkerConfig>,
+}
+
+impl ModelMeta {
+    /// The robot the model runs on: the one it was trained on, or for a file
+    /// without that entry the spring model with the file's action ranges.
+    pub fn walker(&self) -> WalkerConfig {
+        self.walker.clone().unwrap_or_else(|| WalkerConfig {
+            vp: self.ranges.vp,
+            vk: self.ranges.vk,
+            sa: Some(self.ranges.sa),
+            ..WalkerConfig::spring()
+        })
+    }
 }
 
 fn file_err(msg: impl Into<String>) -> AgentError {
@@ -55,6 +73,7 @@ pub fn encode(policy: &Policy, config_hash: &str) -> Result<Vec<u8>, AgentError>
         obs: policy.obs,
         nominal_step_time: policy.nominal_step_time,
         config_hash: config_hash.into(),
+        walker: Some(policy.walker.clone()),
     };
     let flat = policy.net.weights()?;
     let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -105,6 +124,10 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
             meta.shape.act_dim
         )));
     }
+    let walker = meta.walker();
+    walker
+        .validate()
+        .map_err(|e| file_err(format!("bad walker in the metadata: {e}")))?;
     if meta.shape.hidden.is_empty() || meta.shape.hidden.iter().any(|&h| h == 0 || h > 65536) {
         return Err(file_err(format!(
             "bad hidden sizes {:?}",
@@ -150,6 +173,7 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
         meta.obs,
         meta.ranges,
         meta.nominal_step_time,
+        walker,
     );
     Ok((policy, meta))
 }

@@ -22,6 +22,10 @@ pub struct ActionRanges {
     pub vk: Range,
     /// `Sa` (rad).
     pub sa: Range,
+    /// The `Sa` an action carries when the variant has none: the servo's
+    /// `α`, the spring's 0 (model files from before the servo lack it: 0).
+    #[serde(default)]
+    pub sa_absent: f64,
 }
 
 impl ActionRanges {
@@ -30,7 +34,8 @@ impl ActionRanges {
         Self {
             vp: w.vp,
             vk: w.vk,
-            sa: w.sa,
+            sa: w.sa_range(),
+            sa_absent: w.sa_absent(),
         }
     }
 }
@@ -48,6 +53,8 @@ pub struct Policy {
     pub ranges: ActionRanges,
     /// `T_s` shown at an episode start.
     pub nominal_step_time: f64,
+    /// The robot the policy is made for (hip model, parameters, ranges).
+    pub walker: WalkerConfig,
     /// Plain copy of the actor for batch-1 acting, refreshed when the net's
     /// generation moves.
     plain: Mutex<Option<Arc<PlainActor>>>,
@@ -61,6 +68,7 @@ impl Clone for Policy {
             obs: self.obs,
             ranges: self.ranges,
             nominal_step_time: self.nominal_step_time,
+            walker: self.walker.clone(),
             plain: Mutex::new(None),
         }
     }
@@ -106,6 +114,7 @@ impl Policy {
             obs: cfg.obs,
             ranges: ActionRanges::of(walker),
             nominal_step_time: cfg.nominal_step_time,
+            walker: walker.clone(),
             plain: Mutex::new(None),
         })
     }
@@ -117,6 +126,7 @@ impl Policy {
         obs: ObsScaling,
         ranges: ActionRanges,
         nominal_step_time: f64,
+        walker: WalkerConfig,
     ) -> Self {
         Self {
             net,
@@ -124,6 +134,7 @@ impl Policy {
             obs,
             ranges,
             nominal_step_time,
+            walker,
             plain: Mutex::new(None),
         }
     }
@@ -136,6 +147,7 @@ impl Policy {
             self.obs,
             self.ranges,
             self.nominal_step_time,
+            self.walker.clone(),
         ))
     }
 
@@ -168,8 +180,8 @@ impl Policy {
         v
     }
 
-    /// Maps `[−1, 1]` units (clipped) to a physical action; `Sa` is 0 when
-    /// the variant has none.
+    /// Maps `[−1, 1]` units (clipped) to a physical action; `Sa` is the
+    /// walker's `sa_absent` when the variant has none.
     pub fn to_action(&self, u: &[f64]) -> Action {
         let r = &self.ranges;
         Action {
@@ -178,7 +190,7 @@ impl Policy {
             sa: if self.variant.has_sa() {
                 r.sa.from_unit(u[2])
             } else {
-                0.0
+                r.sa_absent
             },
         }
     }

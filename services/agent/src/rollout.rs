@@ -17,6 +17,8 @@ fn end_of(k: FallKind) -> EpisodeEnd {
     match k {
         FallKind::Backward => EpisodeEnd::Backward,
         FallKind::Forward => EpisodeEnd::Forward,
+        FallKind::Stumble => EpisodeEnd::Stumble,
+        FallKind::Liftoff => EpisodeEnd::Liftoff,
         FallKind::Timeout => EpisodeEnd::Timeout,
     }
 }
@@ -165,7 +167,13 @@ impl Rollout {
         // bootstrap from V unless the segment ended in a fall
         let fell = matches!(
             end,
-            Some(EpisodeEnd::Backward | EpisodeEnd::Forward | EpisodeEnd::Timeout)
+            Some(
+                EpisodeEnd::Backward
+                    | EpisodeEnd::Forward
+                    | EpisodeEnd::Stumble
+                    | EpisodeEnd::Liftoff
+                    | EpisodeEnd::Timeout
+            )
         );
         let bootstrap = if fell {
             None

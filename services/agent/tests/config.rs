@@ -31,6 +31,9 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
             "agent.optimizer.actor_lr",
         ),
         ("[walker]\nhip_mass = 0.0\n", "walker.hip_mass"),
+        ("[walker]\nhip = \"pneumatic\"\n", "walker.hip"),
+        ("[walker]\nhip_accel = 0.0\n", "walker.hip_accel"),
+        ("[walker]\nhip_accel = -60.0\n", "walker.hip_accel"),
         ("[run]\nname = \"a/b\"\n", "run.name"),
         ("[train]\nworkers = 0\n", "train.workers"),
         ("[nett]\n", "nett"),
@@ -67,6 +70,11 @@ fn experiment_configs_are_the_papers() {
         assert_eq!(c.train.episodes, episodes);
         assert_eq!(c.agent.period.mode, PeriodMode::Fixed);
         assert!(!c.train.stop_when_solved);
+        assert_eq!(
+            c.walker.hip,
+            walker::Hip::Servo,
+            "{name}: the paper's robot"
+        );
     }
     for (name, mode) in [("a", PeriodMode::Reward), ("b", PeriodMode::Fixed)] {
         let c = load(name);
@@ -75,5 +83,12 @@ fn experiment_configs_are_the_papers() {
         assert_eq!(c.train.episodes, 400);
         assert_eq!(c.agent.period.mode, mode);
         assert_eq!((c.agent.period.base, c.agent.period.factor), (10, 0.8));
+        assert_eq!(
+            c.walker.hip,
+            walker::Hip::Servo,
+            "{name}: the paper's robot"
+        );
     }
+    assert_eq!(load("default").walker.hip, walker::Hip::Servo);
+    assert_eq!(load("cluster").walker.hip, walker::Hip::Servo);
 }

@@ -74,27 +74,26 @@ pub struct EvalOpts {
     pub out: Option<std::path::PathBuf>,
 }
 
-/// Loads a model file; the walker takes the action ranges the model was
-/// trained with.
+/// Loads a model file with the robot it was trained on (its metadata's
+/// walker, without the training's disturbances; a file without one is a
+/// spring model).
 pub fn load_model(
     model: &Path,
-    walker: &walker::WalkerConfig,
 ) -> Result<(agent::Policy, agent::model::ModelMeta, walker::WalkerConfig)> {
     let bytes = std::fs::read(model)
         .with_context(|| format!("cannot read the model file {}", model.display()))?;
     let (policy, meta) = agent::model::decode(&bytes)
         .with_context(|| format!("{} is not a usable model", model.display()))?;
-    let mut w = walker.clone();
-    w.vp = meta.ranges.vp;
-    w.vk = meta.ranges.vk;
-    w.sa = meta.ranges.sa;
+    let mut w = policy.walker.clone();
+    w.velocity_noise = 0.0;
+    w.push_noise = 0.0;
     Ok((policy, meta, w))
 }
 
-/// Loads and runs a model.
-pub fn run(model: &Path, o: &EvalOpts, walker: &walker::WalkerConfig) -> Result<EvalReport> {
+/// Loads and runs a model on its own robot.
+pub fn run(model: &Path, o: &EvalOpts) -> Result<EvalReport> {
     let (steps, theta_dot0) = (o.steps, o.theta_dot0);
-    let (policy, meta, mut w) = load_model(model, walker)?;
+    let (policy, meta, mut w) = load_model(model)?;
     (w.velocity_noise, w.push_noise) = o.disturbance.noise();
     let r = agent::evaluate(&policy, &w, theta_dot0, steps, o.seed, None)?;
     let series = match &o.out {

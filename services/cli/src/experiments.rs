@@ -230,7 +230,7 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
                     seed: 0,
                     out: None,
                 };
-                Ok(eval::run(&model, &opts, &cfg.walker)?.steps_walked)
+                Ok(eval::run(&model, &opts)?.steps_walked)
             };
             seeds.push(SeedResult {
                 seed,

@@ -216,9 +216,14 @@ enum Command {
         /// Hip drive V_k in rad/s, in [0, 7].
         #[arg(long, value_parser = args::vk)]
         vk: f64,
-        /// Target hip angle Sa in rad, in [0, π/3].
-        #[arg(long, value_parser = args::sa, default_value_t = 0.0)]
-        sa: f64,
+        /// The hip model: servo (the paper's robot) or spring (its eqs. 1–2).
+        #[arg(long, value_enum, default_value_t = HipArg::Servo)]
+        hip: HipArg,
+        /// Sa in rad: the servo's target inter-leg angle at the strike, in
+        /// [π/12, π/3] (default α = π/6), or the spring's rest angle, in
+        /// [0, π/3] (default 0).
+        #[arg(long, value_parser = args::sa)]
+        sa: Option<f64>,
         /// Initial stance angular velocity θ̇₀ in rad/s, in [0, 10].
         #[arg(long = "theta-dot0", value_parser = args::theta_dot0, default_value_t = 1.25)]
         theta_dot0: f64,
@@ -232,6 +237,24 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `--hip` of `biped simulate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum HipArg {
+    /// The paper's robot: a position servo with a fixed strike angle.
+    Servo,
+    /// The paper's eqs. (1)–(2): a hip spring.
+    Spring,
+}
+
+impl From<HipArg> for walker::Hip {
+    fn from(h: HipArg) -> Self {
+        match h {
+            HipArg::Servo => walker::Hip::Servo,
+            HipArg::Spring => walker::Hip::Spring,
+        }
+    }
 }
 
 const DEFAULT_CONFIG: &str = "configs/default.toml";
@@ -344,7 +367,7 @@ fn main() -> Result<()> {
                 seed,
                 out: Some(out),
             };
-            let r = eval::run(&model, &opts, &walker::WalkerConfig::default())?;
+            let r = eval::run(&model, &opts)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -411,14 +434,7 @@ fn main() -> Result<()> {
             fps,
             out,
         } => {
-            let g = render::run(
-                &model,
-                &walker::WalkerConfig::default(),
-                steps,
-                theta_dot0,
-                fps,
-                &out,
-            )?;
+            let g = render::run(&model, steps, theta_dot0, fps, &out)?;
             println!(
                 "{}: {} frames, {} steps walked{}",
                 out.display(),
@@ -500,14 +516,20 @@ fn main() -> Result<()> {
         Command::Simulate {
             vp,
             vk,
+            hip,
             sa,
             theta_dot0,
             steps,
             seed,
             json,
         } => {
+            let walker = walker::WalkerConfig {
+                hip: hip.into(),
+                ..walker::WalkerConfig::default()
+            };
+            let sa = sa.unwrap_or_else(|| walker.sa_absent());
             let opts = simulate::SimulateOpts {
-                walker: walker::WalkerConfig::default(),
+                walker,
                 action: walker::Action { vp, vk, sa },
                 theta_dot0,
                 steps,

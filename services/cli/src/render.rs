@@ -2,6 +2,9 @@
 //! animation, which every browser plays; no script, no fonts needed).
 //!
 //! The camera follows the hip; ground ticks every 10 cm show the motion.
+//! The servo robot's swing leg is drawn retracted by its knee (shorter, its
+//! foot up to [`LIFT`] of a leg above the ground) until it strikes; the
+//! spring model's legs are rigid.
 //! The two legs keep their colours across heel strikes (stance and swing
 //! swap at each one).
 
@@ -9,7 +12,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use walker::{pose, Pose, StepOutcome, Walker};
+use walker::{pose, servo_pose, Hip, Pose, StepOutcome, Walker};
 
 /// One frame: time (s) and the pose, with the legs in fixed order
 /// (`legs[0]` is the stance leg on even steps).
@@ -65,10 +68,22 @@ pub fn gait(
         let action = policy.act::<rand_chacha::ChaCha8Rng>(&o, None)?.action;
         trace.clear();
         let r = walker.step_traced(action, 1.0 / fps, &mut trace)?;
+        let t_end = match r {
+            StepOutcome::Walked(rep) => rep.step_time,
+            StepOutcome::Fell { time, .. } => time,
+        };
+        let l = w.leg_length;
         for (t, y) in &trace {
+            let pose = match w.hip {
+                Hip::Spring => pose(l, x0, y),
+                Hip::Servo => {
+                    let lift = (std::f64::consts::PI * (t / t_end).clamp(0.0, 1.0)).sin();
+                    servo_pose(l, x0, y, LIFT * l * lift)
+                }
+            };
             frames.push(Frame {
                 t: t0 + t,
-                pose: pose(w.leg_length, x0, y),
+                pose,
                 step: out.steps_walked,
             });
         }
@@ -89,6 +104,9 @@ pub fn gait(
     out.frames = frames;
     Ok(out)
 }
+
+/// Highest lift of the servo's swing foot, in leg lengths (mid-step).
+pub const LIFT: f64 = 0.05;
 
 const PX: f64 = 400.0; // pixels per metre
 const W: f64 = 800.0;
@@ -210,26 +228,20 @@ fn xml_escape(t: &str) -> String {
 }
 
 /// `biped render`: loads the model, walks, writes the SVG; returns the gait.
-pub fn run(
-    model: &Path,
-    walker: &walker::WalkerConfig,
-    steps: u64,
-    theta_dot0: f64,
-    fps: f64,
-    out: &Path,
-) -> Result<Gait> {
+pub fn run(model: &Path, steps: u64, theta_dot0: f64, fps: f64, out: &Path) -> Result<Gait> {
     if out.extension().and_then(|e| e.to_str()) != Some("svg") {
         bail!(
             "--out {}: only .svg is written (an animated SVG that a browser plays)",
             out.display()
         );
     }
-    let (policy, _, w) = crate::eval::load_model(model, walker)?;
+    let (policy, _, w) = crate::eval::load_model(model)?;
     let g = gait(&policy, &w, theta_dot0, steps, fps)?;
     let mean_step = g.step_times.iter().sum::<f64>() / g.step_times.len().max(1) as f64;
     let caption = format!(
-        "{}: {} steps walked{}, mean step {:.0} ms",
+        "{} ({} hip): {} steps walked{}, mean step {:.0} ms",
         model.display(),
+        w.hip.as_str(),
         g.steps_walked,
         g.fell
             .map(|k| format!(", then a {k} fall"))
@@ -254,9 +266,29 @@ mod tests {
     /// the ground, heel strikes on the ground, the new stance foot where
     /// the swing foot struck, the hip continuous across impacts.
     #[test]
-    fn the_gait_keeps_the_models_geometry() {
+    fn the_spring_gait_keeps_the_models_geometry() {
+        geometry(walker::WalkerConfig::spring());
+    }
+
+    /// The servo's stance leg is rigid, its swing leg never longer than `l`,
+    /// retracted between strikes so that its foot stays above the ground, at
+    /// full length and on the ground at each strike.
+    #[test]
+    fn the_servo_gait_retracts_the_swing_leg() {
+        let g = geometry(walker::WalkerConfig::default());
+        let l = walker::WalkerConfig::default().leg_length;
+        let mut shortest = l;
+        for f in &g.frames {
+            let swing = dist(f.pose.hip, f.pose.swing_foot);
+            assert!(swing <= l + 1e-12);
+            assert!(f.pose.swing_foot.1 >= -1e-12, "{:?}", f.pose);
+            shortest = shortest.min(swing);
+        }
+        assert!(shortest < 0.99 * l, "the swing leg never retracted");
+    }
+
+    fn geometry(w: walker::WalkerConfig) -> Gait {
         let cfg = agent::AgentConfig::default();
-        let w = walker::WalkerConfig::default();
         let mut best = None;
         for seed in 0..40 {
             let p = agent::Policy::new(&cfg, &w, seed).unwrap();
@@ -270,15 +302,18 @@ mod tests {
         let l = w.leg_length;
         for f in &g.frames {
             assert!((dist(f.pose.hip, f.pose.stance_foot) - l).abs() < 1e-12);
-            assert!((dist(f.pose.hip, f.pose.swing_foot) - l).abs() < 1e-12);
+            if w.hip == walker::Hip::Spring {
+                assert!((dist(f.pose.hip, f.pose.swing_foot) - l).abs() < 1e-12);
+            }
             assert_eq!(f.pose.stance_foot.1, 0.0);
         }
         let mut strikes = 0;
         for p in g.frames.windows(2) {
             if p[1].step != p[0].step {
                 strikes += 1;
-                // the last frame of a step is its heel strike
+                // the last frame of a step is its heel strike, at full length
                 assert!(p[0].pose.swing_foot.1.abs() < 1e-8, "{:?}", p[0].pose);
+                assert!((dist(p[0].pose.hip, p[0].pose.swing_foot) - l).abs() < 1e-8);
                 assert!((p[1].pose.stance_foot.0 - p[0].pose.swing_foot.0).abs() < 1e-8);
                 assert!(dist(p[1].pose.hip, p[0].pose.hip) < 0.02);
                 assert!(p[1].t >= p[0].t);
@@ -294,5 +329,6 @@ mod tests {
             let v = &cap[..cap.find('"').unwrap()];
             assert_eq!(v.split(';').count(), n);
         }
+        g
     }
 }

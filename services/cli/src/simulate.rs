@@ -15,6 +15,8 @@ struct StepLine {
     interleg_deg: f64,
     thetadot_plus: f64,
     speed_kmh: f64,
+    hip_work_j: f64,
+    peak_torque_nm: f64,
 }
 
 /// The last line after a fall.
@@ -46,11 +48,17 @@ pub fn run(opts: &SimulateOpts, out: &mut impl Write) -> Result<()> {
     let mut w = Walker::new(opts.walker.clone()).context("invalid walker parameters")?;
     w.reset(opts.seed, opts.theta_dot0)
         .context("invalid --theta-dot0")?;
+    w.check_action(&opts.action).with_context(|| {
+        format!(
+            "the {} hip cannot take this action (see --sa in `biped simulate --help`)",
+            opts.walker.hip.as_str()
+        )
+    })?;
     if !opts.json {
         writeln!(
             out,
-            "{:>6} {:>10} {:>10} {:>10} {:>10} {:>9}",
-            "step", "T_s [s]", "θ⁻ [rad]", "2θ⁻ [°]", "θ̇⁺ [r/s]", "km/h"
+            "{:>6} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9} {:>9}",
+            "step", "T_s [s]", "θ⁻ [rad]", "2θ⁻ [°]", "θ̇⁺ [r/s]", "km/h", "W_hip [J]", "|τ| [Nm]"
         )?;
     }
     for step in 1..=opts.steps {
@@ -63,6 +71,8 @@ pub fn run(opts: &SimulateOpts, out: &mut impl Write) -> Result<()> {
                     interleg_deg: (2.0 * r.theta_minus).to_degrees(),
                     thetadot_plus: r.next.theta_dot,
                     speed_kmh: r.speed * 3.6,
+                    hip_work_j: r.hip_work,
+                    peak_torque_nm: r.peak_torque,
                 };
                 if opts.json {
                     serde_json::to_writer(&mut *out, &line)?;
@@ -70,13 +80,15 @@ pub fn run(opts: &SimulateOpts, out: &mut impl Write) -> Result<()> {
                 } else {
                     writeln!(
                         out,
-                        "{:>6} {:>10.6} {:>10.6} {:>10.4} {:>10.6} {:>9.4}",
+                        "{:>6} {:>10.6} {:>10.6} {:>10.4} {:>10.6} {:>9.4} {:>9.4} {:>9.4}",
                         line.step,
                         line.step_time_s,
                         line.theta_impact_rad,
                         line.interleg_deg,
                         line.thetadot_plus,
-                        line.speed_kmh
+                        line.speed_kmh,
+                        line.hip_work_j,
+                        line.peak_torque_nm
                     )?;
                 }
             }

@@ -11,8 +11,14 @@ fn biped(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn json_lines_have_exactly_the_documented_keys() {
+    for hip in ["servo", "spring"] {
+        json_lines(hip);
+    }
+}
+
+fn json_lines(hip: &str) {
     let out = biped(&[
-        "simulate", "--vp", "0.06", "--vk", "3", "--steps", "12", "--json",
+        "simulate", "--vp", "0.06", "--vk", "3", "--steps", "12", "--json", "--hip", hip,
     ]);
     assert!(
         out.status.success(),
@@ -30,7 +36,9 @@ fn json_lines_have_exactly_the_documented_keys() {
         assert_eq!(
             keys,
             [
+                "hip_work_j",
                 "interleg_deg",
+                "peak_torque_nm",
                 "speed_kmh",
                 "step",
                 "step_time_s",
@@ -45,7 +53,57 @@ fn json_lines_have_exactly_the_documented_keys() {
         let ts = obj["step_time_s"].as_f64().unwrap();
         let kmh = obj["speed_kmh"].as_f64().unwrap();
         assert!((kmh - 2.0 * 0.52 * th.sin() / ts * 3.6).abs() < 1e-9);
+        if hip == "servo" {
+            // the fixed strike angle α = π/6
+            assert!((deg - 30.0).abs() < 1e-9, "{deg}");
+            assert!(obj["peak_torque_nm"].as_f64().unwrap() > 0.0);
+        }
     }
+}
+
+/// The servo walks like the independent simulator of DESIGN.md §1b and the
+/// paper's robot: (0.15, 2.0) settles at 0.635 s and 1.53 km/h.
+#[test]
+fn the_default_robot_is_the_servo() {
+    let out = biped(&[
+        "simulate", "--vp", "0.15", "--vk", "2", "--steps", "60", "--json",
+    ]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(last["step"], 60);
+    assert!((last["step_time_s"].as_f64().unwrap() - 0.635).abs() < 0.003);
+    assert!((last["speed_kmh"].as_f64().unwrap() - 1.53).abs() < 0.01);
+    // the same action on the spring model is another walker
+    let out = biped(&[
+        "simulate", "--vp", "0.15", "--vk", "2", "--steps", "60", "--json", "--hip", "spring",
+    ]);
+    assert_ne!(String::from_utf8(out.stdout).unwrap(), text);
+    // --sa is the servo's strike angle: 40° here
+    let out = biped(&[
+        "simulate",
+        "--vp",
+        "0.15",
+        "--vk",
+        "4",
+        "--steps",
+        "3",
+        "--json",
+        "--sa",
+        "0.6981317",
+    ]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    assert!(
+        (first["interleg_deg"].as_f64().unwrap() - 40.0).abs() < 1e-5,
+        "{text}"
+    );
+    // and outside its range it is refused before any step
+    let out = biped(&["simulate", "--vp", "0.1", "--vk", "3", "--sa", "0.1"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("servo") && err.contains("`sa`"), "{err}");
+    assert!(out.stdout.is_empty());
 }
 
 #[test]
@@ -56,10 +114,16 @@ fn a_fall_ends_with_a_fall_object_and_exit_zero() {
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
-    assert_eq!(last["fell"], "forward");
+    assert_eq!(last["fell"], "stumble");
     let n = text.lines().count() as u64;
     assert_eq!(last["step"].as_u64(), Some(n));
     assert_eq!(last.as_object().unwrap().len(), 2);
+    let out = biped(&[
+        "simulate", "--vp", "0.6", "--vk", "3", "--steps", "50", "--json", "--hip", "spring",
+    ]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(last["fell"], "forward");
 
     let out = biped(&[
         "simulate",

@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 use crate::dynamics::{double_support, impact, strike_gap, strike_gap_rate, Swing};
 use crate::error::WalkerError;
 use crate::ode::{self, State, Tolerance};
-use crate::params::WalkerConfig;
+use crate::params::{Hip, WalkerConfig};
+use crate::servo::{self, ServoEnd};
 
 /// Largest integrator step (s): small enough that neither the mid-stance
 /// scuff nor the heel strike can be stepped over inside one step.
@@ -24,9 +25,12 @@ pub struct Action {
     /// Push speed of the stance knee (m/s); the push `P = M·V_p` acts at the
     /// heel strike that ends the step.
     pub vp: f64,
-    /// Hip drive (rad/s); spring `k = m l² V_k²` during the swing.
+    /// Hip drive (rad/s): the servo's rate bound, or the spring
+    /// `k = m l² V_k²` during the swing.
     pub vk: f64,
-    /// Rest angle of the hip spring (rad); 0 when the controller has no `Sa`.
+    /// `Sa` (rad): the servo's strike angle (`α` when the controller has no
+    /// `Sa`), or the spring's rest angle (0 when it has none); see
+    /// [`WalkerConfig::sa_absent`].
     pub sa: f64,
 }
 
@@ -36,8 +40,14 @@ pub struct Action {
 pub enum FallKind {
     /// `θ̇ ≤ 0` while `θ < 0`: the body fell back.
     Backward,
-    /// `θ ≥ θ_fall`: the swing leg did not catch the body.
+    /// `θ ≥ θ_fall`: the swing leg did not catch the body (spring).
     Forward,
+    /// The body reached the strike angle before the servo brought the leg
+    /// there (servo).
+    Stumble,
+    /// At a step's start `l θ̇² > g cos θ`: the stance foot would leave the
+    /// ground (servo).
+    Liftoff,
     /// The step lasted longer than `max_step_time`.
     Timeout,
 }
@@ -48,6 +58,8 @@ impl FallKind {
         match self {
             FallKind::Backward => "backward",
             FallKind::Forward => "forward",
+            FallKind::Stumble => "stumble",
+            FallKind::Liftoff => "liftoff",
             FallKind::Timeout => "timeout",
         }
     }
@@ -77,8 +89,14 @@ pub struct StepReport {
     pub step_length: f64,
     /// Step length over step time (m/s).
     pub speed: f64,
-    /// `φ − 2θ` of the integrated state at the reported instant.
+    /// The strike condition's residual at the reported instant: `φ − 2θ`
+    /// (spring) or `θ − φ_T/2` (servo).
     pub strike_gap: f64,
+    /// Work done by the hip over the step (J): `∫ τ φ̇ dt` for the servo,
+    /// the spring's loss of potential energy for the spring.
+    pub hip_work: f64,
+    /// Largest hip torque `|τ|` at the integrator's points (N·m).
+    pub peak_torque: f64,
     /// Right-hand-side evaluations spent on the step.
     pub evals: u64,
 }
@@ -318,7 +336,7 @@ impl Walker {
         for (name, v, r) in [
             ("vp", a.vp, self.cfg.vp),
             ("vk", a.vk, self.cfg.vk),
-            ("sa", a.sa, self.cfg.sa),
+            ("sa", a.sa, self.cfg.sa_range()),
         ] {
             if !r.contains(v) {
                 return Err(WalkerError::ActionOutOfRange {
@@ -350,26 +368,24 @@ impl Walker {
                 "trace dt must be > 0, got {dt}"
             )));
         }
-        let mut steps: Vec<ode::Step> = Vec::new();
-        let out = self.step_observed(action, |s| steps.push(s.clone()))?;
+        let mut springs: Vec<ode::Step> = Vec::new();
+        let mut servos: Vec<ode::Step<5>> = Vec::new();
+        let out = match self.cfg.hip {
+            Hip::Spring => self.step_spring(action, |s| springs.push(s.clone()))?,
+            Hip::Servo => self.step_servo(action, |s| servos.push(s.clone()))?,
+        };
         let t_end = match out {
             StepOutcome::Walked(r) => r.step_time,
             StepOutcome::Fell { time, .. } => time,
         };
-        let mut k = 0u64;
-        for s in &steps {
-            loop {
-                let t = k as f64 * dt;
-                if t > s.t1() || t > t_end {
-                    break;
-                }
-                trace.push((t, s.dense(t)));
-                k += 1;
-            }
-        }
-        if let Some(s) = steps.last() {
-            trace.push((t_end, s.dense(t_end.min(s.t1()))));
-        }
+        sample(&springs, dt, t_end, |y| y, trace);
+        sample(
+            &servos,
+            dt,
+            t_end,
+            |y| State::new(y[0], y[1], y[2], y[3]),
+            trace,
+        );
         Ok(out)
     }
 
@@ -377,6 +393,93 @@ impl Walker {
         &mut self,
         action: Action,
         observe: impl FnMut(&ode::Step),
+    ) -> Result<StepOutcome, WalkerError> {
+        match self.cfg.hip {
+            Hip::Spring => self.step_spring(action, observe),
+            Hip::Servo => self.step_servo(action, |_| {}),
+        }
+    }
+
+    fn step_servo(
+        &mut self,
+        action: Action,
+        observe: impl FnMut(&ode::Step<5>),
+    ) -> Result<StepOutcome, WalkerError> {
+        if self.fallen {
+            return Err(WalkerError::Fallen);
+        }
+        self.check_action(&action)?;
+        let cfg = &self.cfg;
+        let l = cfg.leg_length;
+        let StepStart { theta, theta_dot } = self.start;
+        if l * theta_dot * theta_dot > cfg.gravity * theta.cos() {
+            self.fallen = true;
+            return Ok(StepOutcome::Fell {
+                kind: FallKind::Liftoff,
+                time: 0.0,
+            });
+        }
+        let target = action.sa;
+        let sw = servo::swing(cfg, theta, theta_dot, target, action.vk, observe)
+            .ok_or(WalkerError::Integration { t: 0.0 })?;
+        let fell = |kind, time| Ok(StepOutcome::Fell { kind, time });
+        let (t, y) = match sw.end {
+            ServoEnd::Strike { t, y } => (t, y),
+            ServoEnd::Stumble { t } => {
+                self.fallen = true;
+                return fell(FallKind::Stumble, t);
+            }
+            ServoEnd::Backward { t } => {
+                self.fallen = true;
+                return fell(FallKind::Backward, t);
+            }
+            ServoEnd::Timeout { t } => {
+                self.fallen = true;
+                return fell(FallKind::Timeout, t);
+            }
+        };
+        let push = self.push(action.vp);
+        let cfg = &self.cfg;
+        let (s, c) = target.sin_cos();
+        let mut thd_plus = y[1] * c + push / (cfg.hip_mass * l) * s;
+        if cfg.velocity_noise > 0.0 {
+            let z: f64 = StandardNormal.sample(&mut self.rng);
+            thd_plus += cfg.velocity_noise * z;
+        }
+        let step_length = 2.0 * l * y[0].sin();
+        self.start = StepStart {
+            theta: -0.5 * target,
+            theta_dot: thd_plus,
+        };
+        Ok(StepOutcome::Walked(StepReport {
+            step_time: t,
+            theta_minus: y[0],
+            theta_dot_minus: y[1],
+            next: self.start,
+            step_length,
+            speed: step_length / t,
+            strike_gap: y[0] - 0.5 * target,
+            hip_work: y[4],
+            peak_torque: sw.peak_torque,
+            evals: sw.evals,
+        }))
+    }
+
+    /// The push `P = M·V_p`, with its noise (clamped at 0: a knee cannot
+    /// pull).
+    fn push(&mut self, vp: f64) -> f64 {
+        let mut push = self.cfg.hip_mass * vp;
+        if self.cfg.push_noise > 0.0 {
+            let z: f64 = StandardNormal.sample(&mut self.rng);
+            push = (push * (1.0 + self.cfg.push_noise * z)).max(0.0);
+        }
+        push
+    }
+
+    fn step_spring(
+        &mut self,
+        action: Action,
+        mut observe: impl FnMut(&ode::Step),
     ) -> Result<StepOutcome, WalkerError> {
         if self.fallen {
             return Err(WalkerError::Fallen);
@@ -387,18 +490,19 @@ impl Walker {
         let k = cfg.foot_mass * l * l * action.vk * action.vk;
         let field = Swing::new(cfg, k, action.sa);
         let y0 = double_support(self.start.theta, self.start.theta_dot);
-        let (end, evals) = swing(cfg, &field, y0, observe)?;
+        let mut peak_torque: f64 = (k * (y0[2] - action.sa)).abs();
+        let (end, evals) = swing(cfg, &field, y0, |s| {
+            peak_torque = peak_torque.max((k * (s.y1[2] - action.sa)).abs());
+            observe(s)
+        })?;
         match end {
             SwingEnd::Fall { kind, t } => {
                 self.fallen = true;
                 Ok(StepOutcome::Fell { kind, time: t })
             }
             SwingEnd::Strike { t, y } => {
-                let mut push = cfg.hip_mass * action.vp;
-                if cfg.push_noise > 0.0 {
-                    let z: f64 = StandardNormal.sample(&mut self.rng);
-                    push = (push * (1.0 + cfg.push_noise * z)).max(0.0);
-                }
+                let push = self.push(action.vp);
+                let cfg = &self.cfg;
                 let mut post = impact(cfg, y[0], y[1], push);
                 if cfg.velocity_noise > 0.0 {
                     let z: f64 = StandardNormal.sample(&mut self.rng);
@@ -417,9 +521,36 @@ impl Walker {
                     step_length,
                     speed: step_length / t,
                     strike_gap: strike_gap(&y),
+                    hip_work: 0.5 * k * ((y0[2] - action.sa).powi(2) - (y[2] - action.sa).powi(2)),
+                    peak_torque,
                     evals,
                 }))
             }
         }
+    }
+}
+
+/// Samples accepted integrator steps every `dt` (and at `t_end`) into
+/// `trace`, as `(θ, θ̇, φ, φ̇)`.
+fn sample<const N: usize>(
+    steps: &[ode::Step<N>],
+    dt: f64,
+    t_end: f64,
+    to_state: impl Fn(ode::Vector<N>) -> State,
+    trace: &mut Vec<(f64, State)>,
+) {
+    let mut k = 0u64;
+    for s in steps {
+        loop {
+            let t = k as f64 * dt;
+            if t > s.t1() || t > t_end {
+                break;
+            }
+            trace.push((t, to_state(s.dense(t))));
+            k += 1;
+        }
+    }
+    if let Some(s) = steps.last() {
+        trace.push((t_end, to_state(s.dense(t_end.min(s.t1())))));
     }
 }

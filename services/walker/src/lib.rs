@@ -1,5 +1,8 @@
-//! The paper's 2D biped (its equations 1–4, with the sign of eq. 4 fixed) as
-//! an exact, fast and deterministic step-level simulator.
+//! The paper's 2D biped as an exact, fast and deterministic step-level
+//! simulator, with two hip models: the paper's robot, a position servo with a
+//! fixed strike angle (DESIGN.md §1b, [`Hip::Servo`], the default), and the
+//! hip spring of its equations 1–4 with the sign of eq. 4 fixed (DESIGN.md
+//! §1, [`Hip::Spring`]).
 //!
 //! No I/O and no global state; every random draw comes from a generator
 //! seeded through [`Walker::reset`].
@@ -8,7 +11,8 @@
 //! use walker::{Action, StepOutcome, Walker, WalkerConfig};
 //! let mut w = Walker::new(WalkerConfig::default()).unwrap();
 //! w.reset(7, 1.25).unwrap();
-//! let out = w.step(Action { vp: 0.06, vk: 3.0, sa: 0.0 }).unwrap();
+//! let sa = w.config().sa_absent(); // the servo strikes at α = π/6
+//! let out = w.step(Action { vp: 0.1, vk: 3.0, sa }).unwrap();
 //! assert!(matches!(out, StepOutcome::Walked(_)));
 //! ```
 
@@ -18,8 +22,9 @@ mod error;
 pub mod ode;
 mod params;
 pub mod pose;
+pub mod servo;
 
 pub use env::{swing, Action, FallKind, StepOutcome, StepReport, StepStart, SwingEnd, Walker};
 pub use error::WalkerError;
-pub use params::{Range, WalkerConfig};
-pub use pose::{pose, Pose};
+pub use params::{Hip, Range, WalkerConfig, SERVO_SA, SPRING_SA};
+pub use pose::{pose, servo_pose, Pose};

@@ -7,10 +7,14 @@
 //! refine that root to machine precision). Both are a few lines on top of the
 //! classical tableau, so the stepper lives here.
 
-use nalgebra::Vector4;
+use nalgebra::{SVector, Vector4};
 
-/// State vector of the swing phase: `(θ, θ̇, φ, φ̇)`.
+/// State vector of the spring model's swing phase: `(θ, θ̇, φ, φ̇)`.
 pub type State = Vector4<f64>;
+
+/// A state of any dimension `N` (the servo model integrates
+/// `(θ, θ̇, φ, φ̇, W)`).
+pub type Vector<const N: usize> = SVector<f64, N>;
 
 // Butcher tableau of DOPRI5 (the field is autonomous, so the nodes c_i are unused) (Hairer, Nørsett & Wanner, vol. I, table 5.2).
 const A21: f64 = 1.0 / 5.0;
@@ -51,25 +55,25 @@ const D7: f64 = 69997945.0 / 29380423.0;
 /// One attempted step: the new state, its error estimate, the derivative at
 /// the new point (first-same-as-last) and the dense-output coefficients.
 #[derive(Debug, Clone)]
-pub struct Step {
+pub struct Step<const N: usize = 4> {
     /// Start time of the step.
     pub t0: f64,
     /// Step size.
     pub h: f64,
     /// State at `t0 + h`.
-    pub y1: State,
+    pub y1: Vector<N>,
     /// Derivative at `t0`.
-    pub f0: State,
+    pub f0: Vector<N>,
     /// Derivative at `t0 + h`.
-    pub f1: State,
+    pub f1: Vector<N>,
     /// Scaled error norm; the step is acceptable when it is `<= 1`.
     pub err: f64,
-    rcont: [State; 5],
+    rcont: [Vector<N>; 5],
 }
 
-impl Step {
+impl<const N: usize> Step<N> {
     /// The continuous extension at `t` in `[t0, t0 + h]` (4th order accurate).
-    pub fn dense(&self, t: f64) -> State {
+    pub fn dense(&self, t: f64) -> Vector<N> {
         let s = (t - self.t0) / self.h;
         let s1 = 1.0 - s;
         let r = &self.rcont;
@@ -77,7 +81,7 @@ impl Step {
     }
 
     /// State at `t0`.
-    pub fn rcont_start(&self) -> &State {
+    pub fn rcont_start(&self) -> &Vector<N> {
         &self.rcont[0]
     }
 
@@ -97,10 +101,35 @@ pub struct Tolerance {
 }
 
 /// Take one DOPRI5 step of size `h` from `(t0, y0)` with `f0 = f(y0)`.
-pub fn step<F>(f: &F, t0: f64, y0: &State, f0: &State, h: f64, tol: Tolerance) -> Step
+pub fn step<F, const N: usize>(
+    f: &F,
+    t0: f64,
+    y0: &Vector<N>,
+    f0: &Vector<N>,
+    h: f64,
+    tol: Tolerance,
+) -> Step<N>
 where
-    F: Fn(&State) -> State,
+    F: Fn(&Vector<N>) -> Vector<N>,
 {
+    step_controlled(f, t0, y0, f0, h, tol, N)
+}
+
+/// [`step`] whose error estimate covers only the first `controlled`
+/// components (the others, such as a quadrature, follow along).
+pub fn step_controlled<F, const N: usize>(
+    f: &F,
+    t0: f64,
+    y0: &Vector<N>,
+    f0: &Vector<N>,
+    h: f64,
+    tol: Tolerance,
+    controlled: usize,
+) -> Step<N>
+where
+    F: Fn(&Vector<N>) -> Vector<N>,
+{
+    let controlled = controlled.clamp(1, N);
     let k1 = *f0;
     let k2 = f(&(y0 + k1 * (h * A21)));
     let k3 = f(&(y0 + (k1 * A31 + k2 * A32) * h));
@@ -111,12 +140,12 @@ where
     let k7 = f(&y1);
     let e = (k1 * E1 + k3 * E3 + k4 * E4 + k5 * E5 + k6 * E6 + k7 * E7) * h;
     let mut acc = 0.0;
-    for i in 0..4 {
+    for i in 0..controlled {
         let sc = tol.atol + tol.rtol * y0[i].abs().max(y1[i].abs());
         let r = e[i] / sc;
         acc += r * r;
     }
-    let err = (acc / 4.0).sqrt();
+    let err = (acc / controlled as f64).sqrt();
     let r1 = y1 - y0;
     let r2 = k1 * h - r1;
     let r3 = r1 - k7 * h - r2;
@@ -136,18 +165,41 @@ where
 /// to `on_step`, which returns `false` to stop. Returns the number of
 /// right-hand-side evaluations, or `None` if the step size underflowed (the
 /// solution is not finite).
-pub fn integrate<F, O>(
+pub fn integrate<F, O, const N: usize>(
     f: &F,
     t0: f64,
-    y0: State,
+    y0: Vector<N>,
     h0: f64,
     h_max: f64,
     tol: Tolerance,
-    mut on_step: O,
+    on_step: O,
 ) -> Option<u64>
 where
-    F: Fn(&State) -> State,
-    O: FnMut(&Step) -> bool,
+    F: Fn(&Vector<N>) -> Vector<N>,
+    O: FnMut(&Step<N>) -> bool,
+{
+    integrate_until(f, t0, y0, h0, h_max, f64::INFINITY, tol, N, on_step).map(|(n, _)| n)
+}
+
+/// [`integrate`] that also stops exactly at `t_end` (the last step is cut
+/// to land on it) and controls the error of the first `controlled`
+/// components only. Returns the evaluations and the next step size, so that
+/// a piecewise integration can carry it on.
+#[allow(clippy::too_many_arguments)]
+pub fn integrate_until<F, O, const N: usize>(
+    f: &F,
+    t0: f64,
+    y0: Vector<N>,
+    h0: f64,
+    h_max: f64,
+    t_end: f64,
+    tol: Tolerance,
+    controlled: usize,
+    mut on_step: O,
+) -> Option<(u64, f64)>
+where
+    F: Fn(&Vector<N>) -> Vector<N>,
+    O: FnMut(&Step<N>) -> bool,
 {
     const SAFETY: f64 = 0.9;
     const MIN_FACTOR: f64 = 0.2;
@@ -158,11 +210,13 @@ where
     let mut h = h0.min(h_max);
     let mut evals = 1u64;
     loop {
-        let s = step(f, t, &y, &fy, h, tol);
+        let last = t + h >= t_end;
+        let hs = if last { t_end - t } else { h };
+        let s = step_controlled(f, t, &y, &fy, hs, tol, controlled);
         evals += 6;
         if s.err <= 1.0 {
-            if !on_step(&s) {
-                return Some(evals);
+            if !on_step(&s) || last {
+                return Some((evals, h));
             }
             t = s.t1();
             y = s.y1;
@@ -179,7 +233,7 @@ where
             } else {
                 MIN_FACTOR
             };
-            h *= factor;
+            h = hs * factor;
             if h < 1e-14 || !y.iter().all(|v| v.is_finite()) {
                 return None;
             }

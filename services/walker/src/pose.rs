@@ -33,3 +33,25 @@ pub fn pose(l: f64, x0: f64, y: &State) -> Pose {
         swing_foot,
     }
 }
+
+/// The servo robot's pose (DESIGN.md §1b): the swing leg points along
+/// `θ − φ` but its knee retracts it, shortening it just enough that its foot
+/// stays `clearance` metres above the ground (never longer than `l`). With
+/// `clearance = 0` a leg whose full-length foot would be under the ground
+/// ends on it; at a heel strike the leg is at full length.
+pub fn servo_pose(l: f64, x0: f64, y: &State, clearance: f64) -> Pose {
+    let (theta, phi) = (y[0], y[2]);
+    let hip = (x0 + l * theta.sin(), l * theta.cos());
+    let down = (theta - phi).cos();
+    let reach = if down > 0.0 {
+        ((hip.1 - clearance.max(0.0)) / down).clamp(0.0, l)
+    } else {
+        l
+    };
+    let swing_foot = (hip.0 - reach * (theta - phi).sin(), hip.1 - reach * down);
+    Pose {
+        stance_foot: (x0, 0.0),
+        hip,
+        swing_foot,
+    }
+}

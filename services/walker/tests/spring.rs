@@ -1,4 +1,4 @@
-//! The simulator against the paper's equations, conservation laws and the
+//! The spring model (`walker.hip = "spring"`) against the paper's equations, conservation laws and the
 //! behaviours DESIGN.md §1 describes.
 
 use walker::dynamics::{double_support, impact, strike_gap, Swing};
@@ -6,7 +6,7 @@ use walker::ode::{self, State, Tolerance};
 use walker::{Action, FallKind, StepOutcome, Walker, WalkerConfig};
 
 fn cfg() -> WalkerConfig {
-    WalkerConfig::default()
+    WalkerConfig::spring()
 }
 
 /// The walker's `(θ̈, φ̈)` satisfy equations (1) and (2) exactly as the paper
@@ -406,7 +406,7 @@ mod props {
             let c = WalkerConfig {
                 velocity_noise: vnoise,
                 push_noise: vnoise,
-                ..WalkerConfig::default()
+                ..WalkerConfig::spring()
             };
             let mut w = Walker::new(c.clone()).unwrap();
             w.reset_at(seed, theta, theta_dot).unwrap();
@@ -427,5 +427,41 @@ mod props {
                 }
             }
         }
+    }
+}
+
+/// The spring model is bit for bit what it was before the servo model was
+/// added: FNV-1a over the bits of (step time, θ⁻, θ̇⁺) of 300 steps of three
+/// gaits with seeded disturbances, against the fingerprints the code of
+/// commit 0fa642d printed for the same runs.
+#[test]
+fn spring_trajectories_are_unchanged_bit_for_bit() {
+    let mut c = cfg();
+    c.velocity_noise = 0.0005;
+    c.push_noise = 0.02;
+    let expected = [
+        ((0.06, 3.0, 0.0), 0xe90891ef8215e293u64),
+        ((0.08, 2.0, 0.0), 0xaf019746ca563557),
+        ((0.05, 4.0, 0.1), 0xa1e258721bf80bdb),
+    ];
+    for ((vp, vk, sa), want) in expected {
+        let mut w = Walker::new(c.clone()).unwrap();
+        w.reset(11, 1.25).unwrap();
+        let mut h: u64 = 0xcbf29ce484222325;
+        let mut n = 0;
+        for _ in 0..300 {
+            match w.step(Action { vp, vk, sa }).unwrap() {
+                StepOutcome::Walked(r) => {
+                    for b in [r.step_time, r.theta_minus, r.next.theta_dot] {
+                        h ^= b.to_bits();
+                        h = h.wrapping_mul(0x100000001b3);
+                    }
+                    n += 1;
+                }
+                StepOutcome::Fell { .. } => break,
+            }
+        }
+        assert_eq!(n, 300, "({vp}, {vk}, {sa}) fell");
+        assert_eq!(h, want, "({vp}, {vk}, {sa}): spring trajectory changed");
     }
 }
