@@ -74,6 +74,43 @@ fn model_file_round_trip() {
     assert_eq!(q.obs, p.obs);
     let obs = [0.5, -0.5];
     assert_eq!(q.distribution(&obs).unwrap(), p.distribution(&obs).unwrap());
+    // the robot travels with the model
+    assert_eq!(q.walker, p.walker);
+    assert_eq!(meta.walker(), p.walker);
+    assert_eq!(q.walker.hip, walker::Hip::Servo);
+}
+
+/// A model file from before the servo model has no walker entry: it is a
+/// spring model, with the file's action ranges; a walker entry that does not
+/// validate is refused.
+#[test]
+fn a_model_without_a_walker_is_a_spring_model() {
+    let p = policy(Variant::S4, 4);
+    let bytes = model::encode(&p, "h").unwrap();
+    let rewrite = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let (_, hdr) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut info = hdr.metadata().clone().unwrap();
+        let mut meta: serde_json::Value = serde_json::from_str(&info["biped"]).unwrap();
+        edit(&mut meta);
+        info.insert("biped".into(), meta.to_string());
+        let tensors: Vec<(String, safetensors::tensor::TensorView)> = st.tensors();
+        safetensors::serialize(tensors, Some(info)).unwrap()
+    };
+    let old = rewrite(&|m| {
+        let o = m.as_object_mut().unwrap();
+        o.remove("walker");
+        o["ranges"].as_object_mut().unwrap().remove("sa_absent");
+    });
+    let (q, meta) = model::decode(&old).unwrap();
+    assert!(meta.walker.is_none());
+    assert_eq!(q.walker.hip, walker::Hip::Spring);
+    assert_eq!(q.walker.vp, p.ranges.vp);
+    assert_eq!(q.walker.sa_range(), p.ranges.sa);
+    assert_eq!(q.ranges.sa_absent, 0.0);
+    let bad = rewrite(&|m| m["walker"]["hip_accel"] = serde_json::json!(-1.0));
+    let e = model::decode(&bad).unwrap_err().to_string();
+    assert!(e.contains("hip_accel"), "{e}");
 }
 
 #[test]
