@@ -6,26 +6,31 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 /// Disturbance presets of `biped eval` (DESIGN.md §1: a normal deviate
-/// added to θ̇⁺ at each impact, and a relative one on the push P).
+/// added to θ̇⁺ at each impact, and a relative one on the push P), each
+/// calibrated per hip model with `cargo run --release -p walker --example
+/// probe` over 169 constant actions × 3 seeds from θ̇₀ = 1.25.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Disturbance {
     /// None, as in the paper.
     None,
-    /// σ 0.005 rad/s on θ̇⁺, 5 % on P: the best constant actions still
-    /// walk 5,500 steps.
+    /// Servo: σ 0.05 rad/s on θ̇⁺, 10 % on P; spring: 0.005 rad/s, 5 %.
+    /// The best constant actions still walk 5,500 steps.
     Light,
-    /// σ 0.01 rad/s on θ̇⁺, 20 % on P: no constant action walks 5,500 steps.
+    /// Servo: σ 0.1 rad/s on θ̇⁺, 20 % on P; spring: 0.01 rad/s, 20 %. No
+    /// constant action walks 5,500 steps.
     Heavy,
 }
 
 impl Disturbance {
-    /// `(velocity_noise, push_noise)`.
-    pub fn noise(self) -> (f64, f64) {
-        match self {
-            Disturbance::None => (0.0, 0.0),
-            Disturbance::Light => (0.005, 0.05),
-            Disturbance::Heavy => (0.01, 0.20),
+    /// `(velocity_noise, push_noise)` for the hip model.
+    pub fn noise(self, hip: walker::Hip) -> (f64, f64) {
+        match (self, hip) {
+            (Disturbance::None, _) => (0.0, 0.0),
+            (Disturbance::Light, walker::Hip::Servo) => (0.05, 0.10),
+            (Disturbance::Heavy, walker::Hip::Servo) => (0.10, 0.20),
+            (Disturbance::Light, walker::Hip::Spring) => (0.005, 0.05),
+            (Disturbance::Heavy, walker::Hip::Spring) => (0.01, 0.20),
         }
     }
 }
@@ -94,7 +99,7 @@ pub fn load_model(
 pub fn run(model: &Path, o: &EvalOpts) -> Result<EvalReport> {
     let (steps, theta_dot0) = (o.steps, o.theta_dot0);
     let (policy, meta, mut w) = load_model(model)?;
-    (w.velocity_noise, w.push_noise) = o.disturbance.noise();
+    (w.velocity_noise, w.push_noise) = o.disturbance.noise(w.hip);
     let r = agent::evaluate(&policy, &w, theta_dot0, steps, o.seed, None)?;
     let series = match &o.out {
         Some(dir) => Some(write_series(dir, &r.step_times, model, o)?),

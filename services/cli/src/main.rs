@@ -16,6 +16,7 @@ mod render;
 mod report;
 mod simulate;
 mod soak;
+mod stats;
 mod train;
 mod watch;
 
@@ -111,7 +112,7 @@ enum Command {
     /// A and B), K seeds each, and write a markdown table beside the
     /// paper's figures, with plots.
     Experiments {
-        /// table3 or table4.
+        /// table3, table4, or robust (A trained under `heavy` disturbances).
         #[arg(value_enum)]
         table: experiments::Table,
         /// Seeds per experiment.
@@ -123,6 +124,12 @@ enum Command {
         /// Parent directory of the runs and tables.
         #[arg(long, default_value = "runs/experiments")]
         out: PathBuf,
+        /// Disturbance seeds of each best model's first-passage times.
+        #[arg(long = "passage-seeds", value_parser = args::count, default_value_t = experiments::PASSAGE_SEEDS)]
+        passage_seeds: u64,
+        /// Cap of a first-passage time (steps).
+        #[arg(long = "passage-cap", value_parser = args::count, default_value_t = experiments::PASSAGE_CAP)]
+        passage_cap: u64,
         /// Print the results as JSON instead of the table.
         #[arg(long)]
         json: bool,
@@ -406,6 +413,8 @@ fn main() -> Result<()> {
             seeds,
             configs,
             out,
+            passage_seeds,
+            passage_cap,
             json,
         } => {
             let opts = experiments::ExperimentOpts {
@@ -413,12 +422,14 @@ fn main() -> Result<()> {
                 seeds,
                 configs,
                 out,
+                passage_seeds,
+                passage_cap,
             };
             let rs = experiments::run(&opts)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rs)?);
             } else {
-                print!("{}", experiments::markdown(&rs));
+                print!("{}", experiments::markdown(table, &rs));
                 let root = opts.out.join(format!("{table:?}").to_lowercase());
                 println!(
                     "table: {}, plot: {}",

@@ -26,22 +26,33 @@ pub struct RunReport {
     pub late_steps_mean: Option<f64>,
     /// Variance of the steps in late training.
     pub late_steps_var: Option<f64>,
+    /// Mean of the running reward `r̄ ← 0.9 r̄ + 0.1 r` (from `r̄ = r₁`)
+    /// over late training: the smoothed curve A3C implementations print,
+    /// which the paper's small reward variances point to.
+    pub late_running_mean: Option<f64>,
+    /// Variance of the running reward over late training.
+    pub late_running_var: Option<f64>,
     /// First episode at the target reward.
     pub first_at_target: Option<u64>,
     /// The plot.
     pub plot: String,
 }
 
-/// Mean and sample variance (0 for one value).
-pub fn mean_var(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let m = xs.iter().sum::<f64>() / n;
-    let v = if xs.len() > 1 {
-        xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0)
-    } else {
-        0.0
-    };
-    (m, v)
+pub use crate::stats::mean_var;
+
+/// The running reward `r̄ₖ = 0.9 r̄ₖ₋₁ + 0.1 rₖ`, starting at `r̄₁ = r₁`.
+pub fn running(rewards: &[f64]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(rewards.len());
+    let mut r = None;
+    for &x in rewards {
+        let next = match r {
+            None => x,
+            Some(prev) => 0.9 * prev + 0.1 * x,
+        };
+        r = Some(next);
+        out.push(next);
+    }
+    out
 }
 
 /// The statistics of one run directory; writes `report/curves.svg` and
@@ -68,12 +79,15 @@ pub fn one(dir: &Path) -> Result<RunReport> {
         Some(e) => rows.iter().filter(|r| r.0 >= e).collect(),
         None => Vec::new(),
     };
-    let (rm, rv, sm, sv) = if late.is_empty() {
-        (None, None, None, None)
+    let smooth = running(&rows.iter().map(|r| r.1).collect::<Vec<_>>());
+    let (rm, rv, sm, sv, qm, qv) = if late.is_empty() {
+        (None, None, None, None, None, None)
     } else {
         let (rm, rv) = mean_var(&late.iter().map(|r| r.1).collect::<Vec<_>>());
         let (sm, sv) = mean_var(&late.iter().map(|r| r.2).collect::<Vec<_>>());
-        (Some(rm), Some(rv), Some(sm), Some(sv))
+        let skip = rows.len() - late.len();
+        let (qm, qv) = mean_var(&smooth[skip..]);
+        (Some(rm), Some(rv), Some(sm), Some(sv), Some(qm), Some(qv))
     };
     let out = dir.join("report");
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -99,6 +113,8 @@ pub fn one(dir: &Path) -> Result<RunReport> {
         late_reward_var: rv,
         late_steps_mean: sm,
         late_steps_var: sv,
+        late_running_mean: qm,
+        late_running_var: qv,
         first_at_target: rows.iter().find(|r| r.1 >= t_v).map(|r| r.0),
         plot: plot.display().to_string(),
     };
@@ -113,11 +129,11 @@ fn cell(x: Option<f64>) -> String {
 /// A markdown table of several runs, side by side.
 pub fn table(rs: &[RunReport]) -> String {
     let mut s = String::from(
-        "| run | T_v | episodes | late from | mean reward | var reward | mean steps | var steps | first at T_v |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| run | T_v | episodes | late from | mean reward | var reward | mean steps | var steps | running reward: mean | var | first at T_v |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rs {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.run,
             r.target_reward,
             r.episodes,
@@ -128,6 +144,8 @@ pub fn table(rs: &[RunReport]) -> String {
             cell(r.late_reward_var),
             cell(r.late_steps_mean),
             cell(r.late_steps_var),
+            cell(r.late_running_mean),
+            cell(r.late_running_var),
             r.first_at_target
                 .map(|e| e.to_string())
                 .unwrap_or_else(|| "–".into()),
@@ -160,9 +178,16 @@ mod tests {
         assert!((r.late_reward_mean.unwrap() - 22.0 / 3.0).abs() < 1e-12);
         assert!((r.late_reward_var.unwrap() - 19.0 / 3.0).abs() < 1e-12);
         assert!((r.late_steps_mean.unwrap() - 25.0 / 3.0).abs() < 1e-12);
+        // running reward 1, 1.2, 1.78, 2.102, 2.8918: late part 1.78, 2.102, 2.8918
+        let q = [1.78, 2.102, 2.8918];
+        let qm = q.iter().sum::<f64>() / 3.0;
+        let qv = q.iter().map(|x| (x - qm) * (x - qm)).sum::<f64>() / 2.0;
+        assert!((r.late_running_mean.unwrap() - qm).abs() < 1e-12);
+        assert!((r.late_running_var.unwrap() - qv).abs() < 1e-12);
         assert!(std::path::Path::new(&r.plot).exists());
         let t = table(&[r]);
         assert!(t.contains("| 7.33 | 6.33 |"), "{t}");
+        assert!(t.contains(&format!("| {qm:.2} | {qv:.2} |")), "{t}");
         // a corrupt metrics line is named
         std::fs::write(dir.path().join("metrics.jsonl"), "{\"episode\":1}\n").unwrap();
         let e = format!("{:#}", one(dir.path()).unwrap_err());

@@ -184,8 +184,39 @@ pub fn run(opts: TrainOpts) -> Result<()> {
     }
     println!("run directory: {}", dir.display());
     if summary.completed {
-        println!("model: {}", dir.join("model.safetensors").display());
+        let model = dir.join("model.safetensors");
+        println!("model: {}", model.display());
+        print_gait(&model, &cfg)?;
     }
+    Ok(())
+}
+
+/// The model's gait with no disturbance: step time and speed over the
+/// judged run's steps (as `biped eval` reports them).
+fn print_gait(model: &Path, cfg: &RunConfig) -> Result<()> {
+    let opts = crate::eval::EvalOpts {
+        steps: cfg.train.judge_steps,
+        theta_dot0: cfg.train.judge_theta_dot0,
+        disturbance: crate::eval::Disturbance::None,
+        seed: 0,
+        out: None,
+    };
+    let r = crate::eval::run(model, &opts)?;
+    let (policy, _, w) = crate::eval::load_model(model)?;
+    println!(
+        "gait ({} hip, {}): {} of {} steps, step time {:.3} s (min {:.3}, max {:.3}), {:.2} km/h{}",
+        w.hip.as_str(),
+        policy.variant.as_str(),
+        r.steps_walked,
+        r.steps_asked,
+        r.step_time_mean,
+        r.step_time_min,
+        r.step_time_max,
+        r.speed_kmh,
+        r.fell
+            .map(|k| format!(", then a {k} fall"))
+            .unwrap_or_default()
+    );
     Ok(())
 }
 
@@ -291,6 +322,8 @@ fn in_process(cfg: &RunConfig, dir: &Path) -> Result<()> {
             .map(|e| e.to_string())
             .unwrap_or_else(|| "-".into()),
     );
-    println!("model: {}", dir.join("model.safetensors").display());
+    let model = dir.join("model.safetensors");
+    println!("model: {}", model.display());
+    print_gait(&model, cfg)?;
     Ok(())
 }

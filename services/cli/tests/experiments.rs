@@ -49,6 +49,10 @@ fn experiments_table4_reports_each_runs_own_statistics() {
         &c,
         "--out",
         &o,
+        "--passage-seeds",
+        "3",
+        "--passage-cap",
+        "60",
         "--json",
     ];
     let r = biped(&args);
@@ -78,8 +82,60 @@ fn experiments_table4_reports_each_runs_own_statistics() {
             let ev = biped(&["eval", "--model", &m, "--steps", "40", "--json"]);
             let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
             assert_eq!(ev["steps_walked"], s["walked_none"]);
+            let ev = biped(&[
+                "eval",
+                "--model",
+                &m,
+                "--steps",
+                "40",
+                "--json",
+                "--disturbance",
+                "heavy",
+            ]);
+            let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+            assert_eq!(ev["steps_walked"], s["walked_heavy"]);
+        }
+        // the best model's first-passage times are `biped eval`'s, seed by seed
+        let best = e["best_seed"].as_u64().unwrap();
+        let m = out
+            .join(format!(
+                "table4/{}-seed{best}/model.safetensors",
+                e["name"].as_str().unwrap()
+            ))
+            .display()
+            .to_string();
+        let passages = e["passage"].as_array().unwrap();
+        assert_eq!(passages.len(), 3);
+        for p in passages {
+            let d = p["disturbance"].as_str().unwrap();
+            let steps = p["steps"].as_array().unwrap();
+            assert_eq!(steps.len(), 3);
+            for (seed, n) in steps.iter().enumerate() {
+                let ev = biped(&[
+                    "eval",
+                    "--model",
+                    &m,
+                    "--steps",
+                    "60",
+                    "--json",
+                    "--disturbance",
+                    d,
+                    "--seed",
+                    &seed.to_string(),
+                ]);
+                let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+                assert_eq!(&ev["steps_walked"], n, "{d} seed {seed}");
+            }
+            let mean = steps.iter().map(|n| n.as_f64().unwrap()).sum::<f64>() / 3.0;
+            assert!((p["mean"].as_f64().unwrap() - mean).abs() < 1e-9);
         }
     }
+    let cmp: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("table4/comparisons.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(cmp[0]["a"], "a");
+    assert_eq!(cmp[0]["b"], "b");
     let table = std::fs::read_to_string(out.join("table4/table.md")).unwrap();
     assert!(
         table.contains("| A | 6 |") && table.contains("| B | 6 |"),
@@ -105,6 +161,10 @@ fn experiments_table4_reports_each_runs_own_statistics() {
         &c,
         "--out",
         &o2,
+        "--passage-seeds",
+        "1",
+        "--passage-cap",
+        "10",
     ]);
     assert!(r.status.success());
     assert_eq!(rewards(&out2.join("table4/a-seed1")), first);
