@@ -90,7 +90,7 @@ impl Default for AgentConfig {
             entropy_beta: 0.01,
             critic_weight: 0.5,
             return_scale: 1.0,
-            sigma_init: 0.5,
+            sigma_init: 0.1,
             sigma_min: 0.01,
             mu_init_scale: 1.0,
             obs: ObsScaling::default(),

@@ -41,9 +41,9 @@ impl Default for OptimizerConfig {
     fn default() -> Self {
         Self {
             kind: OptimizerKind::Adam,
-            actor_lr: 3e-4,
+            actor_lr: 1e-4,
             critic_lr: 1e-3,
-            max_grad_norm: 1.0,
+            max_grad_norm: 0.0,
             decay: 0.999,
             momentum: 0.9,
             eps: 1e-8,

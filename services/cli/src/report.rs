@@ -36,6 +36,9 @@ pub struct RunReport {
     pub first_at_target: Option<u64>,
     /// The plot.
     pub plot: String,
+    /// The judged policy's steps over the run (`judged.jsonl`), plotted,
+    /// when the run judged.
+    pub judged_plot: Option<String>,
 }
 
 pub use crate::stats::mean_var;
@@ -104,6 +107,7 @@ pub fn one(dir: &Path) -> Result<RunReport> {
         "reward / steps",
         &[("reward", &reward), ("steps", &steps)],
     )?;
+    let judged_plot = judged_curve(dir, &out)?;
     let r = RunReport {
         run: dir.display().to_string(),
         target_reward: t_v,
@@ -117,9 +121,44 @@ pub fn one(dir: &Path) -> Result<RunReport> {
         late_running_var: qv,
         first_at_target: rows.iter().find(|r| r.1 >= t_v).map(|r| r.0),
         plot: plot.display().to_string(),
+        judged_plot,
     };
     std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&r)?)?;
     Ok(r)
+}
+
+/// `report/judged.svg`: steps the deterministic policy walked at each
+/// judgement, from `judged.jsonl` (absent: `None`).
+fn judged_curve(dir: &Path, out: &Path) -> Result<Option<String>> {
+    let path = dir.join("judged.jsonl");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    let mut pts = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line)
+            .with_context(|| format!("{} line {}: not JSON", path.display(), i + 1))?;
+        match (v["episode"].as_f64(), v["steps"].as_f64()) {
+            (Some(e), Some(s)) => pts.push((e, s)),
+            _ => anyhow::bail!(
+                "{} line {}: no `episode` and `steps`",
+                path.display(),
+                i + 1
+            ),
+        }
+    }
+    let plot = out.join("judged.svg");
+    crate::plot::lines(
+        &plot,
+        &format!(
+            "{}: steps the judged deterministic policy walked",
+            dir.display()
+        ),
+        "episode",
+        "steps walked",
+        &[("judged", &pts)],
+    )?;
+    Ok(Some(plot.display().to_string()))
 }
 
 fn cell(x: Option<f64>) -> String {
@@ -185,6 +224,18 @@ mod tests {
         assert!((r.late_running_mean.unwrap() - qm).abs() < 1e-12);
         assert!((r.late_running_var.unwrap() - qv).abs() < 1e-12);
         assert!(std::path::Path::new(&r.plot).exists());
+        assert_eq!(r.judged_plot, None);
+        std::fs::write(
+            dir.path().join("judged.jsonl"),
+            "{\"episode\":5,\"steps\":40}\n{\"episode\":10,\"steps\":5500}\n",
+        )
+        .unwrap();
+        let j = one(dir.path()).unwrap().judged_plot.expect("a judged plot");
+        assert!(std::fs::read_to_string(j).unwrap().starts_with("<svg"));
+        std::fs::write(dir.path().join("judged.jsonl"), "{\"episode\":5}\n").unwrap();
+        let e = format!("{:#}", one(dir.path()).unwrap_err());
+        assert!(e.contains("judged.jsonl line 1"), "{e}");
+        std::fs::remove_file(dir.path().join("judged.jsonl")).unwrap();
         let t = table(&[r]);
         assert!(t.contains("| 7.33 | 6.33 |"), "{t}");
         assert!(t.contains(&format!("| {qm:.2} | {qv:.2} |")), "{t}");

@@ -260,6 +260,16 @@ pub fn learn(
         let p = dir.join(name);
         fs::write(&p, bytes).with_context(|| format!("cannot write {}", p.display()))
     };
+    let judged: String = out
+        .judgements
+        .iter()
+        .map(|j| {
+            serde_json::json!({"episode": j.episode, "version": j.version, "steps": j.steps_walked})
+                .to_string()
+                + "\n"
+        })
+        .collect();
+    write("judged.jsonl", judged.as_bytes())?;
     write("metrics.jsonl", metrics.as_bytes())?;
     write(
         "model.safetensors",

@@ -292,6 +292,13 @@ fn compute_loop(
         .append(true)
         .open(dir.join("metrics.jsonl"))
         .with_context(|| format!("cannot open {}", dir.join("metrics.jsonl").display()))?;
+    // one line per judgement: the judged policy's steps over the run
+    let mut judged = fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("judged.jsonl"))
+        .with_context(|| format!("cannot open {}", dir.join("judged.jsonl").display()))?;
+    let started = Instant::now();
     let ck_dir = dir.join("checkpoints");
     let progress_every = Duration::from_secs_f64(1.0 / t.progress_hz);
     let ck_every = Duration::from_secs_f64(t.checkpoint_every_s);
@@ -340,6 +347,16 @@ fn compute_loop(
                         writeln!(metrics, "{line}")?;
                         if core.judge_due() {
                             let steps = core.judge()?;
+                            writeln!(
+                                judged,
+                                "{}",
+                                serde_json::json!({
+                                    "episode": core.episodes,
+                                    "version": core.learner.version,
+                                    "steps": steps,
+                                    "seconds": started.elapsed().as_secs_f64(),
+                                })
+                            )?;
                             // every 100 episodes, and whenever it changes, at info
                             if steps != last_judged || core.episodes.is_multiple_of(100) {
                                 tracing::info!(
@@ -386,6 +403,7 @@ fn compute_loop(
         }
     };
     metrics.flush()?;
+    judged.flush()?;
     checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
     if completed {
         // the model: the best judged weights, else the final ones
