@@ -63,7 +63,7 @@ fn main() {
             rows.push((worst, total, vp, vk));
         }
     }
-    rows.sort_by(|x, y| (y.0, y.1).cmp(&(x.0, x.1)));
+    rows.sort_by_key(|r| std::cmp::Reverse((r.0, r.1)));
     println!(
         "hip {}, velocity noise {vel} rad/s, push noise {push}: {} actions × {seeds} seeds, cap {cap}",
         hip.as_str(),
