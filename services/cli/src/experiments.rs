@@ -25,6 +25,12 @@ use crate::stats::{self, Welch};
 pub const PASSAGE_SEEDS: u64 = 20;
 /// Cap of a first-passage time (steps), by default.
 pub const PASSAGE_CAP: u64 = 100_000;
+/// Disturbance seeds on which the best model is chosen: `heavy` with seeds
+/// `SELECT_FROM..SELECT_FROM + SELECT_SEEDS`, apart from the first-passage
+/// seeds `0..passage_seeds`, so that the choice does not flatter the figure.
+pub const SELECT_SEEDS: u64 = 10;
+/// First selection seed.
+pub const SELECT_FROM: u64 = 1000;
 
 /// Which of the paper's tables.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -102,6 +108,9 @@ pub struct SeedResult {
     pub walked_light: u64,
     /// Steps the model walked under `heavy` (disturbance seed 0).
     pub walked_heavy: u64,
+    /// Of [`SELECT_SEEDS`] `heavy` runs (seeds from [`SELECT_FROM`]), how
+    /// many walked `judge_steps`: what picks the experiment's best model.
+    pub heavy_score: u64,
     /// The model file.
     pub model: String,
 }
@@ -119,8 +128,9 @@ pub struct ExperimentResult {
     pub paper: PaperRow,
     /// Every seed.
     pub seeds: Vec<SeedResult>,
-    /// The seed whose model walked furthest (heavy, then light, then none,
-    /// then the late mean reward): the experiment's trained model.
+    /// The seed whose model walked `judge_steps` under `heavy` on the most
+    /// selection seeds (then seed 0's heavy, light, none, then the late mean
+    /// reward): the experiment's trained model.
     pub best_seed: u64,
     /// The best model's first-passage times.
     pub passage: Vec<Passage>,
@@ -277,7 +287,7 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
         }
     }
     s.push_str(
-        "\n| exp | judged policy walked 5,500 (episode) | models walking ≥ eval steps: none | light | heavy | best seed | its steps none / light / heavy |\n|---|---|---|---|---|---|---|\n",
+        "\n| exp | judged policy walked 5,500 (episode) | models walking ≥ eval steps: none | light | heavy | best seed | its steps none / light / heavy | its heavy score |\n|---|---|---|---|---|---|---|---|\n",
     );
     for r in rs {
         let solved: Vec<f64> = r
@@ -290,7 +300,7 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
             |f: fn(&SeedResult) -> u64| r.seeds.iter().filter(|s| f(s) >= r.eval_steps).count();
         let best = r.seeds.iter().find(|s| s.seed == r.best_seed);
         s.push_str(&format!(
-            "| {} | {}/{n} ({}) | {}/{n} | {}/{n} | {}/{n} | {} | {} |\n",
+            "| {} | {}/{n} ({}) | {}/{n} | {}/{n} | {}/{n} | {} | {} | {} |\n",
             r.name.to_uppercase(),
             solved.len(),
             pm(mean_sd(&solved)),
@@ -303,6 +313,8 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
                 b.walked_none, b.walked_light, b.walked_heavy
             ))
             .unwrap_or_default(),
+            best.map(|b| format!("{}/{SELECT_SEEDS}", b.heavy_score))
+                .unwrap_or_default(),
         ));
     }
     s.push_str(
@@ -435,7 +447,8 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
         let best_seed = seeds
             .iter()
             .max_by(|a, b| {
-                let key = |s: &SeedResult| (s.walked_heavy, s.walked_light, s.walked_none);
+                let key =
+                    |s: &SeedResult| (s.heavy_score, s.walked_heavy, s.walked_light, s.walked_none);
                 key(a).cmp(&key(b)).then(
                     a.report
                         .late_reward_mean
@@ -509,16 +522,23 @@ fn one_seed(
     bar.set_position(done.fetch_add(short, Ordering::SeqCst) + short);
     let report = report::one(&dir)?;
     let model = dir.join("model.safetensors");
-    let walked = |d: Disturbance| -> Result<u64> {
+    let walked_seed = |d: Disturbance, seed: u64| -> Result<u64> {
         let opts = EvalOpts {
             steps: cfg.train.judge_steps,
             theta_dot0: cfg.train.judge_theta_dot0,
             disturbance: d,
-            seed: 0,
+            seed,
             out: None,
         };
         Ok(eval::run(&model, &opts)?.steps_walked)
     };
+    let walked = |d: Disturbance| walked_seed(d, 0);
+    let mut heavy_score = 0;
+    for seed in SELECT_FROM..SELECT_FROM + SELECT_SEEDS {
+        if walked_seed(Disturbance::Heavy, seed)? >= cfg.train.judge_steps {
+            heavy_score += 1;
+        }
+    }
     Ok(SeedResult {
         seed,
         report,
@@ -526,6 +546,7 @@ fn one_seed(
         walked_none: walked(Disturbance::None)?,
         walked_light: walked(Disturbance::Light)?,
         walked_heavy: walked(Disturbance::Heavy)?,
+        heavy_score,
         model: model.display().to_string(),
     })
 }

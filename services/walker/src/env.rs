@@ -205,62 +205,13 @@ pub fn swing(
     }
 }
 
-/// Locates the root of `φ − 2θ` inside an accepted step: Illinois on the
-/// dense output, then Newton corrections on exact steps from the step's start
-/// (so the reported state is integrated, not interpolated).
+/// Locates the root of `φ − 2θ` inside an accepted step (see
+/// [`ode::locate`]).
 fn refine_strike<F>(f: &F, s: &ode::Step, tol: Tolerance) -> (f64, State, u64)
 where
     F: Fn(&State) -> State,
 {
-    let (mut a, mut b) = (s.t0, s.t1());
-    let (mut ga, mut gb) = (strike_gap(s.rcont_start()), strike_gap(&s.y1));
-    let mut side = 0i8;
-    for _ in 0..100 {
-        if (b - a).abs() <= 1e-15 * (1.0 + b.abs()) {
-            break;
-        }
-        let c = (a * gb - b * ga) / (gb - ga);
-        let gc = strike_gap(&s.dense(c));
-        if gc == 0.0 {
-            a = c;
-            b = c;
-            break;
-        }
-        if (gc > 0.0) == (ga > 0.0) {
-            a = c;
-            ga = gc;
-            if side == -1 {
-                gb *= 0.5;
-            }
-            side = -1;
-        } else {
-            b = c;
-            gb = gc;
-            if side == 1 {
-                ga *= 0.5;
-            }
-            side = 1;
-        }
-    }
-    let mut t = 0.5 * (a + b);
-    let y0 = *s.rcont_start();
-    let mut evals = 0;
-    let mut y = s.dense(t);
-    for _ in 0..4 {
-        let st = ode::step(f, s.t0, &y0, &s.f0, t - s.t0, tol);
-        evals += 6;
-        y = st.y1;
-        let g = strike_gap(&y);
-        if g.abs() < GAP_TOL {
-            break;
-        }
-        let rate = strike_gap_rate(&y);
-        if rate == 0.0 || !rate.is_finite() {
-            break;
-        }
-        t = (t - g / rate).clamp(s.t0, s.t1());
-    }
-    (t, y, evals)
+    ode::locate(f, s, tol, 4, strike_gap, strike_gap_rate, GAP_TOL)
 }
 
 /// One simulated biped, stepped at the step level.

@@ -240,3 +240,75 @@ where
         }
     }
 }
+
+/// Locates the root of the event `gap` inside an accepted step `s` in which
+/// it changes sign: Illinois on the dense output, then up to four Newton
+/// corrections (with `rate`, the event's time derivative) on exact steps
+/// from the step's start, so that the state returned is integrated, not
+/// interpolated, and `|gap| < gap_tol` where Newton converges. Returns the
+/// time, the state and the right-hand-side evaluations spent.
+#[allow(clippy::too_many_arguments)]
+pub fn locate<F, G, R, const N: usize>(
+    f: &F,
+    s: &Step<N>,
+    tol: Tolerance,
+    controlled: usize,
+    gap: G,
+    rate: R,
+    gap_tol: f64,
+) -> (f64, Vector<N>, u64)
+where
+    F: Fn(&Vector<N>) -> Vector<N>,
+    G: Fn(&Vector<N>) -> f64,
+    R: Fn(&Vector<N>) -> f64,
+{
+    let (mut a, mut b) = (s.t0, s.t1());
+    let (mut ga, mut gb) = (gap(s.rcont_start()), gap(&s.y1));
+    let mut side = 0i8;
+    for _ in 0..100 {
+        if (b - a).abs() <= 1e-15 * (1.0 + b.abs()) {
+            break;
+        }
+        let c = (a * gb - b * ga) / (gb - ga);
+        let gc = gap(&s.dense(c));
+        if gc == 0.0 {
+            a = c;
+            b = c;
+            break;
+        }
+        if (gc > 0.0) == (ga > 0.0) {
+            a = c;
+            ga = gc;
+            if side == -1 {
+                gb *= 0.5;
+            }
+            side = -1;
+        } else {
+            b = c;
+            gb = gc;
+            if side == 1 {
+                ga *= 0.5;
+            }
+            side = 1;
+        }
+    }
+    let mut t = 0.5 * (a + b);
+    let y0 = *s.rcont_start();
+    let mut evals = 0;
+    let mut y = s.dense(t);
+    for _ in 0..4 {
+        let st = step_controlled(f, s.t0, &y0, &s.f0, t - s.t0, tol, controlled);
+        evals += 6;
+        y = st.y1;
+        let g = gap(&y);
+        if g.abs() < gap_tol {
+            break;
+        }
+        let r = rate(&y);
+        if r == 0.0 || !r.is_finite() {
+            break;
+        }
+        t = (t - g / r).clamp(s.t0, s.t1());
+    }
+    (t, y, evals)
+}

@@ -349,57 +349,10 @@ pub fn swing(
     None
 }
 
-/// Locates `θ = half` inside an accepted step: Illinois on the dense output,
-/// then Newton corrections on exact steps from the step's start, so the
-/// reported state is integrated, not interpolated.
+/// Locates `θ = half` inside an accepted step (see [`ode::locate`]).
 fn refine<F>(f: &F, s: &ode::Step<5>, tol: Tolerance, half: f64) -> (f64, ServoState, u64)
 where
     F: Fn(&ServoState) -> ServoState,
 {
-    let gap = |y: &ServoState| y[0] - half;
-    let (mut a, mut b) = (s.t0, s.t1());
-    let (mut ga, mut gb) = (gap(s.rcont_start()), gap(&s.y1));
-    let mut side = 0i8;
-    for _ in 0..100 {
-        if (b - a).abs() <= 1e-15 * (1.0 + b.abs()) {
-            break;
-        }
-        let c = (a * gb - b * ga) / (gb - ga);
-        let gc = gap(&s.dense(c));
-        if gc == 0.0 {
-            a = c;
-            b = c;
-            break;
-        }
-        if (gc > 0.0) == (ga > 0.0) {
-            a = c;
-            ga = gc;
-            if side == -1 {
-                gb *= 0.5;
-            }
-            side = -1;
-        } else {
-            b = c;
-            gb = gc;
-            if side == 1 {
-                ga *= 0.5;
-            }
-            side = 1;
-        }
-    }
-    let mut t = 0.5 * (a + b);
-    let y0 = *s.rcont_start();
-    let mut evals = 0;
-    let mut y = s.dense(t);
-    for _ in 0..4 {
-        let st = ode::step_controlled(f, s.t0, &y0, &s.f0, t - s.t0, tol, CONTROLLED);
-        evals += 6;
-        y = st.y1;
-        let g = gap(&y);
-        if g.abs() < GAP_TOL || y[1] == 0.0 || !y[1].is_finite() {
-            break;
-        }
-        t = (t - g / y[1]).clamp(s.t0, s.t1());
-    }
-    (t, y, evals)
+    ode::locate(f, s, tol, CONTROLLED, |y| y[0] - half, |y| y[1], GAP_TOL)
 }
