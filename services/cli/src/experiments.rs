@@ -31,6 +31,8 @@ pub const PASSAGE_CAP: u64 = 100_000;
 pub const SELECT_SEEDS: u64 = 10;
 /// First selection seed.
 pub const SELECT_FROM: u64 = 1000;
+/// Cap of a selection run (steps): high enough that good models differ.
+pub const SELECT_CAP: u64 = 20_000;
 
 /// Which of the paper's tables.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -108,8 +110,9 @@ pub struct SeedResult {
     pub walked_light: u64,
     /// Steps the model walked under `heavy` (disturbance seed 0).
     pub walked_heavy: u64,
-    /// Of [`SELECT_SEEDS`] `heavy` runs (seeds from [`SELECT_FROM`]), how
-    /// many walked `judge_steps`: what picks the experiment's best model.
+    /// Steps walked over [`SELECT_SEEDS`] `heavy` runs (seeds from
+    /// [`SELECT_FROM`], each capped at [`SELECT_CAP`]): what picks the
+    /// experiment's best model.
     pub heavy_score: u64,
     /// The model file.
     pub model: String,
@@ -128,9 +131,9 @@ pub struct ExperimentResult {
     pub paper: PaperRow,
     /// Every seed.
     pub seeds: Vec<SeedResult>,
-    /// The seed whose model walked `judge_steps` under `heavy` on the most
-    /// selection seeds (then seed 0's heavy, light, none, then the late mean
-    /// reward): the experiment's trained model.
+    /// The seed whose model walked furthest under `heavy` on the selection
+    /// seeds (then seed 0's heavy, light, none, then the late mean reward):
+    /// the experiment's trained model.
     pub best_seed: u64,
     /// The best model's first-passage times.
     pub passage: Vec<Passage>,
@@ -287,7 +290,7 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
         }
     }
     s.push_str(
-        "\n| exp | judged policy walked 5,500 (episode) | models walking ≥ eval steps: none | light | heavy | best seed | its steps none / light / heavy | its heavy score |\n|---|---|---|---|---|---|---|---|\n",
+        "\n| exp | judged policy walked 5,500 (episode) | models walking ≥ eval steps: none | light | heavy | best seed | its steps none / light / heavy | its mean steps on the heavy selection seeds |\n|---|---|---|---|---|---|---|---|\n",
     );
     for r in rs {
         let solved: Vec<f64> = r
@@ -313,7 +316,7 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
                 b.walked_none, b.walked_light, b.walked_heavy
             ))
             .unwrap_or_default(),
-            best.map(|b| format!("{}/{SELECT_SEEDS}", b.heavy_score))
+            best.map(|b| format!("{:.0}", b.heavy_score as f64 / SELECT_SEEDS as f64))
                 .unwrap_or_default(),
         ));
     }
@@ -522,9 +525,9 @@ fn one_seed(
     bar.set_position(done.fetch_add(short, Ordering::SeqCst) + short);
     let report = report::one(&dir)?;
     let model = dir.join("model.safetensors");
-    let walked_seed = |d: Disturbance, seed: u64| -> Result<u64> {
+    let walked_seed = |d: Disturbance, seed: u64, steps: u64| -> Result<u64> {
         let opts = EvalOpts {
-            steps: cfg.train.judge_steps,
+            steps,
             theta_dot0: cfg.train.judge_theta_dot0,
             disturbance: d,
             seed,
@@ -532,12 +535,10 @@ fn one_seed(
         };
         Ok(eval::run(&model, &opts)?.steps_walked)
     };
-    let walked = |d: Disturbance| walked_seed(d, 0);
+    let walked = |d: Disturbance| walked_seed(d, 0, cfg.train.judge_steps);
     let mut heavy_score = 0;
     for seed in SELECT_FROM..SELECT_FROM + SELECT_SEEDS {
-        if walked_seed(Disturbance::Heavy, seed)? >= cfg.train.judge_steps {
-            heavy_score += 1;
-        }
+        heavy_score += walked_seed(Disturbance::Heavy, seed, SELECT_CAP)?;
     }
     Ok(SeedResult {
         seed,

@@ -95,8 +95,24 @@ fn experiments_table4_reports_each_runs_own_statistics() {
             let ev: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
             assert_eq!(ev["steps_walked"], s["walked_heavy"]);
         }
-        // the best model's first-passage times are `biped eval`'s, seed by seed
+        // the best model walked furthest on the heavy selection seeds
         let best = e["best_seed"].as_u64().unwrap();
+        let score = |s: &serde_json::Value| s["heavy_score"].as_u64().unwrap();
+        let top = e["seeds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(score)
+            .max()
+            .unwrap();
+        let chosen = e["seeds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["seed"] == best)
+            .unwrap();
+        assert_eq!(score(chosen), top);
+        // the best model's first-passage times are `biped eval`'s, seed by seed
         let m = out
             .join(format!(
                 "table4/{}-seed{best}/model.safetensors",
