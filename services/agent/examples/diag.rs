@@ -1,18 +1,16 @@
 //! Diagnose a collapse: train one seed, then show μ, σ of the final and the
 //! best judged policy at a few states.
+//!
+//! `cargo run --release -p agent --example diag -- CONFIG.toml [SEED]`
 fn main() {
     let mut a = std::env::args().skip(1);
     let path = a.next().expect("config path");
     let seed: u64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(1);
     let cfg = agent::RunConfig::from_toml(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let run = agent::InProcess {
-        workers: cfg.train.workers,
-        episodes: cfg.train.episodes,
         seed,
-        eval_every: cfg.train.judge_every,
-        eval_steps: cfg.train.judge_steps,
-        eval_theta_dot0: cfg.train.judge_theta_dot0,
         stop_when_solved: false,
+        ..agent::InProcess::of(&cfg)
     };
     let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |_| {}).unwrap();
     let rs: Vec<u64> = out

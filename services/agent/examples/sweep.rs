@@ -10,13 +10,9 @@ fn main() {
     let (mut lm, mut solved, mut late_eps) = (Vec::new(), 0, Vec::new());
     for seed in 1..=seeds {
         let run = agent::InProcess {
-            workers: cfg.train.workers,
-            episodes: cfg.train.episodes,
             seed,
-            eval_every: cfg.train.judge_every,
-            eval_steps: cfg.train.judge_steps,
-            eval_theta_dot0: cfg.train.judge_theta_dot0,
             stop_when_solved: false,
+            ..agent::InProcess::of(&cfg)
         };
         let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |_| {}).unwrap();
         let rs: Vec<f64> = out.history.iter().map(|r| r.summary.reward).collect();

@@ -70,6 +70,20 @@ pub struct InProcess {
 }
 
 impl InProcess {
+    /// The in-process run a run config describes (`[train]` and the seed).
+    pub fn of(cfg: &crate::config::RunConfig) -> Self {
+        let t = &cfg.train;
+        Self {
+            workers: t.workers,
+            episodes: t.episodes,
+            seed: cfg.run.seed,
+            eval_every: t.judge_every,
+            eval_steps: t.judge_steps,
+            eval_theta_dot0: t.judge_theta_dot0,
+            stop_when_solved: t.stop_when_solved,
+        }
+    }
+
     /// `workers` threads for `episodes` episodes from `seed`, judging the
     /// policy every 5 episodes on 5,500 steps from `θ̇₀ = 1.25` and
     /// stopping once it walks them.

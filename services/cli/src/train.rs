@@ -233,16 +233,7 @@ pub fn learn(
     let cfg_path = dir.join("config.toml");
     fs::write(&cfg_path, cfg.to_toml())
         .with_context(|| format!("cannot write {}", cfg_path.display()))?;
-    let t = &cfg.train;
-    let run = agent::InProcess {
-        workers: t.workers,
-        episodes: t.episodes,
-        seed: cfg.run.seed,
-        eval_every: t.judge_every,
-        eval_steps: t.judge_steps,
-        eval_theta_dot0: t.judge_theta_dot0,
-        stop_when_solved: t.stop_when_solved,
-    };
+    let run = agent::InProcess::of(cfg);
     let mut metrics = String::new();
     let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |r| {
         tick(r);

@@ -301,6 +301,14 @@ impl Walker {
         Ok(())
     }
 
+    /// Whether a step with `action` may be taken: not fallen, action in range.
+    fn ready(&self, action: &Action) -> Result<(), WalkerError> {
+        if self.fallen {
+            return Err(WalkerError::Fallen);
+        }
+        self.check_action(action)
+    }
+
     /// Walks one step with `action`.
     pub fn step(&mut self, action: Action) -> Result<StepOutcome, WalkerError> {
         self.step_observed(action, |_| {})
@@ -356,10 +364,7 @@ impl Walker {
         action: Action,
         observe: impl FnMut(&ode::Step<5>),
     ) -> Result<StepOutcome, WalkerError> {
-        if self.fallen {
-            return Err(WalkerError::Fallen);
-        }
-        self.check_action(&action)?;
+        self.ready(&action)?;
         let cfg = &self.cfg;
         let l = cfg.leg_length;
         let StepStart { theta, theta_dot } = self.start;
@@ -432,10 +437,7 @@ impl Walker {
         action: Action,
         mut observe: impl FnMut(&ode::Step),
     ) -> Result<StepOutcome, WalkerError> {
-        if self.fallen {
-            return Err(WalkerError::Fallen);
-        }
-        self.check_action(&action)?;
+        self.ready(&action)?;
         let cfg = &self.cfg;
         let l = cfg.leg_length;
         let k = cfg.foot_mass * l * l * action.vk * action.vk;
