@@ -369,56 +369,71 @@ impl Walker {
         let l = cfg.leg_length;
         let StepStart { theta, theta_dot } = self.start;
         if l * theta_dot * theta_dot > cfg.gravity * theta.cos() {
-            self.fallen = true;
-            return Ok(StepOutcome::Fell {
-                kind: FallKind::Liftoff,
-                time: 0.0,
-            });
+            return Ok(self.fall(FallKind::Liftoff, 0.0));
         }
         let target = action.sa;
         let sw = servo::swing(cfg, theta, theta_dot, target, action.vk, observe)
             .ok_or(WalkerError::Integration { t: 0.0 })?;
-        let fell = |kind, time| Ok(StepOutcome::Fell { kind, time });
         let (t, y) = match sw.end {
             ServoEnd::Strike { t, y } => (t, y),
-            ServoEnd::Stumble { t } => {
-                self.fallen = true;
-                return fell(FallKind::Stumble, t);
-            }
-            ServoEnd::Backward { t } => {
-                self.fallen = true;
-                return fell(FallKind::Backward, t);
-            }
-            ServoEnd::Timeout { t } => {
-                self.fallen = true;
-                return fell(FallKind::Timeout, t);
-            }
+            ServoEnd::Stumble { t } => return Ok(self.fall(FallKind::Stumble, t)),
+            ServoEnd::Backward { t } => return Ok(self.fall(FallKind::Backward, t)),
+            ServoEnd::Timeout { t } => return Ok(self.fall(FallKind::Timeout, t)),
         };
         let push = self.push(action.vp);
-        let cfg = &self.cfg;
         let (s, c) = target.sin_cos();
-        let mut thd_plus = y[1] * c + push / (cfg.hip_mass * l) * s;
-        if cfg.velocity_noise > 0.0 {
+        let thd_plus = y[1] * c + push / (self.cfg.hip_mass * l) * s;
+        Ok(self.land(
+            t,
+            (y[0], y[1]),
+            StepStart {
+                theta: -0.5 * target,
+                theta_dot: thd_plus,
+            },
+            y[0] - 0.5 * target,
+            y[4],
+            sw.peak_torque,
+            sw.evals,
+        ))
+    }
+
+    /// Ends the episode in a fall of `kind`, `time` into the step.
+    fn fall(&mut self, kind: FallKind, time: f64) -> StepOutcome {
+        self.fallen = true;
+        StepOutcome::Fell { kind, time }
+    }
+
+    /// Completes a step that struck at `t` in `(θ⁻, θ̇⁻)`: adds the
+    /// velocity noise to the impact's `next` start, moves there and reports.
+    #[allow(clippy::too_many_arguments)]
+    fn land(
+        &mut self,
+        t: f64,
+        (theta_minus, theta_dot_minus): (f64, f64),
+        mut next: StepStart,
+        strike_gap: f64,
+        hip_work: f64,
+        peak_torque: f64,
+        evals: u64,
+    ) -> StepOutcome {
+        if self.cfg.velocity_noise > 0.0 {
             let z: f64 = StandardNormal.sample(&mut self.rng);
-            thd_plus += cfg.velocity_noise * z;
+            next.theta_dot += self.cfg.velocity_noise * z;
         }
-        let step_length = 2.0 * l * y[0].sin();
-        self.start = StepStart {
-            theta: -0.5 * target,
-            theta_dot: thd_plus,
-        };
-        Ok(StepOutcome::Walked(StepReport {
+        let step_length = 2.0 * self.cfg.leg_length * theta_minus.sin();
+        self.start = next;
+        StepOutcome::Walked(StepReport {
             step_time: t,
-            theta_minus: y[0],
-            theta_dot_minus: y[1],
-            next: self.start,
+            theta_minus,
+            theta_dot_minus,
+            next,
             step_length,
             speed: step_length / t,
-            strike_gap: y[0] - 0.5 * target,
-            hip_work: y[4],
-            peak_torque: sw.peak_torque,
-            evals: sw.evals,
-        }))
+            strike_gap,
+            hip_work,
+            peak_torque,
+            evals,
+        })
     }
 
     /// The push `P = M·V_p`, with its noise (clamped at 0: a knee cannot
@@ -449,35 +464,24 @@ impl Walker {
             observe(s)
         })?;
         match end {
-            SwingEnd::Fall { kind, t } => {
-                self.fallen = true;
-                Ok(StepOutcome::Fell { kind, time: t })
-            }
+            SwingEnd::Fall { kind, t } => Ok(self.fall(kind, t)),
             SwingEnd::Strike { t, y } => {
                 let push = self.push(action.vp);
-                let cfg = &self.cfg;
-                let mut post = impact(cfg, y[0], y[1], push);
-                if cfg.velocity_noise > 0.0 {
-                    let z: f64 = StandardNormal.sample(&mut self.rng);
-                    post[1] += cfg.velocity_noise * z;
-                }
-                let step_length = 2.0 * l * y[0].sin();
-                self.start = StepStart {
+                let post = impact(&self.cfg, y[0], y[1], push);
+                let next = StepStart {
                     theta: post[0],
                     theta_dot: post[1],
                 };
-                Ok(StepOutcome::Walked(StepReport {
-                    step_time: t,
-                    theta_minus: y[0],
-                    theta_dot_minus: y[1],
-                    next: self.start,
-                    step_length,
-                    speed: step_length / t,
-                    strike_gap: strike_gap(&y),
-                    hip_work: 0.5 * k * ((y0[2] - action.sa).powi(2) - (y[2] - action.sa).powi(2)),
+                let hip_work = 0.5 * k * ((y0[2] - action.sa).powi(2) - (y[2] - action.sa).powi(2));
+                Ok(self.land(
+                    t,
+                    (y[0], y[1]),
+                    next,
+                    strike_gap(&y),
+                    hip_work,
                     peak_torque,
                     evals,
-                }))
+                ))
             }
         }
     }
