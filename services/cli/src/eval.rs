@@ -48,6 +48,8 @@ pub struct EvalReport {
     pub series: Option<[String; 2]>,
     /// Variant of the model.
     pub variant: String,
+    /// The robot it ran on (`servo` or `spring`).
+    pub hip: &'static str,
     /// Completed steps before a fall (or the cap).
     pub steps_walked: u64,
     /// The cap.
@@ -113,6 +115,7 @@ pub fn run(model: &Path, o: &EvalOpts) -> Result<EvalReport> {
         seed: o.seed,
         series,
         variant: meta.variant.as_str().to_string(),
+        hip: w.hip.as_str(),
         steps_walked: r.steps_walked,
         steps_asked: steps,
         fell: r.fell.map(|k| k.as_str()),

@@ -202,11 +202,10 @@ fn print_gait(model: &Path, cfg: &RunConfig) -> Result<()> {
         out: None,
     };
     let r = crate::eval::run(model, &opts)?;
-    let (policy, _, w) = crate::eval::load_model(model)?;
     println!(
         "gait ({} hip, {}): {} of {} steps, step time {:.3} s (min {:.3}, max {:.3}), {:.2} km/h{}",
-        w.hip.as_str(),
-        policy.variant.as_str(),
+        r.hip,
+        r.variant,
         r.steps_walked,
         r.steps_asked,
         r.step_time_mean,
