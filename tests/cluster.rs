@@ -1,313 +1,45 @@
-//! End-to-end: a param-server and workers as real processes on loopback
-//! (free ports, multicast scouting off), with faults.
-//!
-//! The tests run one at a time (each starts its own cluster) and every wait
-//! is bounded: a timeout fails the test with the processes' logs.
+//! The end-to-end tests: training to a walking model, a worker killed with
+//! SIGKILL, the server killed and resumed, garbage on every key, a watcher
+//! attached mid-run, and TLS with passwords. Every wait is bounded: a
+//! timeout fails the test with the processes' logs.
 
 use std::fs;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 use serde_json::Value;
 
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-const BIPED: &str = env!("CARGO_BIN_EXE_biped");
-
-struct Proc {
-    name: String,
-    child: Child,
-    log: PathBuf,
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-struct Cluster {
-    dir: tempfile::TempDir,
-    port: u16,
-    run: String,
-    procs: Vec<Proc>,
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
-impl Cluster {
-    fn new(train: &str) -> Self {
-        let dir = tempfile::tempdir().expect("temp dir");
-        let port = free_port();
-        let run = format!("t{port}");
-        let cfg = format!(
-            "[run]\nname = \"{run}\"\nseed = 3\ndir = \"{}\"\n\n[train]\ncheckpoint_every_s = 0.2\nprogress_hz = 10.0\n{train}\n\n[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n",
-            dir.path().display()
-        );
-        fs::write(dir.path().join("config.toml"), cfg).expect("write config");
-        Self {
-            dir,
-            port,
-            run,
-            procs: Vec::new(),
-        }
-    }
-
-    fn config(&self) -> String {
-        self.dir.path().join("config.toml").display().to_string()
-    }
-
-    fn run_dir(&self) -> PathBuf {
-        self.dir.path().join(&self.run)
-    }
-
-    fn endpoint(&self) -> String {
-        format!("tcp/127.0.0.1:{}", self.port)
-    }
-
-    fn spawn(&mut self, name: &str, args: &[&str]) -> usize {
-        let log = self.dir.path().join(format!("{name}.log"));
-        let out = fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&log)
-            .expect("log file");
-        let child = Command::new(BIPED)
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .env("RUST_BACKTRACE", "0")
-            .stdin(Stdio::null())
-            .stdout(out.try_clone().expect("log"))
-            .stderr(out)
-            .spawn()
-            .expect("biped starts");
-        self.procs.push(Proc {
-            name: name.into(),
-            child,
-            log,
-        });
-        self.procs.len() - 1
-    }
-
-    fn server(&mut self) -> usize {
-        let (cfg, dir) = (self.config(), self.run_dir().display().to_string());
-        self.spawn(
-            "server",
-            &["param-server", "--config", &cfg, "--run-dir", &dir],
-        )
-    }
-
-    fn worker(&mut self, id: &str) -> usize {
-        let cfg = self.config();
-        self.spawn(id, &["worker", "--config", &cfg, "--id", id])
-    }
-
-    fn kill9(&mut self, i: usize) {
-        let p = &mut self.procs[i];
-        p.child.kill().expect("SIGKILL");
-        p.child.wait().expect("reaped");
-    }
-
-    fn logs(&self) -> String {
-        let mut s = String::new();
-        for p in &self.procs {
-            let text = fs::read_to_string(&p.log).unwrap_or_default();
-            let tail: Vec<&str> = text.lines().rev().take(15).collect();
-            s.push_str(&format!("--- {} ---\n", p.name));
-            for l in tail.into_iter().rev() {
-                s.push_str(l);
-                s.push('\n');
-            }
-        }
-        s
-    }
-
-    /// Polls `cond` every 50 ms for at most `secs`; fails with the logs.
-    fn wait_for<T>(&self, what: &str, secs: u64, mut cond: impl FnMut() -> Option<T>) -> T {
-        let t0 = Instant::now();
-        loop {
-            if let Some(v) = cond() {
-                return v;
-            }
-            if t0.elapsed() > Duration::from_secs(secs) {
-                panic!(
-                    "timed out after {secs} s waiting for {what}\n{}",
-                    self.logs()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn episodes(&self) -> u64 {
-        fs::read_to_string(self.run_dir().join("metrics.jsonl"))
-            .map(|t| t.lines().count() as u64)
-            .unwrap_or(0)
-    }
-
-    fn summary(&self) -> Option<Value> {
-        let text = fs::read_to_string(self.run_dir().join("summary.json")).ok()?;
-        serde_json::from_str(&text).ok()
-    }
-
-    fn wait_summary(&self, secs: u64) -> Value {
-        self.wait_for("the server's summary.json", secs, || self.summary())
-    }
-
-    fn newest_checkpoint(&self) -> Option<(u64, u64)> {
-        let mut files: Vec<PathBuf> = fs::read_dir(self.run_dir().join("checkpoints"))
-            .ok()?
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| p.extension().is_some_and(|e| e == "bin"))
-            .collect();
-        files.sort();
-        let bytes = fs::read(files.last()?).ok()?;
-        let ck = agent::checkpoint::Checkpoint::decode(&bytes).ok()?;
-        Some((ck.version, ck.episodes))
-    }
-
-    fn eval_model(&self, steps: u64) -> Value {
-        let model = self.run_dir().join("model.safetensors");
-        let out = Command::new(BIPED)
-            .args([
-                "eval",
-                "--model",
-                &model.display().to_string(),
-                "--steps",
-                &steps.to_string(),
-                "--json",
-            ])
-            .env("RUST_BACKTRACE", "0")
-            .output()
-            .expect("biped eval runs");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).expect("eval JSON")
-    }
-}
-
-fn lock() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// A client session on `endpoint`, with an optional zenoh config file.
-async fn client(endpoint: &str, zenoh_config: Option<String>) -> zenoh::Session {
-    let net = agent::NetConfig {
-        connect: endpoint.to_string(),
-        zenoh_config,
-        ..agent::NetConfig::default()
-    };
-    net::open(&net, net::Role::Connect, endpoint)
-        .await
-        .expect("a client session")
-}
-
-/// Waits (at most `secs`) until `n` liveliness tokens of `role` are visible
-/// in `run`.
-async fn wait_alive(session: &zenoh::Session, run: &str, role: &str, n: usize, secs: u64) {
-    let t0 = Instant::now();
-    loop {
-        let replies = session
-            .liveliness()
-            .get(proto::keys::alive_all(run, role))
-            .await
-            .unwrap();
-        let mut seen = 0;
-        while replies.recv_async().await.is_ok() {
-            seen += 1;
-        }
-        if seen >= n {
-            return;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(secs),
-            "{n} {role}(s) of {run} not alive within {secs} s"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
-/// Publishes every `(key, bytes)` once, with `Block` congestion control.
-async fn put_all(session: &zenoh::Session, messages: &[(String, Vec<u8>)]) {
-    for (key, bytes) in messages {
-        session
-            .put(key, bytes.clone())
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await
-            .unwrap();
-    }
-}
-
-/// Follows `run`'s progress until `done` accepts a message (it may also
-/// assert on each one); fails after `secs`, or after 30 s without a
-/// message, naming `what`.
-async fn progress_until(
-    session: &zenoh::Session,
-    run: &str,
-    secs: u64,
-    what: &str,
-    mut done: impl FnMut(&proto::Progress) -> bool,
-) -> proto::Progress {
-    let sub = session
-        .declare_subscriber(proto::keys::progress(run))
-        .await
-        .unwrap();
-    let limit = Duration::from_secs(secs);
-    let t0 = Instant::now();
-    loop {
-        let wait = limit
-            .saturating_sub(t0.elapsed())
-            .min(Duration::from_secs(30));
-        let sample = tokio::time::timeout(wait, sub.recv_async())
-            .await
-            .unwrap_or_else(|_| panic!("no progress within {wait:?}: {what}"))
-            .unwrap();
-        let (_, p) =
-            proto::decode_json::<proto::Progress>(&sample.payload().to_bytes(), run).unwrap();
-        if done(&p) {
-            return p;
-        }
-        assert!(t0.elapsed() < limit, "not within {secs} s: {what}: {p:?}");
-    }
-}
+use crate::util::*;
 
 #[test]
 fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
     let _g = lock();
-    let mut c = Cluster::new("episodes = 3000\nstop_when_solved = true");
+    // not stop_when_solved: the servo robot can be solved in 20 episodes,
+    // before a worker that connects a second late has joined; 300 episodes
+    // give every worker time to take part and to be told to stop
+    let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
     c.server();
     for i in 0..3 {
         c.worker(&format!("w{i}"));
     }
     let s = c.wait_summary(240);
-    assert_eq!(s["completed"], true, "{s}");
-    assert!(s["solved_at"].as_u64().is_some(), "{s}");
-    assert_eq!(s["rejected"]["malformed"], 0);
+    assert!(s.completed, "{s:?}");
+    assert!(s.solved_at.is_some(), "{s:?}");
+    assert_eq!(s.rejected.malformed, 0);
+    // every worker reported episodes
+    let reported: Vec<&String> = s.worker_dropped.keys().collect();
+    assert_eq!(reported, ["w0", "w1", "w2"], "{s:?}");
     let e = c.eval_model(5500);
     assert_eq!(e["steps_walked"], 5500, "{e}");
     // the workers were told to stop and exit by themselves
-    for p in c.procs.iter_mut().skip(1) {
-        let t0 = Instant::now();
-        while p.child.try_wait().expect("status").is_none() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(20),
-                "worker {} did not stop",
-                p.name
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+    for i in 1..c.procs.len() {
+        let stopped = c.procs[i].wait_or_kill(Duration::from_secs(20));
+        assert!(
+            stopped,
+            "worker {} did not stop\n{}",
+            c.procs[i].name,
+            c.logs()
+        );
     }
 }
 
@@ -323,8 +55,8 @@ fn a_worker_killed_with_sigkill_does_not_stop_training() {
     c.kill9(victim);
     let at_kill = c.episodes();
     let s = c.wait_summary(300);
-    assert_eq!(s["completed"], true, "{s}");
-    assert_eq!(s["episodes"], 400);
+    assert!(s.completed, "{s:?}");
+    assert_eq!(s.episodes, 400);
     assert!(c.episodes() == 400 && at_kill < 400);
 }
 
@@ -348,23 +80,17 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
     assert!(version > 0 && episodes > 0);
     c.server();
     let s = c.wait_summary(300);
-    assert_eq!(s["completed"], true, "{s}");
-    assert_eq!(
-        s["resumed_from"],
-        serde_json::json!([version, episodes]),
-        "{s}"
-    );
-    assert_eq!(s["episodes"], 400);
+    assert!(s.completed, "{s:?}");
+    assert_eq!(s.resumed_from, Some((version, episodes)), "{s:?}");
+    assert_eq!(s.episodes, 400);
     // the workers reconnected: gradients were applied after the restart
-    assert!(s["version"].as_u64().unwrap() > version, "{s}");
-    let lines = fs::read_to_string(c.run_dir().join("metrics.jsonl")).unwrap();
-    let numbers: Vec<u64> = lines
-        .lines()
-        .map(|l| {
-            serde_json::from_str::<Value>(l).unwrap()["episode"]
-                .as_u64()
-                .unwrap()
-        })
+    assert!(s.version > version, "{s:?}");
+    let numbers: Vec<u64> = c
+        .dir()
+        .read_metrics()
+        .unwrap()
+        .iter()
+        .map(|m| m.episode)
         .collect();
     assert_eq!(
         numbers,
@@ -380,7 +106,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     // all processed whatever the length of the run
     let mut c = Cluster::new("episodes = 3000\nstop_when_solved = true");
     c.server();
-    let cfg = agent::RunConfig::default();
+    let cfg = runs::RunConfig::default();
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)
         .unwrap()
         .net
@@ -452,7 +178,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             proto::encode_json(&me, &rep)
         }),
     ];
-    let rt = net::runtime().unwrap();
+    let rt = process::runtime().unwrap();
     let endpoint = c.endpoint();
     rt.block_on(async {
         let session = client(&endpoint, None).await;
@@ -503,31 +229,27 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         session.close().await.unwrap();
     });
     let s = c.wait_summary(300);
-    assert_eq!(s["completed"], true, "{s}");
-    let r = &s["rejected"];
+    assert!(s.completed, "{s:?}");
+    let r = &s.rejected;
     // malformed: the garbage, the bad report, the truncated gradient, and
     // the NaN report (JSON has no NaN: it travels as null and is refused)
-    assert_eq!(r["malformed"], 4, "{s}");
-    assert_eq!(r["foreign_run"], 1, "{s}");
-    assert_eq!(r["non_finite"], 1, "{s}");
-    assert_eq!(r["wrong_length"], 1, "{s}");
-    assert_eq!(r["wrong_version"], 1, "{s}");
-    assert_eq!(r["oversized"], 1, "{s}");
+    assert_eq!(r.malformed, 4, "{s:?}");
+    assert_eq!(r.foreign_run, 1, "{s:?}");
+    assert_eq!(r.non_finite, 1, "{s:?}");
+    assert_eq!(r.wrong_length, 1, "{s:?}");
+    assert_eq!(r.wrong_version, 1, "{s:?}");
+    assert_eq!(r.oversized, 1, "{s:?}");
     // each worker refused the 2 bad weights and the bad control message,
     // and said so in its episode reports
-    let wd = &s["worker_dropped"];
-    assert_eq!(wd["w0"], 3, "{s}");
-    assert_eq!(wd["w1"], 3, "{s}");
-    let counted = fs::read_to_string(c.run_dir().join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .count() as u64;
+    let wd = &s.worker_dropped;
+    assert_eq!(wd.get("w0"), Some(&3), "{s:?}");
+    assert_eq!(wd.get("w1"), Some(&3), "{s:?}");
+    let counted = c.dir().read_metrics().unwrap().len() as u64;
     assert_eq!(
-        s["episodes"].as_u64(),
-        Some(counted),
+        s.episodes, counted,
         "the bad episode report was not counted"
     );
-    assert!(s["solved_at"].as_u64().is_some(), "{s}");
+    assert!(s.solved_at.is_some(), "{s:?}");
     let e = c.eval_model(5500);
     assert_eq!(e["steps_walked"], 5500, "training unaffected: {e}");
 }
@@ -540,7 +262,7 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
     c.worker("w0");
     c.worker("w1");
     c.wait_for("30 episodes", 120, || (c.episodes() >= 30).then_some(()));
-    let out = Command::new(BIPED)
+    let out = Command::new(biped())
         .args([
             "watch",
             "--connect",
@@ -577,8 +299,8 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
     let last = lines.last().unwrap();
     assert_eq!(last["done"], true);
     let s = c.wait_summary(60);
-    assert_eq!(last["episodes"], s["episodes"]);
-    assert_eq!(last["version"], s["version"]);
+    assert_eq!(last["episodes"].as_u64(), Some(s.episodes));
+    assert_eq!(last["version"].as_u64(), Some(s.version));
 }
 
 /// The documented encryption + user/password example (deploy/zenoh/: QUIC
@@ -590,8 +312,8 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
 fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     let _g = lock();
     let mut c = Cluster::new("episodes = 100000\nstop_when_solved = false");
-    let d = c.dir.path().to_path_buf();
-    let repo = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
+    let d = c.tmp().to_path_buf();
+    let repo = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
     let make = |dir: &std::path::Path| {
         let out = Command::new("bash")
             .arg(repo.join("deploy/zenoh/make-certs"))
@@ -645,7 +367,7 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     assert!(cfg.contains("require_auth"), "{cfg}");
     fs::write(c.config(), &cfg).unwrap();
     // require_auth refuses a plain TCP listener, and says what to do
-    let out = Command::new(BIPED)
+    let out = Command::new(biped())
         .args([
             "param-server",
             "--config",
@@ -678,7 +400,7 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
         ],
     );
     let run = c.run.clone();
-    let rt = net::runtime().unwrap();
+    let rt = process::runtime().unwrap();
     let logs = c.logs();
     rt.block_on(async {
         let session = client(&tls, Some(client_cfg.clone())).await;
@@ -712,10 +434,10 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
         for (name, zc, ep) in strangers {
             let run = run.clone();
             tasks.push(tokio::spawn(async move {
-                let netc = agent::NetConfig {
+                let netc = net::NetConfig {
                     connect: ep.clone(),
                     zenoh_config: zc,
-                    ..agent::NetConfig::default()
+                    ..net::NetConfig::default()
                 };
                 let cfg = net::config(&netc, net::Role::Connect, &ep).unwrap();
                 match tokio::time::timeout(Duration::from_secs(8), zenoh::open(cfg)).await {

@@ -22,17 +22,16 @@ fn main() {
     let mut solved = Vec::new();
     for seed in 1..=seeds {
         let t0 = std::time::Instant::now();
-        let run = InProcess {
-            stop_when_solved: false,
-            ..InProcess::new(workers, episodes, seed)
-        };
+        let mut run = InProcess::new(workers, episodes, seed);
+        run.judge.stop_when_solved = false;
+        run.target_reward = cfg.target_reward;
         let out = train_in_process(&cfg, &w, &run, |_| {}).expect("training runs");
         let secs = t0.elapsed().as_secs_f64();
         println!(
             "seed {seed}: walks 5,500 steps after {:?} episodes; first reward >= {} at {:?}; {} updates, {} steps, {secs:.1} s",
             out.solved_at,
             cfg.target_reward,
-            out.first_at_target(cfg.target_reward),
+            out.first_at_target,
             out.updates,
             out.steps
         );

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::AgentError;
-use crate::net::NetShape;
+use crate::networks::NetShape;
 use crate::optim::Optimizer;
 
 const MAGIC: &[u8; 4] = b"BPCK";

@@ -3,7 +3,7 @@
 use candle_core::Tensor;
 
 use crate::error::AgentError;
-use crate::net::Net;
+use crate::networks::Net;
 
 /// `ln(2π)`.
 const LN_2PI: f64 = 1.837_877_066_409_345_3;

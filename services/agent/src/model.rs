@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::ObsScaling;
 use crate::error::AgentError;
-use crate::net::{Init, Net, NetShape};
+use crate::networks::{Init, Net, NetShape};
 use crate::policy::{ActionRanges, Policy};
 use crate::variant::Variant;
 use walker::WalkerConfig;
@@ -62,7 +62,7 @@ fn file_err(msg: impl Into<String>) -> AgentError {
 }
 
 /// Encodes a policy as safetensors bytes (f32 tensors named as in
-/// [`crate::net`]).
+/// [`crate::networks`]).
 pub fn encode(policy: &Policy, config_hash: &str) -> Result<Vec<u8>, AgentError> {
     let meta = ModelMeta {
         format: MODEL_FORMAT.into(),

@@ -10,7 +10,7 @@ use crate::config::{AgentConfig, ObsScaling};
 use crate::error::AgentError;
 use std::sync::{Arc, Mutex};
 
-use crate::net::{Init, Net, NetShape, PlainActor};
+use crate::networks::{Init, Net, NetShape, PlainActor};
 use crate::variant::Variant;
 
 /// Physical ranges of the actions; `[−1, 1]` maps linearly onto each.

@@ -3,7 +3,6 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use walker::{FallKind, StepOutcome, Walker, WalkerConfig};
 
 use crate::config::AgentConfig;
@@ -11,7 +10,7 @@ use crate::error::AgentError;
 use crate::loss::{self, Batch, LossParts, LossWeights};
 use crate::policy::Policy;
 
-pub use proto::EpisodeEnd;
+pub use proto::{EpisodeEnd, EpisodeReport};
 
 fn end_of(k: FallKind) -> EpisodeEnd {
     match k {
@@ -21,23 +20,6 @@ fn end_of(k: FallKind) -> EpisodeEnd {
         FallKind::Liftoff => EpisodeEnd::Liftoff,
         FallKind::Timeout => EpisodeEnd::Timeout,
     }
-}
-
-/// One finished episode, as a worker reports it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeSummary {
-    /// The worker's own episode counter (from 0).
-    pub index: u64,
-    /// Reward collected (completed steps).
-    pub reward: f64,
-    /// Steps attempted, including the one that fell.
-    pub steps: u64,
-    /// How it ended.
-    pub end: EpisodeEnd,
-    /// Mean step time of the completed steps (s), 0 if none.
-    pub mean_step_time: f64,
-    /// Distance walked (m).
-    pub distance: f64,
 }
 
 /// A segment ready to send.
@@ -51,8 +33,9 @@ pub struct Segment {
     pub period: usize,
     /// Loss terms.
     pub loss: LossParts,
-    /// The episode that ended with this segment, if one did.
-    pub episode: Option<EpisodeSummary>,
+    /// The episode that ended with this segment, if one did (`version` and
+    /// `dropped` are the sender's to fill).
+    pub episode: Option<EpisodeReport>,
 }
 
 /// One walker and its exploration state.
@@ -196,7 +179,7 @@ impl Rollout {
         let (grad, loss) = loss::gradient(&policy.net, &batch, weights)?;
         let episode = end.map(|end| {
             let completed = self.reward;
-            let summary = EpisodeSummary {
+            let summary = EpisodeReport {
                 index: self.episode,
                 reward: completed,
                 steps: self.steps,
@@ -207,6 +190,9 @@ impl Rollout {
                     0.0
                 },
                 distance: self.distance,
+                version: 0,
+                period: period as u32,
+                dropped: 0,
             };
             self.episode += 1;
             self.in_episode = false;

@@ -15,9 +15,11 @@ use walker::WalkerConfig;
 
 use crate::config::AgentConfig;
 use crate::error::AgentError;
+use crate::judge::{JudgeRule, Judgement, Record};
 use crate::optim::{Optimizer, UpdateStats};
 use crate::policy::Policy;
-use crate::rollout::{EpisodeSummary, Rollout};
+use crate::rollout::Rollout;
+use proto::EpisodeReport;
 
 /// The parameter server's state: the weights, their version, the optimizer.
 #[derive(Debug, Clone)]
@@ -59,62 +61,28 @@ pub struct InProcess {
     pub episodes: u64,
     /// Seed of the initial weights and of every worker.
     pub seed: u64,
-    /// Judge the deterministic policy every this many episodes (0: never).
-    pub eval_every: u64,
-    /// How many steps the judged policy must walk to count as solved.
-    pub eval_steps: u64,
-    /// `θ̇₀` of the judged run.
-    pub eval_theta_dot0: f64,
-    /// Stop as soon as a judged policy walks `eval_steps`.
-    pub stop_when_solved: bool,
+    /// When the deterministic policy is judged, and when training stops.
+    pub judge: JudgeRule,
+    /// `first_at_target` is the first episode at this reward.
+    pub target_reward: f64,
 }
 
 impl InProcess {
-    /// The in-process run a run config describes (`[train]` and the seed).
-    pub fn of(cfg: &crate::config::RunConfig) -> Self {
-        let t = &cfg.train;
-        Self {
-            workers: t.workers,
-            episodes: t.episodes,
-            seed: cfg.run.seed,
-            eval_every: t.judge_every,
-            eval_steps: t.judge_steps,
-            eval_theta_dot0: t.judge_theta_dot0,
-            stop_when_solved: t.stop_when_solved,
-        }
-    }
-
-    /// `workers` threads for `episodes` episodes from `seed`, judging the
-    /// policy every 5 episodes on 5,500 steps from `θ̇₀ = 1.25` and
-    /// stopping once it walks them.
+    /// `workers` threads for `episodes` episodes from `seed`, judged by the
+    /// default rule ([`JudgeRule::default`]), target reward 150.
     pub fn new(workers: usize, episodes: u64, seed: u64) -> Self {
         Self {
             workers,
             episodes,
             seed,
-            eval_every: 5,
-            eval_steps: 5500,
-            eval_theta_dot0: 1.25,
-            stop_when_solved: true,
+            judge: JudgeRule::default(),
+            target_reward: 150.0,
         }
     }
 }
 
-/// One judgement of the deterministic policy during training.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Judgement {
-    /// Episodes counted when it was made.
-    pub episode: u64,
-    /// Weights version judged.
-    pub version: u64,
-    /// Steps the deterministic policy walked (capped at `eval_steps`).
-    pub steps_walked: u64,
-    /// The physical mean action at the judged run's reset state.
-    pub mean_action_at_reset: walker::Action,
-}
-
 /// One episode as the learner saw it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     /// Global episode number, from 1.
     pub episode: u64,
@@ -122,8 +90,8 @@ pub struct EpisodeRecord {
     pub worker: usize,
     /// Weights version when it ended.
     pub version: u64,
-    /// The worker's summary.
-    pub summary: EpisodeSummary,
+    /// The worker's report (`version` and `dropped` are 0 in process).
+    pub report: EpisodeReport,
 }
 
 /// The outcome of a run.
@@ -136,8 +104,12 @@ pub struct TrainOutcome {
     pub final_weights: Vec<f32>,
     /// Every judgement made.
     pub judgements: Vec<Judgement>,
-    /// Episodes counted when a judged policy first walked `eval_steps`.
+    /// Episodes counted when a judged policy first walked the rule's steps.
     pub solved_at: Option<u64>,
+    /// The first global episode whose reward reached the target.
+    pub first_at_target: Option<u64>,
+    /// Steps the model walked when judged.
+    pub model_judged_steps: Option<u64>,
     /// Every episode in the order the learner counted them.
     pub history: Vec<EpisodeRecord>,
     /// Gradients applied.
@@ -146,21 +118,11 @@ pub struct TrainOutcome {
     pub steps: u64,
 }
 
-impl TrainOutcome {
-    /// The first global episode whose reward reached `target`.
-    pub fn first_at_target(&self, target: f64) -> Option<u64> {
-        self.history
-            .iter()
-            .find(|r| r.summary.reward >= target)
-            .map(|r| r.episode)
-    }
-}
-
 enum ToLearner {
     Segment {
         grad: Vec<f32>,
         steps: usize,
-        episode: Option<EpisodeSummary>,
+        episode: Option<EpisodeReport>,
     },
     Failed(AgentError),
 }
@@ -187,8 +149,7 @@ pub fn train_in_process(
     let mut steps = 0u64;
     let judge = policy.deep_clone()?;
     let mut judgements: Vec<Judgement> = Vec::new();
-    let mut best: Option<(u64, Vec<f32>)> = None;
-    let mut solved_at = None;
+    let mut record = Record::new(run.judge, run.target_reward);
     std::thread::scope(|scope| -> Result<(), AgentError> {
         let mut to_workers = Vec::new();
         let mut from_workers = Vec::new();
@@ -247,36 +208,33 @@ pub fn train_in_process(
                             result = Err(e);
                             break 'outer;
                         }
-                        if let Some(summary) = episode {
+                        if let Some(report) = episode {
                             counted += 1;
+                            record.on_episode(counted, report.reward);
                             let rec = EpisodeRecord {
                                 episode: counted,
                                 worker: i,
                                 version: learner.version,
-                                summary,
+                                report,
                             };
                             on_episode(&rec);
                             history.push(rec);
-                            if run.eval_every > 0 && counted.is_multiple_of(run.eval_every) {
-                                let j = judge_now(&judge, walker, run, &learner, counted);
-                                match j {
-                                    Ok(j) => {
-                                        if best.as_ref().is_none_or(|(s, _)| j.steps_walked >= *s) {
-                                            best = Some((j.steps_walked, learner.weights.clone()));
-                                        }
-                                        let walked = j.steps_walked;
-                                        judgements.push(j);
-                                        if walked >= run.eval_steps {
-                                            solved_at.get_or_insert(counted);
-                                            if run.stop_when_solved {
-                                                break 'outer;
-                                            }
-                                        }
-                                    }
+                            if record.due(counted) {
+                                match record.judge(
+                                    &judge,
+                                    walker,
+                                    &learner.weights,
+                                    learner.version,
+                                    counted,
+                                ) {
+                                    Ok(j) => judgements.push(j),
                                     Err(e) => {
                                         result = Err(e);
                                         break 'outer;
                                     }
+                                }
+                                if record.finished(counted, run.episodes) {
+                                    break 'outer;
                                 }
                             }
                         }
@@ -300,41 +258,18 @@ pub fn train_in_process(
         drop(to_workers);
         result
     })?;
-    match &best {
-        Some((_, w)) => policy.net.set_weights(w)?,
-        None => policy.net.set_weights(&learner.weights)?,
-    }
+    policy
+        .net
+        .set_weights(record.model_weights(&learner.weights))?;
     Ok(TrainOutcome {
         policy,
         final_weights: learner.weights,
         judgements,
-        solved_at,
+        solved_at: record.solved_at,
+        first_at_target: record.first_at_target,
+        model_judged_steps: record.model_judged_steps(),
         history,
         updates: learner.version,
         steps,
-    })
-}
-
-fn judge_now(
-    judge: &Policy,
-    walker: &WalkerConfig,
-    run: &InProcess,
-    learner: &Learner,
-    counted: u64,
-) -> Result<Judgement, AgentError> {
-    judge.net.set_weights(&learner.weights)?;
-    let r = crate::eval::evaluate(judge, walker, run.eval_theta_dot0, run.eval_steps, 0, None)?;
-    let start = walker::StepStart {
-        theta: -walker.alpha / 2.0,
-        theta_dot: run.eval_theta_dot0,
-    };
-    let mean_action_at_reset = judge
-        .act::<rand_chacha::ChaCha8Rng>(&judge.observe(start, judge.nominal_step_time), None)?
-        .action;
-    Ok(Judgement {
-        episode: counted,
-        version: learner.version,
-        steps_walked: r.steps_walked,
-        mean_action_at_reset,
     })
 }

@@ -1,18 +1,22 @@
-//! Command line of the parameter server (also `biped param-server`).
+//! The command line of the parameter server (the `biped-param-server`
+//! binary and `biped param-server`): arguments, the config, the session,
+//! then [`crate::run`].
 
 use std::ffi::OsString;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use runs::{RunConfig, RunDir};
 
 /// Options of the parameter server.
 #[derive(Debug, Clone, Parser)]
 #[command(name = "biped-param-server", about = "The A3C parameter server")]
 pub struct Args {
-    /// The run's TOML config.
-    #[arg(long, default_value = "configs/default.toml")]
-    pub config: PathBuf,
+    /// The run's TOML config (default: the run directory's config.toml when
+    /// --run-dir names one that has it, else configs/default.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// zenoh endpoint to listen on (overrides net.listen).
     #[arg(long)]
     pub listen: Option<String>,
@@ -27,62 +31,62 @@ pub struct Args {
     pub zenoh_config: Option<String>,
 }
 
-/// Loads a run config file, naming the file in every error.
-pub fn load_config(path: &std::path::Path) -> Result<agent::RunConfig> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the config file {}", path.display()))?;
-    agent::RunConfig::from_toml(&text).with_context(|| format!("in {}", path.display()))
-}
+/// The default config file.
+pub const DEFAULT_CONFIG: &str = "configs/default.toml";
 
-/// Initialises logging from `RUST_LOG` (default `info`) on stderr, and
-/// keeps candle on one thread (DESIGN.md §3) unless `RAYON_NUM_THREADS` says
-/// otherwise.
-pub fn init_tracing() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
+/// The configuration `args` select, and whether it came from the run
+/// directory (which then holds it already).
+fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
+    let (mut cfg, from_dir) = match (&args.config, &args.run_dir) {
+        (Some(path), _) => (runs::load_config(path)?, false),
+        (None, Some(d)) if RunDir::new(d).config_path().exists() => {
+            (RunDir::new(d).read_config()?, true)
+        }
+        (None, _) => (
+            runs::load_config(std::path::Path::new(DEFAULT_CONFIG))?,
+            false,
+        ),
+    };
+    let mut changed = false;
+    if let Some(l) = &args.listen {
+        cfg.net.listen = l.clone();
+        changed = true;
     }
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    // colours only on a terminal (not in log files or `docker logs`)
-    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(ansi)
-        .try_init();
+    if let Some(r) = &args.run {
+        cfg.run.name = r.clone();
+        changed = true;
+    }
+    if let Some(z) = &args.zenoh_config {
+        cfg.net.zenoh_config = Some(z.clone());
+        changed = true;
+    }
+    cfg.validate().context("invalid options")?;
+    Ok((cfg, from_dir && !changed))
 }
 
 /// Runs the server with already-parsed arguments until done or signalled.
 pub fn main_with(args: Args) -> Result<()> {
-    let mut cfg = load_config(&args.config)?;
-    if let Some(l) = args.listen {
-        cfg.net.listen = l;
-    }
-    if let Some(r) = args.run {
-        cfg.run.name = r;
-    }
-    if let Some(z) = args.zenoh_config {
-        cfg.net.zenoh_config = Some(z);
-    }
-    cfg.validate().context("invalid options")?;
-    let run_dir = args
+    let (cfg, from_dir) = resolve(&args)?;
+    let dir = args
         .run_dir
-        .unwrap_or_else(|| PathBuf::from(&cfg.run.dir).join(&cfg.run.name));
-    let rt = net::runtime()?;
+        .map(RunDir::new)
+        .unwrap_or_else(|| RunDir::of(&cfg));
+    let rt = process::runtime()?;
     rt.block_on(async move {
         let session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
-        let (tx, rx) = tokio::sync::watch::channel(false);
-        tokio::spawn(async move {
-            shutdown_signal().await;
-            let _ = tx.send(true);
-        });
+        if !from_dir {
+            // the run directory records the configuration it was started
+            // with (once it could start with it)
+            dir.write_config(&cfg)?;
+        }
+        let shutdown = process::shutdown_on_signal();
         let s = crate::run(
             session.clone(),
             crate::ServerOptions {
                 config: cfg,
-                run_dir,
+                run_dir: dir.path().to_path_buf(),
             },
-            rx,
+            shutdown,
         )
         .await?;
         tracing::info!(
@@ -97,31 +101,9 @@ pub fn main_with(args: Args) -> Result<()> {
     })
 }
 
-/// SIGINT or SIGTERM.
-pub async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        let mut term = match signal(SignalKind::terminate()) {
-            Ok(s) => s,
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-                return;
-            }
-        };
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = term.recv() => {}
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
-}
-
-/// `main` of the binary.
+/// `main` of the binary: logging, one compute thread, the arguments.
 pub fn main_from_args(args: impl IntoIterator<Item = OsString>) -> Result<()> {
-    init_tracing();
+    process::one_compute_thread();
+    process::init_tracing();
     main_with(Args::parse_from(args))
 }

@@ -4,32 +4,9 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
 use agent::checkpoint::Checkpoint;
-use agent::{Learner, Policy, RunConfig};
+use agent::{Judgement, Learner, Policy, Record};
 use proto::{DecodeError, EpisodeReport, Progress, Rejections};
-use serde::Serialize;
-
-/// One line of `metrics.jsonl`.
-#[derive(Debug, Clone, Serialize)]
-pub struct MetricLine<'a> {
-    /// Global episode number, from 1.
-    pub episode: u64,
-    /// Worker id.
-    pub worker: &'a str,
-    /// Reward.
-    pub reward: f64,
-    /// Steps attempted.
-    pub steps: u64,
-    /// How it ended.
-    pub end: proto::EpisodeEnd,
-    /// Mean step time (s).
-    pub mean_step_time: f64,
-    /// Weights version at the server when counted.
-    pub version: u64,
-    /// The worker's segment length.
-    pub period: u32,
-    /// Seconds since this server incarnation started.
-    pub t: f64,
-}
+use runs::{MetricLine, RunConfig};
 
 /// At most this many distinct worker ids are tracked (acks, periods,
 /// liveliness), so that a peer inventing ids cannot grow the server's memory
@@ -45,9 +22,9 @@ fn bounded_insert<V>(map: &mut BTreeMap<String, V>, key: &str, value: V) {
     }
 }
 
-/// What the server knows.
+/// What the server knows: the zenoh-free state machine of [`crate::run`].
 #[derive(Debug)]
-pub struct Core {
+pub struct ServerState {
     /// Run configuration.
     pub cfg: RunConfig,
     /// Weights, version, optimizer.
@@ -71,16 +48,8 @@ pub struct Core {
     /// Last gradient seq processed per worker.
     pub acks: BTreeMap<String, u64>,
     recent_rewards: VecDeque<f64>,
-    /// Best episode reward.
-    pub best_reward: f64,
-    /// First episode at the target reward.
-    pub first_at_target: Option<u64>,
-    /// Steps walked at the last judgement.
-    pub judged_steps: Option<u64>,
-    /// Best judged weights (steps, weights).
-    pub best: Option<(u64, Vec<f32>)>,
-    /// Episodes counted when first solved.
-    pub solved_at: Option<u64>,
+    /// Rewards and judgements by the one judging rule (`agent::judge`).
+    pub record: Record,
     staleness: VecDeque<u64>,
     rate: VecDeque<(Instant, u64, u64)>,
     steps_total: u64,
@@ -99,7 +68,7 @@ pub enum GradOutcome {
     Dropped(String),
 }
 
-impl Core {
+impl ServerState {
     /// A fresh or resumed state.
     pub fn new(
         cfg: RunConfig,
@@ -123,6 +92,7 @@ impl Core {
             episodes = ck.episodes;
         }
         Ok(Self {
+            record: Record::new(cfg.train.judge_rule(), cfg.agent.target_reward),
             cfg,
             learner,
             policy,
@@ -135,11 +105,6 @@ impl Core {
             worker_dropped: BTreeMap::new(),
             acks: BTreeMap::new(),
             recent_rewards: VecDeque::new(),
-            best_reward: 0.0,
-            first_at_target: None,
-            judged_steps: None,
-            best: None,
-            solved_at: None,
             staleness: VecDeque::new(),
             rate: VecDeque::new(),
             steps_total: 0,
@@ -201,7 +166,7 @@ impl Core {
     }
 
     /// An episode report arrived; returns the metrics line if it counted.
-    pub fn on_episode(&mut self, worker: &str, bytes: &[u8]) -> Option<String> {
+    pub fn on_episode(&mut self, worker: &str, bytes: &[u8]) -> Option<MetricLine> {
         let rep: EpisodeReport = match proto::decode_json(bytes, &self.cfg.run.name) {
             Ok((_, r)) => r,
             Err(e) => {
@@ -219,13 +184,10 @@ impl Core {
         if self.recent_rewards.len() > 20 {
             self.recent_rewards.pop_front();
         }
-        self.best_reward = self.best_reward.max(rep.reward);
-        if rep.reward >= self.cfg.agent.target_reward && self.first_at_target.is_none() {
-            self.first_at_target = Some(self.episodes);
-        }
-        let line = MetricLine {
+        self.record.on_episode(self.episodes, rep.reward);
+        Some(MetricLine {
             episode: self.episodes,
-            worker,
+            worker: worker.to_string(),
             reward: rep.reward,
             steps: rep.steps,
             end: rep.end,
@@ -233,14 +195,12 @@ impl Core {
             version: self.learner.version,
             period: rep.period,
             t: self.started.elapsed().as_secs_f64(),
-        };
-        serde_json::to_string(&line).ok()
+        })
     }
 
     /// Whether a judgement is due after the latest episode.
     pub fn judge_due(&self) -> bool {
-        let k = self.cfg.train.judge_every;
-        k > 0 && self.episodes > 0 && self.episodes.is_multiple_of(k)
+        self.record.due(self.episodes)
     }
 
     /// A liveliness change of a worker.
@@ -249,31 +209,24 @@ impl Core {
     }
 
     /// Judges the deterministic policy at the current weights.
-    pub fn judge(&mut self) -> anyhow::Result<u64> {
-        let t = &self.cfg.train;
-        self.policy.net.set_weights(&self.learner.weights)?;
-        let r = agent::evaluate(
+    pub fn judge(&mut self) -> anyhow::Result<Judgement> {
+        Ok(self.record.judge(
             &self.policy,
             &self.cfg.walker,
-            t.judge_theta_dot0,
-            t.judge_steps,
-            0,
-            None,
-        )?;
-        self.judged_steps = Some(r.steps_walked);
-        if self.best.as_ref().is_none_or(|(s, _)| r.steps_walked >= *s) {
-            self.best = Some((r.steps_walked, self.learner.weights.clone()));
-        }
-        if r.steps_walked >= t.judge_steps && self.solved_at.is_none() {
-            self.solved_at = Some(self.episodes);
-        }
-        Ok(r.steps_walked)
+            &self.learner.weights,
+            self.learner.version,
+            self.episodes,
+        )?)
     }
 
     /// Whether training is over.
     pub fn finished(&self) -> bool {
-        self.episodes >= self.cfg.train.episodes
-            || (self.cfg.train.stop_when_solved && self.solved_at.is_some())
+        self.record.finished(self.episodes, self.cfg.train.episodes)
+    }
+
+    /// Environment steps in the gradients applied by this incarnation.
+    pub fn steps(&self) -> u64 {
+        self.steps_total
     }
 
     /// The checkpoint of the current state.
@@ -317,16 +270,16 @@ impl Core {
             updates_per_s: ups,
             steps_per_s: sps,
             mean_reward: self.recent_rewards.iter().sum::<f64>() / n,
-            best_reward: self.best_reward,
-            first_at_target: self.first_at_target,
+            best_reward: self.record.best_reward,
+            first_at_target: self.record.first_at_target,
             workers_alive: self.alive.values().filter(|&&a| a).count() as u32,
             staleness_mean: self.staleness.iter().sum::<u64>() as f64 / stale_n,
             staleness_max: self.staleness.iter().copied().max().unwrap_or(0),
             periods: self.periods.clone(),
             gradients: self.gradients.clone(),
             worker_dropped: self.worker_dropped.clone(),
-            judged_steps: self.judged_steps,
-            solved_at: self.solved_at,
+            judged_steps: self.record.judged_steps,
+            solved_at: self.record.solved_at,
             rejected: self.rejected.clone(),
             done,
         }
@@ -337,14 +290,14 @@ impl Core {
 mod tests {
     use super::*;
 
-    fn core() -> Core {
+    fn core() -> ServerState {
         let mut cfg = RunConfig::default();
         cfg.agent.hidden = vec![8, 6];
         cfg.run.name = "r".into();
-        Core::new(cfg, None, 42).unwrap()
+        ServerState::new(cfg, None, 42).unwrap()
     }
 
-    fn grad(c: &Core, seq: u64, base: u64, incarnation: u64, value: f32) -> Vec<u8> {
+    fn grad(c: &ServerState, seq: u64, base: u64, incarnation: u64, value: f32) -> Vec<u8> {
         let env = proto::Envelope {
             run: "r".into(),
             sender: "w".into(),

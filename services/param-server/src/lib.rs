@@ -11,69 +11,40 @@ pub mod checkpoints;
 pub mod cli;
 pub mod core;
 
-use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+pub use runs::Summary;
+
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use agent::RunConfig;
 use anyhow::{Context, Result};
+use net::ZResultExt;
 use proto::{keys, Control, Envelope, Weights};
-use serde::{Deserialize, Serialize};
+use runs::{JudgedLine, RunConfig, RunDir};
 use tokio::sync::watch;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::core::{Core, GradOutcome};
+use crate::core::{GradOutcome, ServerState};
 
 /// What the server is started with.
 #[derive(Debug, Clone)]
 pub struct ServerOptions {
     /// The run's configuration.
     pub config: RunConfig,
-    /// The run directory (`runs/<run>`): checkpoints, metrics, model.
+    /// The run directory (`runs/<run>`): checkpoints, metrics, model. Its
+    /// `config.toml` is the caller's to write (the server never rewrites it).
     pub run_dir: PathBuf,
-}
-
-/// What a finished run left.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Summary {
-    /// Episodes counted.
-    pub episodes: u64,
-    /// Final weights version.
-    pub version: u64,
-    /// Episodes counted when a judged policy first walked the goal.
-    pub solved_at: Option<u64>,
-    /// First episode at the target reward.
-    pub first_at_target: Option<u64>,
-    /// Steps the saved model walked when judged.
-    pub model_judged_steps: Option<u64>,
-    /// Whether the cycle completed (false: stopped by a shutdown).
-    pub completed: bool,
-    /// Version and episodes this incarnation resumed from, if any.
-    pub resumed_from: Option<(u64, u64)>,
-    /// Dropped messages.
-    pub rejected: proto::Rejections,
-    /// Messages each worker refused (weights, control), as last reported.
-    #[serde(default)]
-    pub worker_dropped: std::collections::BTreeMap<String, u64>,
-    /// Wall time of this incarnation (s).
-    pub wall_s: f64,
 }
 
 enum Inbound {
     Grad(String, Vec<u8>),
     Episode(String, Vec<u8>),
     Member(String, bool),
-}
-
-fn zerr(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
 }
 
 /// Runs the parameter server until the training cycle completes or
@@ -85,12 +56,9 @@ pub async fn run(
 ) -> Result<Summary> {
     let cfg = opts.config.clone();
     let run = cfg.run.name.clone();
-    let dir = opts.run_dir.clone();
-    fs::create_dir_all(&dir)
-        .with_context(|| format!("cannot create the run directory {}", dir.display()))?;
-    fs::write(dir.join("config.toml"), cfg.to_toml())
-        .with_context(|| format!("cannot write {}", dir.join("config.toml").display()))?;
-    let ck_dir = dir.join("checkpoints");
+    let dir = RunDir::new(&opts.run_dir);
+    dir.create()?;
+    let ck_dir = dir.checkpoints();
     let (resume, skipped) = checkpoints::load_newest(&ck_dir);
     for (p, why) in &skipped {
         tracing::warn!("skipping corrupt checkpoint {}: {why}", p.display());
@@ -111,10 +79,10 @@ pub async fn run(
                 cfg.hash()
             );
         }
-        trim_metrics(&dir.join("metrics.jsonl"), c.episodes)?;
+        dir.trim_metrics(c.episodes)?;
     }
     let incarnation: u64 = rand::random();
-    let mut core = Core::new(cfg.clone(), resume.map(|(_, c)| c), incarnation)?;
+    let mut core = ServerState::new(cfg.clone(), resume.map(|(_, c)| c), incarnation)?;
     let me = Envelope {
         run: run.clone(),
         sender: format!("server-{incarnation:016x}"),
@@ -134,7 +102,7 @@ pub async fn run(
             let _ = txg.send(Inbound::Grad(w, s.payload().to_bytes().into_owned()));
         })
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let txe = tx.clone();
     let _ep_sub = session
         .declare_subscriber(keys::episode_all(&run))
@@ -143,7 +111,7 @@ pub async fn run(
             let _ = txe.send(Inbound::Episode(w, s.payload().to_bytes().into_owned()));
         })
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let txm = tx.clone();
     let _alive_sub = session
         .liveliness()
@@ -154,7 +122,7 @@ pub async fn run(
             let _ = txm.send(Inbound::Member(id, s.kind() == SampleKind::Put));
         })
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let cur_q = current.clone();
     let wkey = keys::weights(&run);
     let wkey_q = wkey.clone();
@@ -166,26 +134,26 @@ pub async fn run(
             }
         })
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let weights_pub = session
         .declare_publisher(wkey)
         .congestion_control(CongestionControl::Block)
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let progress_pub = session
         .declare_publisher(keys::progress(&run))
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let control_pub = session
         .declare_publisher(keys::control(&run))
         .congestion_control(CongestionControl::Block)
         .await
-        .map_err(zerr)?;
+        .zerr()?;
     let _token = session
         .liveliness()
         .declare_token(keys::alive(&run, "server", &format!("{incarnation:016x}")))
         .await
-        .map_err(zerr)?;
+        .zerr()?;
 
     let stop = Arc::new(AtomicBool::new(false));
     let stop2 = stop.clone();
@@ -201,9 +169,9 @@ pub async fn run(
                 &current,
                 &stop2,
                 resumed_from,
-                |bytes| weights_pub.put(bytes).wait().map_err(zerr),
-                |bytes| progress_pub.put(bytes).wait().map_err(zerr),
-                |bytes| control_pub.put(bytes).wait().map_err(zerr),
+                |bytes| weights_pub.put(bytes).wait().zerr(),
+                |bytes| progress_pub.put(bytes).wait().zerr(),
+                |bytes| control_pub.put(bytes).wait().zerr(),
             );
             let _ = done_tx.send(r.map(|completed| summary(&core, completed, resumed_from)));
         })
@@ -211,7 +179,7 @@ pub async fn run(
     let mut done_rx = done_rx;
     let result = tokio::select! {
         r = &mut done_rx => r,
-        _ = wait_true(&mut shutdown) => {
+        _ = process::wait_true(&mut shutdown) => {
             stop.store(true, Ordering::SeqCst);
             (&mut done_rx).await
         }
@@ -221,22 +189,16 @@ pub async fn run(
     result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
 }
 
-/// Resolves once the watch value is true (or its sender is gone).
-pub async fn wait_true(rx: &mut watch::Receiver<bool>) {
-    while !*rx.borrow() {
-        if rx.changed().await.is_err() {
-            return;
-        }
-    }
-}
-
-fn summary(core: &Core, completed: bool, resumed_from: Option<(u64, u64)>) -> Summary {
+fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>) -> Summary {
     Summary {
+        run: core.cfg.run.name.clone(),
+        in_process: false,
         episodes: core.episodes,
         version: core.learner.version,
-        solved_at: core.solved_at,
-        first_at_target: core.first_at_target,
-        model_judged_steps: core.best.as_ref().map(|(s, _)| *s),
+        steps: core.steps(),
+        solved_at: core.record.solved_at,
+        first_at_target: core.record.first_at_target,
+        model_judged_steps: core.record.model_judged_steps(),
         completed,
         resumed_from,
         rejected: core.rejected.clone(),
@@ -245,7 +207,7 @@ fn summary(core: &Core, completed: bool, resumed_from: Option<(u64, u64)>) -> Su
     }
 }
 
-fn encode_weights(me: &Envelope, core: &Core) -> Vec<u8> {
+fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
     proto::encode_weights_from(
         me,
         &Weights {
@@ -259,25 +221,11 @@ fn encode_weights(me: &Envelope, core: &Core) -> Vec<u8> {
     )
 }
 
-/// Keeps the first `episodes` lines of the metrics file (a resumed run
-/// recounts what came after its checkpoint).
-fn trim_metrics(path: &Path, episodes: u64) -> Result<()> {
-    let Ok(text) = fs::read_to_string(path) else {
-        return Ok(());
-    };
-    let kept: Vec<&str> = text.lines().take(episodes as usize).collect();
-    let mut out = kept.join("\n");
-    if !out.is_empty() {
-        out.push('\n');
-    }
-    fs::write(path, out).with_context(|| format!("cannot rewrite {}", path.display()))
-}
-
 #[allow(clippy::too_many_arguments)]
 fn compute_loop(
-    core: &mut Core,
+    core: &mut ServerState,
     rx: &mpsc::Receiver<Inbound>,
-    dir: &Path,
+    dir: &RunDir,
     me: &Envelope,
     current: &Mutex<ZBytes>,
     stop: &AtomicBool,
@@ -287,19 +235,10 @@ fn compute_loop(
     publish_control: impl Fn(Vec<u8>) -> Result<()>,
 ) -> Result<bool> {
     let t = core.cfg.train.clone();
-    let mut metrics = fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(dir.join("metrics.jsonl"))
-        .with_context(|| format!("cannot open {}", dir.join("metrics.jsonl").display()))?;
-    // one line per judgement: the judged policy's steps over the run
-    let mut judged = fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(dir.join("judged.jsonl"))
-        .with_context(|| format!("cannot open {}", dir.join("judged.jsonl").display()))?;
+    // one line per counted episode, one per judgement
+    let (mut metrics, mut judged) = dir.appenders()?;
     let started = Instant::now();
-    let ck_dir = dir.join("checkpoints");
+    let ck_dir = dir.checkpoints();
     let progress_every = Duration::from_secs_f64(1.0 / t.progress_hz);
     let ck_every = Duration::from_secs_f64(t.checkpoint_every_s);
     let mut last_progress = Instant::now() - progress_every;
@@ -344,19 +283,15 @@ fn compute_loop(
                         continue;
                     }
                     if let Some(line) = core.on_episode(&w, &bytes) {
-                        writeln!(metrics, "{line}")?;
+                        metrics.push(&line)?;
                         if core.judge_due() {
-                            let steps = core.judge()?;
-                            writeln!(
-                                judged,
-                                "{}",
-                                serde_json::json!({
-                                    "episode": core.episodes,
-                                    "version": core.learner.version,
-                                    "steps": steps,
-                                    "seconds": started.elapsed().as_secs_f64(),
-                                })
-                            )?;
+                            let steps = core.judge()?.steps_walked;
+                            judged.push(&JudgedLine {
+                                episode: core.episodes,
+                                version: core.learner.version,
+                                steps,
+                                seconds: started.elapsed().as_secs_f64(),
+                            })?;
                             // every 100 episodes, and whenever it changes, at info
                             if steps != last_judged || core.episodes.is_multiple_of(100) {
                                 tracing::info!(
@@ -402,26 +337,16 @@ fn compute_loop(
             ck_episodes = core.episodes;
         }
     };
-    metrics.flush()?;
-    judged.flush()?;
+    metrics.sync()?;
+    judged.sync()?;
     checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
     if completed {
         // the model: the best judged weights, else the final ones
-        let weights = core
-            .best
-            .as_ref()
-            .map(|(_, w)| w.clone())
-            .unwrap_or_else(|| core.learner.weights.clone());
+        let weights = core.record.model_weights(&core.learner.weights).to_vec();
         core.policy.net.set_weights(&weights)?;
-        let bytes = agent::model::encode(&core.policy, &core.cfg.hash())?;
-        let path = dir.join("model.safetensors");
-        let tmp = dir.join(".model.safetensors.tmp");
-        fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-        fs::rename(&tmp, &path)?;
+        dir.write_model(&agent::model::encode(&core.policy, &core.cfg.hash())?)?;
     }
-    let s = summary(core, completed, resumed_from);
-    let s_text = serde_json::to_string_pretty(&s)?;
-    fs::write(dir.join("summary.json"), s_text)?;
+    dir.write_summary(&summary(core, completed, resumed_from))?;
     if completed {
         publish_control(proto::encode_json(me, &Control::Stop))?;
     }

@@ -1,4 +1,5 @@
-//! Command line of a worker (also `biped worker`).
+//! The command line of a worker (the `biped-worker` binary and `biped
+//! worker`): arguments, the config, the session, then [`crate::run`].
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -10,9 +11,14 @@ use clap::Parser;
 #[derive(Debug, Clone, Parser)]
 #[command(name = "biped-worker", about = "An A3C worker: one simulated biped")]
 pub struct Args {
-    /// The run's TOML config.
-    #[arg(long, default_value = "configs/default.toml")]
-    pub config: PathBuf,
+    /// The run's TOML config (default: configs/default.toml, or with
+    /// --run-dir the config.toml of that run directory).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// A run directory on this host whose config.toml to use (what
+    /// `biped train` passes).
+    #[arg(long, conflicts_with = "config")]
+    pub run_dir: Option<PathBuf>,
     /// zenoh endpoint of the parameter server (overrides net.connect).
     #[arg(long)]
     pub connect: Option<String>,
@@ -30,7 +36,11 @@ pub struct Args {
 
 /// Runs a worker with already-parsed arguments until told to stop or signalled.
 pub fn main_with(args: Args) -> Result<()> {
-    let mut cfg = param_server::cli::load_config(&args.config)?;
+    let mut cfg = match (&args.config, &args.run_dir) {
+        (_, Some(d)) => runs::RunDir::new(d).read_config()?,
+        (Some(p), None) => runs::load_config(p)?,
+        (None, None) => runs::load_config(std::path::Path::new("configs/default.toml"))?,
+    };
     if let Some(c) = args.connect {
         cfg.net.connect = c;
     }
@@ -45,14 +55,10 @@ pub fn main_with(args: Args) -> Result<()> {
     if !proto::keys::valid_id(&id) {
         anyhow::bail!("--id `{id}` must be 1–64 characters of [A-Za-z0-9_.-]");
     }
-    let rt = net::runtime()?;
+    let rt = process::runtime()?;
     rt.block_on(async move {
         let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?;
-        let (tx, rx) = tokio::sync::watch::channel(false);
-        tokio::spawn(async move {
-            param_server::cli::shutdown_signal().await;
-            let _ = tx.send(true);
-        });
+        let rx = process::shutdown_on_signal();
         let s = crate::run(
             session.clone(),
             crate::WorkerOptions {
@@ -76,7 +82,8 @@ pub fn main_with(args: Args) -> Result<()> {
 
 /// `main` of the binary.
 pub fn main_from_args(args: impl IntoIterator<Item = OsString>) -> Result<()> {
-    param_server::cli::init_tracing();
+    process::one_compute_thread();
+    process::init_tracing();
     main_with(Args::parse_from(args))
 }
 

@@ -1,5 +1,5 @@
-//! `biped-worker`: one A3C worker as its own binary.
+//! `biped-worker`: one worker as its own binary.
 
-fn main() -> anyhow::Result<()> {
-    worker::cli::main_from_args(std::env::args_os())
+fn main() -> std::process::ExitCode {
+    process::exit(worker::cli::main_from_args(std::env::args_os()))
 }

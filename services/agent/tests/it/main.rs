@@ -1,0 +1,6 @@
+//! The agent's integration tests, one binary: files and checkpoints,
+//! gradients against finite differences, and learning to walk.
+
+mod files;
+mod gradients;
+mod learning;

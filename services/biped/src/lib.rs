@@ -1,0 +1,112 @@
+//! `biped`, the command line of biped-a3c, as a library: [`Cli`] parses,
+//! [`run`] dispatches each subcommand to its module's `run(args)`, which
+//! tests call without the binary. The science is in `lab`, the processes in
+//! `cluster`, the services in `param_server` and `worker`.
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+pub mod args;
+pub mod bench;
+pub mod eval;
+pub mod experiments;
+pub mod health;
+pub mod render;
+pub mod report;
+pub mod simulate;
+pub mod soak;
+pub mod train;
+pub mod watch;
+
+/// The command line.
+#[derive(Debug, Parser)]
+#[command(
+    name = "biped",
+    version,
+    about = "Distributed A3C that teaches a 2D biped to walk"
+)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train: one param-server and N worker processes on this host, with
+    /// live progress (or --in-process: the same learning in one process).
+    Train(train::TrainArgs),
+    /// Watch a run's progress from any host.
+    Watch(watch::WatchArgs),
+    /// Run a model file deterministically and report the steps walked.
+    Eval(eval::EvalArgs),
+    /// The paper's late-training statistics and reward/steps plots of runs.
+    Report(report::ReportArgs),
+    /// Run one of the paper's experiment suites (Table 3: S1–S4; Table 4:
+    /// A and B), K seeds each, and write a markdown table beside the
+    /// paper's figures, with plots.
+    Experiments(experiments::ExperimentsArgs),
+    /// An animated SVG (a browser plays it) of the walker under a model.
+    Render(render::RenderArgs),
+    /// Measure the parameter server: gradients applied per second with N
+    /// synthetic workers, and one gradient's round trip.
+    BenchServer(bench::BenchArgs),
+    /// Health check (for containers): exit 0 when the run's server, or the
+    /// worker of this host, is alive.
+    Health(health::HealthArgs),
+    /// A long run under churn: N workers, one killed (SIGKILL) and restarted
+    /// every K seconds, the param-server killed and restarted once; then
+    /// checks episodes, checkpoints and the server's memory.
+    Soak(soak::SoakArgs),
+    /// The parameter server (what `biped train` starts).
+    ParamServer(param_server::cli::Args),
+    /// One worker (what `biped train` starts).
+    Worker(worker::cli::Args),
+    /// Walk N steps with a constant action from the reset (θ = −α/2) and
+    /// print one line per step.
+    Simulate(simulate::SimulateArgs),
+}
+
+/// Runs one parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Train(a) => train::run(a),
+        Command::Watch(a) => watch::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Report(a) => report::run(a),
+        Command::Experiments(a) => experiments::run(a),
+        Command::Render(a) => render::run(a),
+        Command::BenchServer(a) => bench::run(a),
+        Command::Health(a) => health::run(a),
+        Command::Soak(a) => soak::run(a),
+        Command::ParamServer(a) => param_server::cli::main_with(a),
+        Command::Worker(a) => worker::cli::main_with(a),
+        Command::Simulate(a) => simulate::run(a),
+    }
+}
+
+/// The default config file of `train` and `soak`.
+pub const DEFAULT_CONFIG: &str = param_server::cli::DEFAULT_CONFIG;
+
+/// Loads a config file; the default one, when absent from the current
+/// directory, is the built-in default (so that `biped train` works from
+/// anywhere).
+pub fn load_config(path: &std::path::Path) -> Result<runs::RunConfig> {
+    if path == std::path::Path::new(DEFAULT_CONFIG) && !path.exists() {
+        eprintln!("note: {DEFAULT_CONFIG} not found here; using the built-in defaults");
+        return Ok(runs::RunConfig::default());
+    }
+    Ok(runs::load_config(path)?)
+}
+
+/// `main` of the binary: one compute thread, logging, parse, run, and an
+/// error printed as `error: …` with its causes.
+pub fn main() -> ExitCode {
+    process::one_compute_thread();
+    let cli = Cli::parse();
+    process::init_tracing();
+    process::exit(run(cli))
+}

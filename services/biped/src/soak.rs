@@ -1,0 +1,315 @@
+//! `biped soak`: a long run under churn, with its checks.
+//!
+//! A param-server and N workers on loopback; every `kill_every` seconds one
+//! worker (in turn) is killed with SIGKILL and started again under the same
+//! id; once, half-way, the param-server is killed with SIGKILL and started
+//! again (it resumes from its newest checkpoint). At the end everything is
+//! stopped with SIGTERM and checked: the episode numbers in `metrics.jsonl`
+//! run 1..N with no gap or repeat and N is the server's count; every
+//! checkpoint left decodes (magic, CRC); the param-server's resident memory
+//! after warm-up grew by at most `max_growth`. Writes `soak.json` and
+//! `soak.svg` (memory and episodes over time) into the run directory.
+
+use std::fs;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use cluster::{Proc, Supervisor};
+use runs::RunDir;
+use serde::Serialize;
+
+/// Arguments of `biped soak`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SoakArgs {
+    /// The run's TOML config (its [net] gets a free loopback port).
+    #[arg(long, default_value = crate::DEFAULT_CONFIG)]
+    pub config: PathBuf,
+    /// Run id (a fresh run directory is required).
+    #[arg(long, default_value = "soak")]
+    pub run: String,
+    /// Minutes to run, in (0, 1440].
+    #[arg(long, default_value_t = 10.0)]
+    pub minutes: f64,
+    /// Worker processes.
+    #[arg(long, value_parser = crate::args::count, default_value_t = 4)]
+    pub workers: u64,
+    /// Seconds between worker kills, in [1, 3600].
+    #[arg(long, default_value_t = 30.0)]
+    pub kill_every: f64,
+    /// Seconds after each server start excluded from the memory check.
+    #[arg(long, default_value_t = 60.0)]
+    pub warmup: f64,
+    /// Largest allowed growth of the server's memory after warm-up.
+    #[arg(long, default_value_t = 0.10)]
+    pub max_growth: f64,
+}
+
+impl SoakArgs {
+    /// The options these arguments give, checked.
+    pub fn opts(&self) -> Result<SoakOpts> {
+        let secs = |name: &str, v: f64, lo: f64, hi: f64| -> Result<Duration> {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                bail!("--{name} must be in [{lo}, {hi}], got {v}");
+            }
+            Ok(Duration::from_secs_f64(v))
+        };
+        if self.minutes <= 0.0 {
+            bail!("--minutes must be above 0, got {}", self.minutes);
+        }
+        let duration = secs("minutes", self.minutes * 60.0, 1.0, 86_400.0)?;
+        let kill_every = secs("kill-every", self.kill_every, 1.0, 3600.0)?;
+        let warmup = secs("warmup", self.warmup, 0.0, 86_400.0)?;
+        if !(self.max_growth.is_finite() && self.max_growth >= 0.0) {
+            bail!(
+                "--max-growth must be a fraction >= 0, got {}",
+                self.max_growth
+            );
+        }
+        let mut cfg = crate::load_config(&self.config)?;
+        cfg.run.name = self.run.clone();
+        cfg.validate()?;
+        Ok(SoakOpts {
+            config: cfg,
+            duration,
+            workers: self.workers as usize,
+            kill_every,
+            warmup,
+            max_growth: self.max_growth,
+        })
+    }
+}
+
+/// Runs the soak and prints its report; fails when a check failed.
+pub fn run(a: SoakArgs) -> Result<()> {
+    let r = soak(&a.opts()?)?;
+    println!("{}", serde_json::to_string_pretty(&r)?);
+    if !r.passed {
+        bail!("the soak failed a check (see above)");
+    }
+    Ok(())
+}
+
+/// Options of a soak.
+#[derive(Debug, Clone)]
+pub struct SoakOpts {
+    /// The run's config (its `[net]` is replaced by a free loopback port).
+    pub config: runs::RunConfig,
+    /// Length of the soak.
+    pub duration: Duration,
+    /// Worker processes.
+    pub workers: usize,
+    /// Seconds between worker kills.
+    pub kill_every: Duration,
+    /// Warm-up after each server start, excluded from the memory check.
+    pub warmup: Duration,
+    /// Largest allowed growth of the server's RSS after warm-up (0.10 = 10 %).
+    pub max_growth: f64,
+}
+
+/// What a soak measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakReport {
+    /// Seconds run.
+    pub seconds: f64,
+    /// Worker kills (and restarts).
+    pub worker_kills: u32,
+    /// Server kills (and restarts).
+    pub server_kills: u32,
+    /// Episodes the server counted (summary).
+    pub episodes: u64,
+    /// Lines in metrics.jsonl.
+    pub metrics_lines: u64,
+    /// Whether the episode numbers run 1..N with no gap or repeat.
+    pub episodes_contiguous: bool,
+    /// Weights version at the end.
+    pub version: u64,
+    /// (version, episodes) the restarted server resumed from.
+    pub resumed_from: Option<(u64, u64)>,
+    /// Checkpoint files left, and how many of them decode.
+    pub checkpoints: (usize, usize),
+    /// Server RSS (KiB) at the end of warm-up and the largest after it,
+    /// per server incarnation.
+    pub rss_kib: Vec<(u64, u64)>,
+    /// Largest growth after warm-up over the incarnations (fraction).
+    pub rss_growth: f64,
+    /// Dropped messages at the server.
+    pub rejected: u64,
+    /// Whether every check passed.
+    pub passed: bool,
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let s = fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find(|l| l.starts_with("VmRSS:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// Lines in `metrics.jsonl`, and whether their episode numbers run 1..N.
+fn metrics_lines(dir: &RunDir) -> Result<(u64, bool)> {
+    let lines = dir.read_metrics()?;
+    let contiguous = lines
+        .iter()
+        .enumerate()
+        .all(|(i, m)| m.episode == i as u64 + 1);
+    Ok((lines.len() as u64, contiguous))
+}
+
+struct Server {
+    proc: Proc,
+    started: Instant,
+    warm_rss: Option<u64>,
+    max_rss: u64,
+}
+
+/// Runs the soak; returns its report.
+pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
+    let mut cfg = o.config.clone();
+    let port = cluster::free_port()?;
+    cfg.net.listen = format!("tcp/127.0.0.1:{port}");
+    cfg.net.connect = cfg.net.listen.clone();
+    cfg.train.stop_when_solved = false;
+    cfg.train.episodes = u64::MAX / 4;
+    let run = RunDir::of(&cfg);
+    if run.path().exists() {
+        bail!(
+            "{} exists: a soak starts from nothing (remove it or pass --run NAME)",
+            run.path().display()
+        );
+    }
+    run.write_config(&cfg)?;
+    let dir = run.path().to_path_buf();
+    let exe = cluster::biped_exe()?;
+    let sup = Supervisor::new(exe, run.clone());
+    let start_server = |n: u32| -> Result<Server> {
+        Ok(Server {
+            proc: sup.server(&format!("param-server-{n}"), &[])?,
+            started: Instant::now(),
+            warm_rss: None,
+            max_rss: 0,
+        })
+    };
+    let start_worker = |i: usize, n: u32| -> Result<Proc> {
+        sup.worker(&format!("w{i}"), &format!("w{i}-{n}"), &[])
+    };
+    let mut server = start_server(0)?;
+    let mut workers: Vec<Proc> = (0..o.workers)
+        .map(|i| start_worker(i, 0))
+        .collect::<Result<_>>()?;
+    let bar = indicatif::ProgressBar::new(o.duration.as_secs());
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30.cyan/blue} {pos}/{len} s  ETA {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let (mut kills, mut server_kills, mut next_kill) = (0u32, 0u32, o.kill_every);
+    let mut rss_done: Vec<(u64, u64)> = Vec::new();
+    let mut samples: Vec<(f64, f64, f64)> = Vec::new(); // (t, rss MiB, episodes)
+    while t0.elapsed() < o.duration {
+        std::thread::sleep(Duration::from_millis(500));
+        let now = t0.elapsed();
+        let episodes = run.count_metrics();
+        let rss = rss_kib(server.proc.pid());
+        if let Some(r) = rss {
+            if server.started.elapsed() >= o.warmup {
+                let w = *server.warm_rss.get_or_insert(r);
+                server.max_rss = server.max_rss.max(r).max(w);
+            }
+            samples.push((now.as_secs_f64(), r as f64 / 1024.0, episodes as f64));
+        }
+        if server_kills == 0 && now >= o.duration / 2 {
+            server.proc.kill();
+            if let Some(w) = server.warm_rss {
+                rss_done.push((w, server.max_rss));
+            }
+            server_kills += 1;
+            server = start_server(server_kills)?;
+        }
+        if now >= next_kill {
+            let i = kills as usize % o.workers;
+            workers[i].kill();
+            kills += 1;
+            workers[i] = start_worker(i, kills)?;
+            next_kill += o.kill_every;
+        }
+        bar.set_position(now.as_secs());
+        bar.set_message(format!(
+            "{episodes} episodes, {kills} worker kills, {server_kills} server kill, server RSS {:.0} MiB",
+            rss.unwrap_or(0) as f64 / 1024.0
+        ));
+    }
+    bar.finish_and_clear();
+    server.proc.terminate();
+    server.proc.wait_or_kill(Duration::from_secs(20));
+    if let Some(w) = server.warm_rss {
+        rss_done.push((w, server.max_rss));
+    }
+    for w in &mut workers {
+        w.terminate();
+        w.wait_or_kill(Duration::from_secs(10));
+    }
+    let summary = run.read_summary().context("the server left no summary")?;
+    let (lines, contiguous) = metrics_lines(&run)?;
+    let ck_dir = run.checkpoints();
+    let mut cks = (0usize, 0usize);
+    for e in fs::read_dir(&ck_dir)
+        .with_context(|| format!("cannot list {}", ck_dir.display()))?
+        .flatten()
+    {
+        if e.path().extension().is_some_and(|x| x == "bin") {
+            cks.0 += 1;
+            let ok = fs::read(e.path())
+                .ok()
+                .is_some_and(|b| agent::checkpoint::Checkpoint::decode(&b).is_ok());
+            if ok {
+                cks.1 += 1;
+            }
+        }
+    }
+    let growth = rss_done
+        .iter()
+        .map(|(w, m)| (*m as f64 - *w as f64) / (*w).max(1) as f64)
+        .fold(0.0, f64::max);
+    let passed = contiguous
+        && lines == summary.episodes
+        && cks.0 > 0
+        && cks.0 == cks.1
+        && growth <= o.max_growth
+        && server_kills == 1
+        && summary.resumed_from.is_some();
+    let report = SoakReport {
+        seconds: t0.elapsed().as_secs_f64(),
+        worker_kills: kills,
+        server_kills,
+        episodes: summary.episodes,
+        metrics_lines: lines,
+        episodes_contiguous: contiguous,
+        version: summary.version,
+        resumed_from: summary.resumed_from,
+        checkpoints: cks,
+        rss_kib: rss_done,
+        rss_growth: growth,
+        rejected: summary.rejected.total(),
+        passed,
+    };
+    fs::write(
+        dir.join("soak.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    let rss: Vec<(f64, f64)> = samples.iter().map(|s| (s.0, s.1)).collect();
+    let eps: Vec<(f64, f64)> = samples.iter().map(|s| (s.0, s.2 / 1000.0)).collect();
+    lab::plot::lines(
+        &dir.join("soak.svg"),
+        "soak: param-server RSS (MiB) and episodes (thousands) over time",
+        "seconds",
+        "MiB / thousand episodes",
+        &[("server RSS [MiB]", &rss), ("episodes [k]", &eps)],
+    )?;
+    Ok(report)
+}

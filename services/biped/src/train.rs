@@ -1,0 +1,205 @@
+//! `biped train`: a param-server and N worker processes on this host (the
+//! local-cluster supervisor), with live progress; or `--in-process`, the
+//! same learning in one process.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use cluster::Supervisor;
+use runs::{RunConfig, RunDir};
+
+use crate::watch::{self, View};
+
+/// Arguments of `biped train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// The run's TOML config.
+    #[arg(long, default_value = crate::DEFAULT_CONFIG)]
+    pub config: PathBuf,
+    /// Worker processes (overrides train.workers).
+    #[arg(long, value_parser = crate::args::count)]
+    pub workers: Option<u64>,
+    /// Run id (overrides run.name).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Endpoint the server listens on (overrides net.listen and net.connect).
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// Learn in this process (threads and channels), no zenoh.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Print progress as JSON lines instead of a bar.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl TrainArgs {
+    /// The configuration these arguments select.
+    pub fn config(&self) -> Result<RunConfig> {
+        let mut cfg = crate::load_config(&self.config)?;
+        if let Some(w) = self.workers {
+            cfg.train.workers = w as usize;
+        }
+        if let Some(r) = &self.run {
+            cfg.run.name = r.clone();
+        }
+        if let Some(l) = &self.listen {
+            cfg.net.listen = l.clone();
+            cfg.net.connect = l.clone();
+        }
+        cfg.validate().context("invalid options")?;
+        Ok(cfg)
+    }
+}
+
+/// Runs the training and prints a summary.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let cfg = args.config()?;
+    let view = if args.json { View::Json } else { View::Bar };
+    let dir = RunDir::of(&cfg);
+    if args.in_process {
+        return in_process(&cfg, &dir);
+    }
+    // the run directory's config.toml is the children's only config
+    dir.write_config(&cfg)?;
+    let exe = std::env::current_exe().context("cannot find the biped executable")?;
+    let sup = Supervisor::new(exe, dir.clone());
+    let t0 = Instant::now();
+    let mut server = sup.server("param-server", &[])?;
+    let mut workers = Vec::new();
+    for i in 0..cfg.train.workers {
+        let id = format!("w{i}");
+        workers.push(sup.worker(&id, &id, &[])?);
+    }
+    eprintln!(
+        "run `{}`: param-server and {} workers on {} (logs in {})",
+        cfg.run.name,
+        cfg.train.workers,
+        cfg.net.listen,
+        sup.logs().display()
+    );
+    let rt = process::runtime()?;
+    let interrupted = rt.block_on(async {
+        let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.listen).await?;
+        let (int_tx, int_rx) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(async move {
+            process::shutdown_signal().await;
+            let _ = int_tx.send(());
+        });
+        let server_gone = async {
+            while server.running() {
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        };
+        let mut interrupted = false;
+        tokio::select! {
+            r = watch::follow(&session, &cfg.run.name, view, None, server_gone) => { r?; }
+            _ = int_rx => { interrupted = true; }
+        }
+        let _ = session.close().await;
+        anyhow::Ok(interrupted)
+    })?;
+    if interrupted {
+        eprintln!("interrupted: stopping the server (it writes a checkpoint) and the workers");
+        server.terminate();
+    }
+    server.wait_or_kill(Duration::from_secs(10));
+    for w in &mut workers {
+        if interrupted {
+            w.terminate();
+        }
+        w.wait_or_kill(Duration::from_secs(5));
+    }
+    let summary = dir
+        .read_summary()
+        .with_context(|| format!("the server left no summary: see {}", server.log.display()))?;
+    println!(
+        "{} after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; a judged policy walked {} steps at episode {}",
+        if summary.completed { "finished" } else { "stopped (resumable)" },
+        t0.elapsed().as_secs_f64(),
+        summary.episodes,
+        summary.version,
+        cfg.agent.target_reward,
+        summary.first_at_target.map(|e| e.to_string()).unwrap_or_else(|| "-".into()),
+        cfg.train.judge_steps,
+        summary.solved_at.map(|e| e.to_string()).unwrap_or_else(|| "-".into()),
+    );
+    if summary.rejected.total() > 0 {
+        println!("dropped messages: {:?}", summary.rejected);
+    }
+    println!("run directory: {}", dir.path().display());
+    if summary.completed {
+        println!("model: {}", dir.model_path().display());
+        print_gait(&dir, &cfg)?;
+    }
+    Ok(())
+}
+
+/// The model's gait with no disturbance: step time and speed over the
+/// judged run's steps (as `biped eval` reports them).
+fn print_gait(dir: &RunDir, cfg: &RunConfig) -> Result<()> {
+    let opts = lab::eval::EvalOpts {
+        steps: cfg.train.judge_steps,
+        theta_dot0: cfg.train.judge_theta_dot0,
+        disturbance: lab::eval::Disturbance::None,
+        seed: 0,
+        out: None,
+    };
+    let r = lab::eval::run(&dir.model_path(), &opts)?;
+    println!(
+        "gait ({} hip, {}): {} of {} steps, step time {:.3} s (min {:.3}, max {:.3}), {:.2} km/h{}",
+        r.hip,
+        r.variant,
+        r.steps_walked,
+        r.steps_asked,
+        r.step_time_mean,
+        r.step_time_min,
+        r.step_time_max,
+        r.speed_kmh,
+        r.fell
+            .map(|k| format!(", then a {k} fall"))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
+fn in_process(cfg: &RunConfig, dir: &RunDir) -> Result<()> {
+    let bar = indicatif::ProgressBar::new(cfg.train.episodes);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30.cyan/blue} {pos}/{len} episodes  {elapsed} ETA {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let out = lab::learn::learn(cfg, dir, |r| {
+        bar.set_position(r.episode);
+        bar.set_message(format!("reward {:.0}", r.report.reward));
+    })?;
+    bar.finish();
+    let judged = match (out.solved_at, out.model_judged_steps) {
+        (Some(e), _) => format!(
+            "a judged policy first walked {} steps at episode {e}",
+            cfg.train.judge_steps
+        ),
+        (None, Some(b)) => format!(
+            "no judged policy walked {} steps (best {b})",
+            cfg.train.judge_steps
+        ),
+        (None, None) => "nothing judged".to_string(),
+    };
+    println!(
+        "in-process run finished after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; {judged}",
+        t0.elapsed().as_secs_f64(),
+        out.history.len(),
+        out.updates,
+        cfg.agent.target_reward,
+        out.first_at_target
+            .map(|e| e.to_string())
+            .unwrap_or_else(|| "-".into()),
+    );
+    println!("model: {}", dir.model_path().display());
+    print_gait(dir, cfg)?;
+    Ok(())
+}

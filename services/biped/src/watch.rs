@@ -1,0 +1,191 @@
+//! The watch client: `biped watch` (any host), and the progress part of
+//! `biped train`.
+
+use std::time::Duration;
+
+use anyhow::Result;
+use indicatif::{ProgressBar, ProgressStyle};
+use net::ZResultExt;
+use proto::{keys, Progress};
+use zenoh::Session;
+
+/// Arguments of `biped watch`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WatchArgs {
+    /// Endpoint of the param-server.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub connect: String,
+    /// Run id.
+    #[arg(long, default_value = "default")]
+    pub run: String,
+    /// Print progress as JSON lines instead of a bar.
+    #[arg(long)]
+    pub json: bool,
+    /// Give up after this many seconds without a progress message, in
+    /// (0, 86400].
+    #[arg(long, value_parser = crate::args::seconds)]
+    pub idle_timeout: Option<f64>,
+    /// A zenoh config file (JSON5) for TLS or authentication.
+    #[arg(long)]
+    pub zenoh_config: Option<String>,
+}
+
+/// Follows the run until it is done, the user interrupts, or it goes quiet.
+pub fn run(a: WatchArgs) -> Result<()> {
+    let cfg = net::NetConfig {
+        connect: a.connect.clone(),
+        zenoh_config: a.zenoh_config.clone(),
+        ..net::NetConfig::default()
+    };
+    let rt = process::runtime()?;
+    rt.block_on(async {
+        let session = net::open(&cfg, net::Role::Connect, &a.connect).await?;
+        let view = if a.json { View::Json } else { View::Bar };
+        let idle = a.idle_timeout.map(Duration::from_secs_f64);
+        if view == View::Json {
+            eprintln!("waiting for progress of run `{}` at {}", a.run, a.connect);
+        }
+        let last = follow(&session, &a.run, view, idle, process::shutdown_signal()).await?;
+        let _ = session.close().await;
+        let run = &a.run;
+        match last {
+            Some(p) if p.done => eprintln!(
+                "run `{run}` finished: {} episodes, version {}",
+                p.episodes, p.version
+            ),
+            Some(p) => eprintln!(
+                "left run `{run}` at {} episodes, version {}",
+                p.episodes, p.version
+            ),
+            None => anyhow::bail!(
+                "no progress from run `{run}` at {}: is it running?",
+                a.connect
+            ),
+        }
+        anyhow::Ok(())
+    })
+}
+
+/// How to show progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// A progress bar with rates and ETA on stderr.
+    Bar,
+    /// One JSON object per progress message on stdout.
+    Json,
+}
+
+fn line(p: &Progress) -> String {
+    let periods: Vec<String> = p.periods.iter().map(|(w, n)| format!("{w}:{n}")).collect();
+    format!(
+        "v{} | reward mean {:.1} best {:.0} | {:.0} steps/s {:.0} upd/s | workers {} | staleness {:.1} (max {}) | update period {} | judged {} | dropped {}",
+        // dropped: at the server by reason, then at the workers
+        p.version,
+        p.mean_reward,
+        p.best_reward,
+        p.steps_per_s,
+        p.updates_per_s,
+        p.workers_alive,
+        p.staleness_mean,
+        p.staleness_max,
+        periods.join(" "),
+        p.judged_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into()),
+        dropped(p)
+    )
+}
+
+/// `3 (malformed 2, non_finite 1) + 1 at workers`, or `0`.
+fn dropped(p: &Progress) -> String {
+    let r = &p.rejected;
+    let parts: Vec<String> = [
+        ("malformed", r.malformed),
+        ("foreign_run", r.foreign_run),
+        ("wrong_version", r.wrong_version),
+        ("wrong_length", r.wrong_length),
+        ("non_finite", r.non_finite),
+        ("stale", r.stale),
+        ("oversized", r.oversized),
+    ]
+    .iter()
+    .filter(|(_, n)| *n > 0)
+    .map(|(k, n)| format!("{k} {n}"))
+    .collect();
+    let mut s = r.total().to_string();
+    if !parts.is_empty() {
+        s.push_str(&format!(" ({})", parts.join(", ")));
+    }
+    let at_workers: u64 = p.worker_dropped.values().sum();
+    if at_workers > 0 {
+        s.push_str(&format!(" + {at_workers} at workers"));
+    }
+    s
+}
+
+/// Follows `biped/<run>/progress` until a message says done, `stop` resolves,
+/// or nothing arrives for `idle` (then `Ok(None)` if nothing came at all).
+pub async fn follow(
+    session: &Session,
+    run: &str,
+    view: View,
+    idle: Option<Duration>,
+    stop: impl std::future::Future<Output = ()>,
+) -> Result<Option<Progress>> {
+    let sub = session
+        .declare_subscriber(keys::progress(run))
+        .await
+        .zerr()?;
+    let bar = match view {
+        View::Bar => {
+            let b = ProgressBar::new(1);
+            b.set_style(
+                ProgressStyle::with_template(
+                    "{bar:30.cyan/blue} {pos}/{len} episodes  {elapsed} ETA {eta}\n{msg}",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            b.set_message(format!(
+                "waiting for progress on {} ...",
+                keys::progress(run)
+            ));
+            b.enable_steady_tick(Duration::from_millis(200));
+            Some(b)
+        }
+        View::Json => None,
+    };
+    let mut last: Option<Progress> = None;
+    tokio::pin!(stop);
+    loop {
+        let next = async {
+            match idle {
+                Some(d) => tokio::time::timeout(d, sub.recv_async()).await.ok(),
+                None => Some(sub.recv_async().await),
+            }
+        };
+        let sample = tokio::select! {
+            s = next => s,
+            _ = &mut stop => break,
+        };
+        let Some(Ok(sample)) = sample else { break };
+        let Ok((_, p)) = proto::decode_json::<Progress>(&sample.payload().to_bytes(), run) else {
+            continue;
+        };
+        match (&bar, view) {
+            (Some(b), _) => {
+                b.set_length(p.total_episodes);
+                b.set_position(p.episodes.min(p.total_episodes));
+                b.set_message(line(&p));
+            }
+            (None, View::Json) => println!("{}", serde_json::to_string(&p)?),
+            _ => {}
+        }
+        let done = p.done;
+        last = Some(p);
+        if done {
+            break;
+        }
+    }
+    if let Some(b) = bar {
+        b.finish();
+    }
+    Ok(last)
+}

@@ -1,0 +1,9 @@
+//! `biped`'s command tests, one binary: argument refusals, `simulate`,
+//! `eval`, `experiments` and `render` as a user runs them (the binary), with
+//! the helpers in `util`.
+
+mod args;
+mod eval;
+mod experiments;
+mod simulate;
+mod util;

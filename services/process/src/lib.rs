@@ -1,0 +1,145 @@
+//! Process plumbing shared by the two services and `biped`, as mini-redis
+//! keeps its `shutdown.rs`: logging set-up, candle's thread count, the tokio
+//! runtime, SIGINT/SIGTERM, the shutdown watch, and how a `main` reports an
+//! error. Nothing here knows of zenoh or of the run.
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use tokio::sync::watch;
+
+/// Logging on stderr from `RUST_LOG`; without it, `info` for this project
+/// and `error` for zenoh (whose warnings while a peer is away are noise to
+/// a user). Colours only on a terminal (not in log files or `docker logs`).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG));
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(ansi)
+        .try_init();
+}
+
+/// The log filter when `RUST_LOG` is unset.
+pub const DEFAULT_LOG: &str = "info,zenoh=error";
+
+/// Keeps candle (rayon) on one thread per process (DESIGN.md §3: one core
+/// per walker) unless `RAYON_NUM_THREADS` says otherwise. Call it first in
+/// `main`, before any thread starts.
+pub fn one_compute_thread() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // called from `main` before any other thread exists
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+}
+
+/// The multi-threaded tokio runtime every process runs zenoh on (zenoh
+/// needs one; two threads, as the machine has two cores).
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")
+}
+
+/// Resolves at SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        let mut term = match signal(SignalKind::terminate()) {
+            Ok(s) => s,
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+                return;
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// A shutdown watch that turns true at SIGINT or SIGTERM (spawned on the
+/// current runtime): what a service's `run` takes as `shutdown`.
+pub fn shutdown_on_signal() -> watch::Receiver<bool> {
+    let (tx, rx) = watch::channel(false);
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        let _ = tx.send(true);
+    });
+    rx
+}
+
+/// Resolves once the watch value is true (or its sender is gone).
+pub async fn wait_true(rx: &mut watch::Receiver<bool>) {
+    while !*rx.borrow() {
+        if rx.changed().await.is_err() {
+            return;
+        }
+    }
+}
+
+/// `error: …` and its causes, one per line: what a user sees of an error.
+pub fn describe(e: &anyhow::Error) -> String {
+    let mut s = format!("error: {e}");
+    for cause in e.chain().skip(1) {
+        s.push_str(&format!("\n  caused by: {cause}"));
+    }
+    s
+}
+
+/// The end of a `main`: prints an error with its causes (and a backtrace
+/// only when `BIPED_BACKTRACE=1`, whatever `RUST_BACKTRACE` says) and
+/// returns the exit code.
+pub fn exit(result: Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{}", describe(&e));
+            if std::env::var_os("BIPED_BACKTRACE").is_some_and(|v| v == "1") {
+                eprintln!("{}", std::backtrace::Backtrace::force_capture());
+            }
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_error_shows_its_causes_and_no_backtrace() {
+        let e = Err::<(), _>(std::io::Error::other("disk on fire"))
+            .context("cannot write runs/a/summary.json")
+            .unwrap_err();
+        assert_eq!(
+            describe(&e),
+            "error: cannot write runs/a/summary.json\n  caused by: disk on fire"
+        );
+    }
+
+    #[tokio::test]
+    async fn wait_true_returns_at_true_or_when_the_sender_is_gone() {
+        let (tx, mut rx) = watch::channel(false);
+        let h = tokio::spawn(async move {
+            wait_true(&mut rx).await;
+            *rx.borrow()
+        });
+        tx.send(true).unwrap();
+        assert!(h.await.unwrap());
+        let (tx, mut rx) = watch::channel(false);
+        drop(tx);
+        wait_true(&mut rx).await;
+        assert!(!*rx.borrow());
+    }
+}

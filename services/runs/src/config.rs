@@ -1,0 +1,256 @@
+//! A run's configuration: one TOML file, composed of each crate's own
+//! section (`[walker]` from `walker`, `[agent]` from `agent`, `[net]` from
+//! `net`) and the run's own `[run]` and `[train]` tables.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+
+fn bad(key: &str, reason: String) -> ConfigError {
+    ConfigError {
+        key: key.to_string(),
+        reason,
+    }
+}
+
+/// The `[run]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Run id: the zenoh keys are `biped/<name>/…`, the directory `runs/<name>`.
+    pub name: String,
+    /// Seed of the initial weights and of every worker.
+    pub seed: u64,
+    /// Parent directory of run directories.
+    pub dir: String,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            name: "default".into(),
+            seed: 1,
+            dir: "runs".into(),
+        }
+    }
+}
+
+/// The `[train]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// The training cycle: episodes over all workers.
+    pub episodes: u64,
+    /// Worker processes `biped train` starts.
+    pub workers: usize,
+    /// Judge the deterministic policy every this many episodes (0: never).
+    pub judge_every: u64,
+    /// Steps a judged policy must walk to count as solved.
+    pub judge_steps: u64,
+    /// `θ̇₀` of a judged run.
+    pub judge_theta_dot0: f64,
+    /// End training as soon as a judged policy walks `judge_steps`.
+    pub stop_when_solved: bool,
+    /// Drop gradients more than this many versions old (0: keep all).
+    pub max_staleness: u64,
+    /// After sending a gradient, a worker waits up to this long (ms) for the
+    /// weights that include it before its next segment (A3C's per-segment
+    /// synchronisation); 0: never wait, fully asynchronous.
+    pub sync_timeout_ms: u64,
+    /// Seconds between checkpoints.
+    pub checkpoint_every_s: f64,
+    /// Checkpoints kept.
+    pub keep_checkpoints: usize,
+    /// Progress messages per second.
+    pub progress_hz: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 2000,
+            workers: 3,
+            judge_every: 5,
+            judge_steps: 5500,
+            judge_theta_dot0: 1.25,
+            stop_when_solved: true,
+            max_staleness: 0,
+            sync_timeout_ms: 1000,
+            checkpoint_every_s: 2.0,
+            keep_checkpoints: 3,
+            progress_hz: 4.0,
+        }
+    }
+}
+
+/// A whole run's configuration: one TOML file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// `[run]`
+    pub run: RunSection,
+    /// `[walker]`: the simulator.
+    pub walker: walker::WalkerConfig,
+    /// `[agent]`: networks, losses, optimizer.
+    pub agent: agent::AgentConfig,
+    /// `[train]`: the training cycle and the server's duties.
+    pub train: TrainConfig,
+    /// `[net]`: endpoints.
+    pub net: net::NetConfig,
+}
+
+impl RunConfig {
+    /// Parses TOML; an unknown key, a wrong type or a bad value is an error
+    /// that names the key (the caller adds the file).
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let de = toml::Deserializer::new(text);
+        let cfg: RunConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let e = e.into_inner();
+            let reason = e.message().trim().to_string();
+            let line = e.span().map(|sp| {
+                let a = sp.start.min(text.len());
+                (text[..a].matches('\n').count() + 1, sp)
+            });
+            // the key's path (`agent.sigma_init`), or for an unknown key the
+            // text the parser points at
+            let key = match (&line, path.as_str()) {
+                (Some((_, sp)), p)
+                    if reason.starts_with("unknown field") || p == "." || p.is_empty() =>
+                {
+                    let (a, b) = (sp.start.min(text.len()), sp.end.min(text.len()));
+                    let at = text[a..b].trim();
+                    if p == "." || p.is_empty() {
+                        at.to_string()
+                    } else {
+                        format!("{p}.{at}")
+                    }
+                }
+                (_, p) => p.to_string(),
+            };
+            ConfigError {
+                key: if key.is_empty() { "(file)".into() } else { key },
+                reason: match line {
+                    Some((l, _)) => format!("(line {l}): {reason}"),
+                    None => reason,
+                },
+            }
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// A short hash of the resolved configuration.
+    pub fn hash(&self) -> String {
+        format!("{:08x}", crc32fast::hash(self.to_toml().as_bytes()))
+    }
+
+    /// Checks every section.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !proto::keys::valid_id(&self.run.name) {
+            return Err(bad(
+                "run.name",
+                format!(
+                    "must be 1–64 characters of [A-Za-z0-9_.-], got `{}`",
+                    self.run.name
+                ),
+            ));
+        }
+        if self.run.dir.is_empty() {
+            return Err(bad("run.dir", "must not be empty".into()));
+        }
+        self.walker.validate().map_err(|e| match e {
+            walker::WalkerError::Config { field, reason } => {
+                bad(&format!("walker.{field}"), reason)
+            }
+            other => bad("walker", other.to_string()),
+        })?;
+        self.agent.validate().map_err(|e| match e {
+            agent::AgentError::Config { key, reason } => ConfigError { key, reason },
+            other => bad("agent", other.to_string()),
+        })?;
+        let t = &self.train;
+        if t.episodes == 0 {
+            return Err(bad("train.episodes", "must be at least 1".into()));
+        }
+        if t.workers == 0 || t.workers > 256 {
+            return Err(bad(
+                "train.workers",
+                format!("must be in 1..=256, got {}", t.workers),
+            ));
+        }
+        if !(t.judge_theta_dot0.is_finite()
+            && t.judge_theta_dot0 > 0.0
+            && t.judge_theta_dot0 <= 10.0)
+        {
+            return Err(bad(
+                "train.judge_theta_dot0",
+                format!("must be in (0, 10], got {}", t.judge_theta_dot0),
+            ));
+        }
+        if t.judge_every > 0 && t.judge_steps == 0 {
+            return Err(bad(
+                "train.judge_steps",
+                "must be at least 1 when judging".into(),
+            ));
+        }
+        if !(t.checkpoint_every_s.is_finite() && t.checkpoint_every_s > 0.0) {
+            return Err(bad(
+                "train.checkpoint_every_s",
+                format!("must be > 0, got {}", t.checkpoint_every_s),
+            ));
+        }
+        if t.keep_checkpoints == 0 {
+            return Err(bad("train.keep_checkpoints", "must be at least 1".into()));
+        }
+        if !(t.progress_hz.is_finite() && t.progress_hz > 0.0 && t.progress_hz <= 100.0) {
+            return Err(bad(
+                "train.progress_hz",
+                format!("must be in (0, 100], got {}", t.progress_hz),
+            ));
+        }
+        for (k, v) in [
+            ("net.listen", &self.net.listen),
+            ("net.connect", &self.net.connect),
+        ] {
+            if !v.contains('/') {
+                return Err(bad(
+                    k,
+                    format!("must be a zenoh endpoint like tcp/127.0.0.1:7447, got `{v}`"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl TrainConfig {
+    /// The judging rule these keys describe.
+    pub fn judge_rule(&self) -> agent::JudgeRule {
+        agent::JudgeRule {
+            every: self.judge_every,
+            steps: self.judge_steps,
+            theta_dot0: self.judge_theta_dot0,
+            stop_when_solved: self.stop_when_solved,
+        }
+    }
+}
+
+impl RunConfig {
+    /// The in-process run this config describes (`[train]`, the seed and
+    /// the target reward).
+    pub fn in_process(&self) -> agent::InProcess {
+        agent::InProcess {
+            workers: self.train.workers,
+            episodes: self.train.episodes,
+            seed: self.run.seed,
+            judge: self.train.judge_rule(),
+            target_reward: self.agent.target_reward,
+        }
+    }
+}

@@ -1,0 +1,440 @@
+//! A run directory, `runs/<name>/`, and the typed files in it:
+//!
+//! | file | written by | type |
+//! |---|---|---|
+//! | `config.toml` | whoever creates the run (`biped train`, a param-server given `--config`) | [`RunConfig`] |
+//! | `metrics.jsonl` | the param-server or the in-process trainer, one line per counted episode | [`MetricLine`] |
+//! | `judged.jsonl` | the same, one line per judgement | [`JudgedLine`] |
+//! | `summary.json` | the same, at the end | [`Summary`] |
+//! | `model.safetensors` | the same, when the cycle completes | `agent::model` |
+//! | `checkpoints/` | the param-server | `agent::checkpoint` |
+//! | `logs/` | `biped train`'s supervisor | text |
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::config::RunConfig;
+use crate::error::RunError;
+
+/// One line of `metrics.jsonl`: one counted episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricLine {
+    /// Global episode number, from 1.
+    pub episode: u64,
+    /// Worker id.
+    pub worker: String,
+    /// Reward.
+    pub reward: f64,
+    /// Steps attempted.
+    pub steps: u64,
+    /// How it ended.
+    pub end: proto::EpisodeEnd,
+    /// Mean step time (s).
+    pub mean_step_time: f64,
+    /// Weights version at the learner when counted.
+    pub version: u64,
+    /// The worker's segment length.
+    #[serde(default)]
+    pub period: u32,
+    /// Seconds since this learner (server incarnation) started.
+    #[serde(default)]
+    pub t: f64,
+}
+
+/// One line of `judged.jsonl`: one judgement of the deterministic policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JudgedLine {
+    /// Episodes counted when it was made.
+    pub episode: u64,
+    /// Weights version judged.
+    pub version: u64,
+    /// Steps walked.
+    pub steps: u64,
+    /// Seconds since the learner started.
+    #[serde(default)]
+    pub seconds: f64,
+}
+
+/// `summary.json`: what a run (or one server incarnation of it) left.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Run id.
+    #[serde(default)]
+    pub run: String,
+    /// Whether it was learnt in one process (`biped train --in-process`,
+    /// `biped experiments`).
+    #[serde(default)]
+    pub in_process: bool,
+    /// Episodes counted.
+    pub episodes: u64,
+    /// Final weights version.
+    pub version: u64,
+    /// Environment steps simulated (this incarnation).
+    #[serde(default)]
+    pub steps: u64,
+    /// Episodes counted when a judged policy first walked the goal.
+    pub solved_at: Option<u64>,
+    /// First episode at the target reward.
+    pub first_at_target: Option<u64>,
+    /// Steps the saved model walked when judged.
+    #[serde(alias = "best_judged_steps")]
+    pub model_judged_steps: Option<u64>,
+    /// Whether the cycle completed (false: stopped by a shutdown).
+    pub completed: bool,
+    /// Version and episodes this incarnation resumed from, if any.
+    #[serde(default)]
+    pub resumed_from: Option<(u64, u64)>,
+    /// Dropped messages.
+    #[serde(default)]
+    pub rejected: proto::Rejections,
+    /// Messages each worker refused (weights, control), as last reported.
+    #[serde(default)]
+    pub worker_dropped: std::collections::BTreeMap<String, u64>,
+    /// Wall time of this incarnation (s).
+    #[serde(default)]
+    pub wall_s: f64,
+}
+
+/// A run directory: every path in it, and the only code that reads or
+/// writes its typed files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> RunError {
+    let path = path.to_path_buf();
+    move |source| RunError::Io {
+        action,
+        path,
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so that
+/// a reader never sees half a file; fsyncs the file.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let r = (|| {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    })();
+    if r.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    r.map_err(io("write", path))
+}
+
+fn read_lines<T: DeserializeOwned>(path: &Path) -> Result<Vec<T>, RunError> {
+    let text = fs::read_to_string(path).map_err(io("read", path))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| RunError::Parse {
+                path: path.to_path_buf(),
+                line: Some(i + 1),
+                reason: e.to_string(),
+            })
+        })
+        .collect()
+}
+
+fn lines_of<T: Serialize>(items: &[T]) -> String {
+    let mut s = String::new();
+    for it in items {
+        // these types always serialise
+        s.push_str(&serde_json::to_string(it).unwrap_or_default());
+        s.push('\n');
+    }
+    s
+}
+
+impl RunDir {
+    /// The run directory at `root`.
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    /// `<run.dir>/<run.name>`.
+    pub fn of(cfg: &RunConfig) -> Self {
+        Self::new(PathBuf::from(&cfg.run.dir).join(&cfg.run.name))
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.root
+    }
+
+    /// Creates the directory (and its parents).
+    pub fn create(&self) -> Result<(), RunError> {
+        fs::create_dir_all(&self.root).map_err(io("create the run directory", &self.root))
+    }
+
+    /// `config.toml`.
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+    /// `metrics.jsonl`.
+    pub fn metrics_path(&self) -> PathBuf {
+        self.root.join("metrics.jsonl")
+    }
+    /// `judged.jsonl`.
+    pub fn judged_path(&self) -> PathBuf {
+        self.root.join("judged.jsonl")
+    }
+    /// `summary.json`.
+    pub fn summary_path(&self) -> PathBuf {
+        self.root.join("summary.json")
+    }
+    /// `model.safetensors`.
+    pub fn model_path(&self) -> PathBuf {
+        self.root.join("model.safetensors")
+    }
+    /// `checkpoints/`.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+    /// `logs/`.
+    pub fn logs(&self) -> PathBuf {
+        self.root.join("logs")
+    }
+
+    /// Creates the directory and writes `config.toml` (the resolved
+    /// configuration) unless the same text is there already.
+    pub fn write_config(&self, cfg: &RunConfig) -> Result<(), RunError> {
+        self.create()?;
+        let text = cfg.to_toml();
+        let path = self.config_path();
+        if fs::read_to_string(&path).is_ok_and(|t| t == text) {
+            return Ok(());
+        }
+        write_atomic(&path, text.as_bytes())
+    }
+
+    /// Reads and validates `config.toml`.
+    pub fn read_config(&self) -> Result<RunConfig, RunError> {
+        crate::load_config(&self.config_path())
+    }
+
+    /// Every line of `metrics.jsonl`; an unparsable line is an error that
+    /// names the file and line.
+    pub fn read_metrics(&self) -> Result<Vec<MetricLine>, RunError> {
+        read_lines(&self.metrics_path())
+    }
+
+    /// Lines in `metrics.jsonl` now (a live count: a half-written last line
+    /// counts), 0 when absent.
+    pub fn count_metrics(&self) -> u64 {
+        fs::read(self.metrics_path())
+            .map(|b| b.iter().filter(|&&c| c == b'\n').count() as u64)
+            .unwrap_or(0)
+    }
+
+    /// Every line of `judged.jsonl`; `None` when there is none.
+    pub fn read_judged(&self) -> Result<Option<Vec<JudgedLine>>, RunError> {
+        let path = self.judged_path();
+        if !path.exists() {
+            return Ok(None);
+        }
+        read_lines(&path).map(Some)
+    }
+
+    /// `summary.json`.
+    pub fn read_summary(&self) -> Result<Summary, RunError> {
+        let path = self.summary_path();
+        let text = fs::read_to_string(&path).map_err(io("read", &path))?;
+        serde_json::from_str(&text).map_err(|e| RunError::Parse {
+            path,
+            line: None,
+            reason: e.to_string(),
+        })
+    }
+
+    /// Writes `summary.json` (atomically).
+    pub fn write_summary(&self, s: &Summary) -> Result<(), RunError> {
+        let text = serde_json::to_string_pretty(s).unwrap_or_default();
+        write_atomic(&self.summary_path(), text.as_bytes())
+    }
+
+    /// Writes `model.safetensors` (atomically).
+    pub fn write_model(&self, bytes: &[u8]) -> Result<(), RunError> {
+        write_atomic(&self.model_path(), bytes)
+    }
+
+    /// Writes the whole of `metrics.jsonl` and `judged.jsonl` (in-process
+    /// runs, which write them once at the end).
+    pub fn write_lines(
+        &self,
+        metrics: &[MetricLine],
+        judged: &[JudgedLine],
+    ) -> Result<(), RunError> {
+        write_atomic(&self.metrics_path(), lines_of(metrics).as_bytes())?;
+        write_atomic(&self.judged_path(), lines_of(judged).as_bytes())
+    }
+
+    /// Appenders to `metrics.jsonl` and `judged.jsonl` (the param-server,
+    /// which writes them as it counts).
+    pub fn appenders(&self) -> Result<(Appender, Appender), RunError> {
+        Ok((
+            Appender::open(self.metrics_path())?,
+            Appender::open(self.judged_path())?,
+        ))
+    }
+
+    /// Keeps the first `episodes` lines of `metrics.jsonl` (a resumed run
+    /// recounts what came after its checkpoint).
+    pub fn trim_metrics(&self, episodes: u64) -> Result<(), RunError> {
+        let path = self.metrics_path();
+        let Ok(text) = fs::read_to_string(&path) else {
+            return Ok(());
+        };
+        let kept: Vec<&str> = text.lines().take(episodes as usize).collect();
+        let mut out = kept.join("\n");
+        if !out.is_empty() {
+            out.push('\n');
+        }
+        write_atomic(&path, out.as_bytes())
+    }
+}
+
+/// Appends typed lines to one JSON-lines file of a run directory.
+#[derive(Debug)]
+pub struct Appender {
+    path: PathBuf,
+    file: fs::File,
+}
+
+impl Appender {
+    fn open(path: PathBuf) -> Result<Self, RunError> {
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io("open", &path))?;
+        Ok(Self { path, file })
+    }
+
+    /// Appends one line.
+    pub fn push<T: Serialize>(&mut self, line: &T) -> Result<(), RunError> {
+        let mut s = serde_json::to_string(line).unwrap_or_default();
+        s.push('\n');
+        self.file
+            .write_all(s.as_bytes())
+            .map_err(io("append to", &self.path))
+    }
+
+    /// Flushes to the disk.
+    pub fn sync(&mut self) -> Result<(), RunError> {
+        self.file.sync_data().map_err(io("sync", &self.path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(e: u64) -> MetricLine {
+        MetricLine {
+            episode: e,
+            worker: "w0".into(),
+            reward: e as f64,
+            steps: e + 1,
+            end: proto::EpisodeEnd::Backward,
+            mean_step_time: 0.5,
+            version: 2 * e,
+            period: 10,
+            t: 0.25,
+        }
+    }
+
+    #[test]
+    fn lines_round_trip_and_bad_lines_name_file_and_line() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = RunDir::new(tmp.path().join("r"));
+        d.create().unwrap();
+        let ms: Vec<MetricLine> = (1..=3).map(line).collect();
+        let js = vec![JudgedLine {
+            episode: 5,
+            version: 9,
+            steps: 12,
+            seconds: 1.5,
+        }];
+        d.write_lines(&ms, &js).unwrap();
+        assert_eq!(d.read_metrics().unwrap(), ms);
+        assert_eq!(d.read_judged().unwrap(), Some(js));
+        assert_eq!(d.count_metrics(), 3);
+        d.trim_metrics(2).unwrap();
+        assert_eq!(d.read_metrics().unwrap(), ms[..2]);
+        let (mut m, _) = d.appenders().unwrap();
+        m.push(&line(3)).unwrap();
+        assert_eq!(d.read_metrics().unwrap(), ms);
+        fs::write(d.metrics_path(), "{\"episode\":1}\n").unwrap();
+        let e = d.read_metrics().unwrap_err().to_string();
+        assert!(
+            e.contains("metrics.jsonl line 1") && e.contains("missing field"),
+            "{e}"
+        );
+        fs::remove_file(d.judged_path()).unwrap();
+        assert_eq!(d.read_judged().unwrap(), None);
+        // no temporary file is left behind
+        let names: Vec<String> = fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+    }
+
+    #[test]
+    fn summaries_of_both_writers_read_back() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = RunDir::new(tmp.path());
+        // an in-process summary as the previous version wrote it
+        fs::write(
+            d.summary_path(),
+            r#"{"run":"a","in_process":true,"completed":true,"episodes":7,"version":30,"steps":99,"first_at_target":null,"solved_at":5,"best_judged_steps":5500}"#,
+        )
+        .unwrap();
+        let s = d.read_summary().unwrap();
+        assert_eq!(
+            (s.in_process, s.episodes, s.solved_at, s.model_judged_steps),
+            (true, 7, Some(5), Some(5500))
+        );
+        d.write_summary(&s).unwrap();
+        assert_eq!(d.read_summary().unwrap(), s);
+        fs::write(d.summary_path(), "{").unwrap();
+        let e = d.read_summary().unwrap_err().to_string();
+        assert!(e.contains("summary.json"), "{e}");
+    }
+
+    #[test]
+    fn the_config_is_written_once_and_reads_back() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = RunDir::new(tmp.path().join("x"));
+        let cfg = RunConfig::default();
+        d.write_config(&cfg).unwrap();
+        let m0 = fs::metadata(d.config_path()).unwrap().modified().unwrap();
+        d.write_config(&cfg).unwrap();
+        assert_eq!(
+            fs::metadata(d.config_path()).unwrap().modified().unwrap(),
+            m0
+        );
+        assert_eq!(d.read_config().unwrap(), cfg);
+        fs::write(d.config_path(), "[train]\nepisodez = 1\n").unwrap();
+        let e = d.read_config().unwrap_err().to_string();
+        assert!(
+            e.contains("config.toml") && e.contains("train.episodez"),
+            "{e}"
+        );
+    }
+}

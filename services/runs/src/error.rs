@@ -1,0 +1,47 @@
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+/// A configuration value that cannot be used; `key` is the dotted key.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("config: `{key}` {reason}")]
+pub struct ConfigError {
+    /// Dotted key, e.g. `agent.gamma`, or the text an unknown key starts at.
+    pub key: String,
+    /// What it must be.
+    pub reason: String,
+}
+
+/// What reading or writing a run directory can fail with; every variant
+/// names the file.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// The file system refused.
+    #[error("cannot {action} {}: {source}", path.display())]
+    Io {
+        /// What was being done (`read`, `write`, `create`).
+        action: &'static str,
+        /// The file or directory.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A line or file that is not what this version writes.
+    #[error("{}{}: {reason}", path.display(), line.map(|l| format!(" line {l}")).unwrap_or_default())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The line (from 1), for JSON-lines files.
+        line: Option<usize>,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A config file with a bad key or value.
+    #[error("in {}: {source}", path.display())]
+    Config {
+        /// The file.
+        path: PathBuf,
+        /// The key and why.
+        source: ConfigError,
+    },
+}

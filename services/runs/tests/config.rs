@@ -1,0 +1,94 @@
+//! The run configuration: the documented default file, and refusals that
+//! name the key.
+
+use runs::RunConfig;
+
+#[test]
+fn configs_default_toml_is_the_built_in_default() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/default.toml");
+    let text = std::fs::read_to_string(path).expect("configs/default.toml exists");
+    let cfg = RunConfig::from_toml(&text).expect("it parses");
+    assert_eq!(
+        cfg,
+        RunConfig::default(),
+        "configs/default.toml drifted from the defaults"
+    );
+    // and the resolved config round-trips
+    assert_eq!(RunConfig::from_toml(&cfg.to_toml()).unwrap(), cfg);
+}
+
+#[test]
+fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
+    for (text, key) in [
+        ("[train]\nepisodez = 3\n", "train.episodez"),
+        ("[walker]\nleg_length = \"long\"\n", "walker.leg_length"),
+        ("[agent]\nsigma_init = \"wide\"\n", "agent.sigma_init"),
+        ("[agent.period]\nbase = 2.5\n", "agent.period.base"),
+        ("[train]\nworkers = -1\n", "train.workers"),
+        ("[agent]\ngamma = 1.5\n", "agent.gamma"),
+        (
+            "[agent.optimizer]\nactor_lr = -1.0\n",
+            "agent.optimizer.actor_lr",
+        ),
+        ("[walker]\nhip_mass = 0.0\n", "walker.hip_mass"),
+        ("[walker]\nhip = \"pneumatic\"\n", "walker.hip"),
+        ("[walker]\nhip_accel = 0.0\n", "walker.hip_accel"),
+        ("[walker]\nhip_accel = -60.0\n", "walker.hip_accel"),
+        ("[run]\nname = \"a/b\"\n", "run.name"),
+        ("[train]\nworkers = 0\n", "train.workers"),
+        ("[nett]\n", "nett"),
+    ] {
+        let e = RunConfig::from_toml(text).unwrap_err().to_string();
+        assert!(e.contains(key), "{text:?}: {e}");
+    }
+    let e = RunConfig::from_toml("\n\n[train]\nepisodez = 3\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line 4"), "{e}");
+}
+
+/// The experiment configs are the paper's Table 2 and section 4.2.
+#[test]
+fn experiment_configs_are_the_papers() {
+    use agent::period::PeriodMode;
+    use agent::Variant;
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
+    let load = |name: &str| {
+        let text = std::fs::read_to_string(format!("{dir}/{name}.toml")).unwrap();
+        RunConfig::from_toml(&text).unwrap_or_else(|e| panic!("{name}.toml: {e}"))
+    };
+    for (name, variant, episodes) in [
+        ("s1", Variant::S1, 200),
+        ("s2", Variant::S2, 400),
+        ("s3", Variant::S3, 200),
+        ("s4", Variant::S4, 200),
+    ] {
+        let c = load(name);
+        assert_eq!(c.run.name, name);
+        assert_eq!(c.agent.variant, variant);
+        assert_eq!(c.agent.target_reward, 150.0);
+        assert_eq!(c.train.episodes, episodes);
+        assert_eq!(c.agent.period.mode, PeriodMode::Fixed);
+        assert!(!c.train.stop_when_solved);
+        assert_eq!(
+            c.walker.hip,
+            walker::Hip::Servo,
+            "{name}: the paper's robot"
+        );
+    }
+    for (name, mode) in [("a", PeriodMode::Reward), ("b", PeriodMode::Fixed)] {
+        let c = load(name);
+        assert_eq!(c.agent.variant, Variant::S4);
+        assert_eq!(c.agent.target_reward, 250.0);
+        assert_eq!(c.train.episodes, 400);
+        assert_eq!(c.agent.period.mode, mode);
+        assert_eq!((c.agent.period.base, c.agent.period.factor), (10, 0.8));
+        assert_eq!(
+            c.walker.hip,
+            walker::Hip::Servo,
+            "{name}: the paper's robot"
+        );
+    }
+    assert_eq!(load("default").walker.hip, walker::Hip::Servo);
+    assert_eq!(load("cluster").walker.hip, walker::Hip::Servo);
+}

@@ -1,0 +1,291 @@
+//! The worker's state machine, free of zenoh (as the server's `core`):
+//! the newest weights message handed from the subscriber to the walker
+//! thread ([`Mailbox`]), which weights are held ([`HeldWeights`]), loading
+//! them, seeding, and turning a segment into the gradient and episode
+//! messages to send.
+
+use std::sync::{Condvar, Mutex};
+use std::time::Duration;
+
+use agent::rollout::Rollout;
+use agent::Policy;
+use proto::{Envelope, EpisodeReport, Gradient};
+use runs::RunConfig;
+
+use crate::WorkerSummary;
+
+/// The walker's seed: FNV-1a of the worker id, mixed with the run seed, so
+/// that every worker of a run explores differently and a restarted worker
+/// (same id) the same way.
+pub fn seed_of(run_seed: u64, id: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in id.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h ^ run_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The newest weights message, handed from the subscriber to the walker
+/// thread; a newer message replaces one not yet taken.
+#[derive(Debug, Default)]
+pub struct Mailbox {
+    bytes: Mutex<Option<Vec<u8>>>,
+    arrived: Condvar,
+}
+
+impl Mailbox {
+    /// Leaves `b`, replacing what was there.
+    pub fn put(&self, b: Vec<u8>) {
+        if let Ok(mut g) = self.bytes.lock() {
+            *g = Some(b);
+            self.arrived.notify_all();
+        }
+    }
+
+    /// Takes the message, if any.
+    pub fn take(&self) -> Option<Vec<u8>> {
+        self.bytes.lock().ok().and_then(|mut g| g.take())
+    }
+
+    /// Waits up to `d` for a message, and takes it.
+    pub fn wait_take(&self, d: Duration) -> Option<Vec<u8>> {
+        let g = self.bytes.lock().ok()?;
+        let (mut g, _) = self
+            .arrived
+            .wait_timeout_while(g, d, |b| b.is_none())
+            .ok()?;
+        g.take()
+    }
+}
+
+/// Which weights the worker's policy holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HeldWeights {
+    /// Their version.
+    pub version: u64,
+    /// The server incarnation that sent them.
+    pub incarnation: u64,
+    /// The last of this worker's gradients they include.
+    pub ack: u64,
+}
+
+/// One worker's walker, policy and counters.
+#[derive(Debug)]
+pub struct WorkerState {
+    me: Envelope,
+    /// The policy acting on the walker.
+    pub policy: Policy,
+    rollout: Rollout,
+    /// The weights held, once any have loaded.
+    pub held: Option<HeldWeights>,
+    /// Counters.
+    pub summary: WorkerSummary,
+    seq: u64,
+}
+
+/// The messages one segment produced.
+#[derive(Debug, Clone)]
+pub struct Outgoing {
+    /// The encoded gradient.
+    pub gradient: Vec<u8>,
+    /// The encoded episode report, when an episode ended.
+    pub episode: Option<Vec<u8>>,
+    /// The gradient's sequence number.
+    pub seq: u64,
+    /// The incarnation whose weights it was computed on.
+    pub incarnation: u64,
+    /// The version it was computed on.
+    pub base_version: u64,
+}
+
+impl WorkerState {
+    /// Worker `id` of the run `cfg` describes, with the run's initial
+    /// weights (replaced by the server's before any segment).
+    pub fn new(cfg: &RunConfig, id: &str) -> Result<Self, agent::AgentError> {
+        Ok(Self {
+            me: Envelope {
+                run: cfg.run.name.clone(),
+                sender: id.to_string(),
+            },
+            policy: Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?,
+            rollout: Rollout::new(&cfg.agent, &cfg.walker, seed_of(cfg.run.seed, id))?,
+            held: None,
+            summary: WorkerSummary::default(),
+            seq: 0,
+        })
+    }
+
+    /// Forgets the weights held (the server went away: refetch).
+    pub fn forget(&mut self) {
+        self.held = None;
+    }
+
+    /// Loads a weights message when it is newer than what is held (another
+    /// incarnation, or a higher version); counts a refused one. Returns
+    /// whether it loaded.
+    pub fn load(&mut self, bytes: &[u8]) -> bool {
+        let n = self.policy.net.len();
+        match proto::decode_weights(bytes, &self.me.run, Some(n)) {
+            Ok((_, w)) => {
+                let newer = match &self.held {
+                    Some(h) => w.incarnation != h.incarnation || w.version > h.version,
+                    None => true,
+                };
+                if newer && self.policy.net.set_weights(&w.weights).is_ok() {
+                    self.held = Some(HeldWeights {
+                        version: w.version,
+                        incarnation: w.incarnation,
+                        ack: w.acks.get(&self.me.sender).copied().unwrap_or(0),
+                    });
+                    self.summary.weight_updates += 1;
+                    return true;
+                }
+                false
+            }
+            Err(e) => {
+                self.summary.weights_rejected += 1;
+                tracing::warn!("refused a weights message: {e}");
+                false
+            }
+        }
+    }
+
+    /// Runs one segment on the weights held and encodes what to send
+    /// (`dropped`: messages refused so far, for the episode report);
+    /// `None` while no weights are held.
+    pub fn segment(&mut self, dropped: u64) -> Result<Option<Outgoing>, agent::AgentError> {
+        let Some(h) = self.held else {
+            return Ok(None);
+        };
+        let seg = self.rollout.segment(&self.policy)?;
+        self.seq += 1;
+        let g = Gradient {
+            base_version: h.version,
+            incarnation: h.incarnation,
+            seq: self.seq,
+            steps: seg.steps as u32,
+            period: seg.period as u32,
+            episode_reward: self.rollout.episode_reward(),
+            grad: seg.grad,
+        };
+        self.summary.gradients += 1;
+        let episode = seg.episode.map(|ep| {
+            self.summary.episodes += 1;
+            let rep = EpisodeReport {
+                version: h.version,
+                dropped: self.summary.weights_rejected + dropped,
+                ..ep
+            };
+            proto::encode_json(&self.me, &rep)
+        });
+        Ok(Some(Outgoing {
+            gradient: proto::encode_gradient(&self.me, &g),
+            episode,
+            seq: self.seq,
+            incarnation: h.incarnation,
+            base_version: h.version,
+        }))
+    }
+
+    /// Whether the weights held include the gradient `sent` (or come from
+    /// another incarnation, so that waiting longer is pointless).
+    pub fn synced(&self, sent: &Outgoing) -> bool {
+        self.held
+            .is_some_and(|h| h.incarnation != sent.incarnation || h.ack >= sent.seq)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+
+    fn cfg() -> RunConfig {
+        let mut c = RunConfig::default();
+        c.agent.hidden = vec![8, 6];
+        c.run.name = "r".into();
+        c
+    }
+
+    fn weights(s: &WorkerState, version: u64, incarnation: u64, ack: u64, x: f32) -> Vec<u8> {
+        let env = Envelope {
+            run: "r".into(),
+            sender: "server".into(),
+        };
+        let n = s.policy.net.len();
+        proto::encode_weights(
+            &env,
+            &proto::Weights {
+                version,
+                incarnation,
+                episodes: 0,
+                acks: BTreeMap::from([("w0".to_string(), ack)]),
+                weights: vec![x; n],
+            },
+        )
+    }
+
+    #[test]
+    fn seeds_differ_by_id_and_run_and_repeat() {
+        assert_eq!(seed_of(1, "w0"), seed_of(1, "w0"));
+        assert_ne!(seed_of(1, "w0"), seed_of(1, "w1"));
+        assert_ne!(seed_of(1, "w0"), seed_of(2, "w0"));
+    }
+
+    #[test]
+    fn only_newer_weights_load_and_nothing_is_sent_before_any() {
+        let mut s = WorkerState::new(&cfg(), "w0").unwrap();
+        assert!(s.segment(0).unwrap().is_none());
+        assert!(s.load(&weights(&s, 5, 1, 0, 0.01)));
+        assert!(!s.load(&weights(&s, 5, 1, 0, 0.02)), "same version");
+        assert!(!s.load(&weights(&s, 4, 1, 0, 0.02)), "older version");
+        assert!(s.load(&weights(&s, 6, 1, 3, 0.02)));
+        assert_eq!(s.policy.net.weights().unwrap()[0], 0.02);
+        // another incarnation (a restarted server) resets the version
+        assert!(s.load(&weights(&s, 1, 2, 0, 0.03)));
+        assert_eq!(
+            s.held,
+            Some(HeldWeights {
+                version: 1,
+                incarnation: 2,
+                ack: 0
+            })
+        );
+        // garbage, a foreign run, a wrong length: refused and counted
+        assert!(!s.load(b"junk"));
+        let foreign = WorkerState::new(&RunConfig::default(), "w0").unwrap();
+        assert!(!s.load(&weights(&foreign, 9, 2, 0, 0.0)));
+        assert_eq!(s.summary.weights_rejected, 2);
+        assert_eq!(s.summary.weight_updates, 3);
+    }
+
+    #[test]
+    fn a_segment_is_a_gradient_on_the_held_weights_and_sync_waits_for_its_ack() {
+        let mut s = WorkerState::new(&cfg(), "w0").unwrap();
+        assert!(s.load(&weights(&s, 7, 42, 0, 0.01)));
+        let out = s.segment(0).unwrap().unwrap();
+        let n = s.policy.net.len();
+        let (env, g) = proto::decode_gradient(&out.gradient, "r", Some(n)).unwrap();
+        assert_eq!(env.sender, "w0");
+        assert_eq!((g.base_version, g.incarnation, g.seq), (7, 42, 1));
+        assert!(g.grad.iter().all(|x| x.is_finite()));
+        assert!(!s.synced(&out));
+        assert!(s.load(&weights(&s, 8, 42, 1, 0.01)));
+        assert!(s.synced(&out));
+        // episodes end sooner or later; their reports carry the version held
+        let mut reports = u64::from(out.episode.is_some());
+        for _ in 0..2000 {
+            let o = s.segment(3).unwrap().unwrap();
+            if let Some(e) = o.episode {
+                let (_, rep): (_, EpisodeReport) = proto::decode_json(&e, "r").unwrap();
+                assert_eq!((rep.version, rep.dropped), (8, 3));
+                reports += 1;
+            }
+        }
+        assert!(reports > 0);
+        assert_eq!(s.summary.episodes, reports);
+        assert_eq!(s.summary.gradients, 2001);
+    }
+}
