@@ -118,7 +118,7 @@ impl Rejections {
 }
 
 /// The run's state, a few times a second (JSON).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Progress {
     /// Episodes counted.

@@ -189,3 +189,25 @@ pub async fn follow(
     }
     Ok(last)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_progress_line_names_what_it_shows() {
+        let p = Progress {
+            version: 812,
+            mean_reward: 97.3,
+            best_reward: 150.0,
+            workers_alive: 2,
+            periods: [("w0".to_string(), 10), ("w1".to_string(), 37)].into(),
+            judged_steps: Some(5500),
+            ..Progress::default()
+        };
+        let l = line(&p);
+        assert!(l.starts_with("v812 | reward mean 97.3 best 150 |"), "{l}");
+        assert!(l.contains("| update period w0:10 w1:37 |"), "{l}");
+        assert!(l.contains("| judged 5500 | dropped 0"), "{l}");
+    }
+}

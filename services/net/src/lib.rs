@@ -141,9 +141,13 @@ pub async fn open(net: &NetConfig, role: Role, endpoint: &str) -> Result<zenoh::
             Ok(s) => return Ok(s),
             Err(e) if role == Role::Connect && t0.elapsed() < CONNECT_WAIT => {
                 if !said {
-                    eprintln!("waiting for a server at {endpoint} ({e})");
+                    eprintln!(
+                        "waiting for a server at {endpoint}: nothing answers there yet (retrying for up to {} s)",
+                        CONNECT_WAIT.as_secs()
+                    );
                     said = true;
                 }
+                tracing::debug!("cannot reach {endpoint} yet: {e}");
                 tokio::time::sleep(std::time::Duration::from_millis(200)).await;
             }
             Err(e) => {
