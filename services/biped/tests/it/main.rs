@@ -3,6 +3,7 @@
 //! the helpers in `util`.
 
 mod args;
+mod commands;
 mod eval;
 mod experiments;
 mod simulate;

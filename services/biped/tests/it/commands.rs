@@ -1,0 +1,102 @@
+//! Subcommands called as functions, without the binary: argument
+//! overrides, and `train --in-process` leaving a typed run directory that
+//! `report` reads.
+
+use biped::{Cli, Command};
+use clap::Parser;
+use runs::RunDir;
+
+fn small_config(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("small.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[run]\nname = \"small\"\nseed = 2\ndir = \"{}\"\n\n[train]\nepisodes = 30\nworkers = 2\njudge_every = 5\njudge_steps = 40\nstop_when_solved = false\n",
+            dir.display()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn train_args(args: &[&str]) -> biped::train::TrainArgs {
+    let mut v = vec!["biped", "train"];
+    v.extend_from_slice(args);
+    match Cli::try_parse_from(v).unwrap().command {
+        Command::Train(a) => a,
+        other => panic!("parsed as {other:?}"),
+    }
+}
+
+#[test]
+fn train_arguments_override_the_config_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small_config(tmp.path());
+    let c = train_args(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--workers",
+        "5",
+        "--run",
+        "other",
+        "--listen",
+        "tcp/127.0.0.1:1",
+    ])
+    .config()
+    .unwrap();
+    assert_eq!(c.train.workers, 5);
+    assert_eq!(c.run.name, "other");
+    assert_eq!(
+        (c.net.listen.as_str(), c.net.connect.as_str()),
+        ("tcp/127.0.0.1:1", "tcp/127.0.0.1:1")
+    );
+    assert_eq!(c.train.episodes, 30, "the file's own keys stay");
+    let e = format!(
+        "{:#}",
+        train_args(&["--config", cfg.to_str().unwrap(), "--run", "a/b"])
+            .config()
+            .unwrap_err()
+    );
+    assert!(e.contains("run.name"), "{e}");
+}
+
+#[test]
+fn train_in_process_leaves_a_typed_run_directory_that_report_reads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small_config(tmp.path());
+    biped::train::run(train_args(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--in-process",
+    ]))
+    .unwrap();
+    let dir = RunDir::new(tmp.path().join("small"));
+    let s = dir.read_summary().unwrap();
+    assert!(s.in_process && s.completed, "{s:?}");
+    assert_eq!(s.run, "small");
+    assert_eq!(s.episodes, 30);
+    let metrics = dir.read_metrics().unwrap();
+    assert_eq!(metrics.len() as u64, s.episodes);
+    assert!(metrics
+        .iter()
+        .enumerate()
+        .all(|(i, m)| m.episode == i as u64 + 1));
+    assert!(metrics
+        .iter()
+        .all(|m| m.period >= 10 && (m.worker == "w0" || m.worker == "w1")));
+    let judged = dir.read_judged().unwrap().expect("judged.jsonl");
+    assert_eq!(judged.len(), 6, "30 episodes judged every 5");
+    assert_eq!(
+        s.model_judged_steps,
+        judged.iter().map(|j| j.steps).max(),
+        "the model is the best judged policy"
+    );
+    assert_eq!(dir.read_config().unwrap().train.episodes, 30);
+    assert!(dir.model_path().exists());
+    biped::report::run(biped::report::ReportArgs {
+        runs: vec![dir.path().to_path_buf()],
+        json: true,
+    })
+    .unwrap();
+    assert!(dir.path().join("report/curves.svg").exists());
+}
