@@ -103,8 +103,9 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
 fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     let _g = lock();
     // the bad messages go first, before any worker starts, so that they are
-    // all processed whatever the length of the run
-    let mut c = Cluster::new("episodes = 3000\nstop_when_solved = true");
+    // all processed whatever the length of the run; 300 episodes (not
+    // stop_when_solved) leave time for the forgeries aimed at the workers
+    let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
     c.server();
     let cfg = runs::RunConfig::default();
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)
@@ -194,11 +195,34 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     });
     c.worker("w0");
     c.worker("w1");
-    // garbage on the keys the workers listen to, once both are subscribed
-    // (a worker declares its liveliness after its subscribers)
+    // garbage and forgeries on the keys the workers listen to, once both
+    // train on the server's weights
     rt.block_on(async {
         let session = client(&endpoint, None).await;
         wait_alive(&session, &run, "worker", 2, 60).await;
+        progress_until(&session, &run, 60, "both workers train", |p| {
+            p.gradients.get("w0").is_some() && p.gradients.get("w1").is_some()
+        })
+        .await;
+        // the server's real incarnation is public: its liveliness token
+        let replies = session
+            .liveliness()
+            .get(proto::keys::alive_all(&run, "server"))
+            .await
+            .unwrap();
+        let token = replies.recv_async().await.expect("the server's token");
+        let key = token.result().expect("a token").key_expr().to_string();
+        let incarnation = u64::from_str_radix(proto::keys::last(&key), 16).expect("hex");
+        let pin = proto::encode_weights(
+            &me,
+            &proto::Weights {
+                version: u64::MAX,
+                incarnation,
+                episodes: 0,
+                acks: Default::default(),
+                weights: vec![0.0; n],
+            },
+        );
         let garbage = [
             (proto::keys::weights(&run), b"\x00garbage weights".to_vec()),
             (proto::keys::weights(&run), vec![0u8; 1000]),
@@ -206,6 +230,13 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
                 proto::keys::control(&run),
                 b"{\"command\":\"explode\"}".to_vec(),
             ),
+            // a well-formed stop from a sender that is no live server
+            (
+                proto::keys::control(&run),
+                proto::encode_json(&me, &proto::Control::Stop),
+            ),
+            // the pinning attack: the live incarnation, version u64::MAX
+            (proto::keys::weights(&run), pin),
         ];
         put_all(&session, &garbage).await;
         // the workers' episode reports carry their counts to the server
@@ -216,7 +247,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             "the workers report their refusals",
             |p| {
                 let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
-                let both = seen("w0") >= 3 && seen("w1") >= 3;
+                let both = seen("w0") >= 5 && seen("w1") >= 5;
                 assert!(
                     both || !p.done,
                     "the run ended first: {:?}",
@@ -239,11 +270,12 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     assert_eq!(r.wrong_length, 1, "{s:?}");
     assert_eq!(r.wrong_version, 1, "{s:?}");
     assert_eq!(r.oversized, 1, "{s:?}");
-    // each worker refused the 2 bad weights and the bad control message,
-    // and said so in its episode reports
+    // each worker refused the 2 bad weights, the bad control message, the
+    // stranger's stop and the pinning weights, and said so in its episode
+    // reports (and kept training: the run completed)
     let wd = &s.worker_dropped;
-    assert_eq!(wd.get("w0"), Some(&3), "{s:?}");
-    assert_eq!(wd.get("w1"), Some(&3), "{s:?}");
+    assert_eq!(wd.get("w0"), Some(&5), "{s:?}");
+    assert_eq!(wd.get("w1"), Some(&5), "{s:?}");
     let counted = c.dir().read_metrics().unwrap().len() as u64;
     assert_eq!(
         s.episodes, counted,

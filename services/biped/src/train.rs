@@ -26,6 +26,10 @@ pub struct TrainArgs {
     /// Endpoint the server listens on (overrides net.listen and net.connect).
     #[arg(long)]
     pub listen: Option<String>,
+    /// With --listen beyond loopback: listen without authentication (sets
+    /// net.insecure).
+    #[arg(long)]
+    pub insecure: bool,
     /// Learn in this process (threads and channels), no zenoh.
     #[arg(long)]
     pub in_process: bool,
@@ -47,6 +51,9 @@ impl TrainArgs {
         if let Some(l) = &self.listen {
             cfg.net.listen = l.clone();
             cfg.net.connect = l.clone();
+        }
+        if self.insecure {
+            cfg.net.insecure = true;
         }
         cfg.validate().context("invalid options")?;
         Ok(cfg)

@@ -22,6 +22,9 @@ pub struct NetConfig {
     /// (`quic/`) endpoint with a zenoh config that names a user/password
     /// dictionary and a listen certificate.
     pub require_auth: bool,
+    /// Let the param-server listen beyond loopback without authentication
+    /// (`--insecure`): anyone who reaches the port can then join the run.
+    pub insecure: bool,
 }
 
 impl Default for NetConfig {
@@ -31,6 +34,7 @@ impl Default for NetConfig {
             connect: "tcp/127.0.0.1:7447".into(),
             zenoh_config: None,
             require_auth: false,
+            insecure: false,
         }
     }
 }
@@ -90,17 +94,48 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         }
     }
     set(&mut c, "scouting/multicast/enabled", "false")?;
-    if role == Role::Listen && net.require_auth {
-        require_auth(&c, net, endpoint)?;
+    if role == Role::Listen {
+        if net.require_auth {
+            require_auth(&c, net, endpoint)?;
+        } else if !net.insecure && !is_loopback(endpoint) {
+            anyhow::bail!(
+                "the param-server would listen on `{endpoint}`, beyond this host, without authentication: anyone who reaches it could stop or steer the run. Set up mTLS and passwords (deploy/zenoh/make-certs, then --zenoh-config deploy/zenoh/server.json5, a quic/ endpoint and require_auth = true in [net]; see deploy/zenoh/README.md), listen on 127.0.0.1, or pass --insecure to accept the risk"
+            );
+        }
     }
     Ok(c)
 }
 
-/// `net.require_auth`: a `quic/` (or `tls/`) endpoint, and a zenoh config with a
-/// user/password dictionary (so that every peer must present a user and a
-/// password over an encrypted link).
+/// Whether a zenoh endpoint (`proto/host:port`, with optional `?…` or
+/// `#…` parts) names a loopback address (`127.0.0.0/8`, `::1`,
+/// `localhost`). `0.0.0.0` and `[::]` are every interface, not loopback.
+pub fn is_loopback(endpoint: &str) -> bool {
+    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let addr = addr.split(['?', '#']).next().unwrap_or("");
+    let host = match addr.rsplit_once(':') {
+        Some((h, port)) if port.chars().all(|c| c.is_ascii_digit()) => h,
+        _ => addr,
+    };
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// `net.require_auth`: a `quic/` endpoint, and a zenoh config with a
+/// user/password dictionary, a server certificate and key, a CA and client
+/// certificates required (mTLS), so that every peer must present a
+/// certificate of that CA and a user and password over an encrypted link.
+/// `tls/` endpoints are refused: zenoh 1.10's TLS links corrupt memory under
+/// two-way traffic (eclipse-zenoh/zenoh#2557).
 fn require_auth(c: &Config, net: &NetConfig, endpoint: &str) -> Result<()> {
-    if !endpoint.starts_with("quic/") && !endpoint.starts_with("tls/") {
+    if endpoint.starts_with("tls/") {
+        anyhow::bail!(
+            "net.require_auth is set but the server would listen on `{endpoint}`: zenoh's tls/ links corrupt memory under two-way traffic (eclipse-zenoh/zenoh#2557); listen on quic/ instead (e.g. --listen quic/0.0.0.0:7447), which takes the same certificates"
+        );
+    }
+    if !endpoint.starts_with("quic/") {
         anyhow::bail!(
             "net.require_auth is set but the server would listen on `{endpoint}`: listen on an encrypted endpoint (e.g. --listen quic/0.0.0.0:7447)"
         );
@@ -114,15 +149,27 @@ fn require_auth(c: &Config, net: &NetConfig, endpoint: &str) -> Result<()> {
             "net.require_auth is set but the zenoh config {file} names no transport.auth.usrpwd.dictionary_file: add one (see deploy/zenoh/README.md)"
         );
     }
-    for key in ["listen_certificate", "listen_private_key"] {
+    for key in [
+        "listen_certificate",
+        "listen_private_key",
+        "root_ca_certificate",
+    ] {
         let v = c
             .get_json(&format!("transport/link/tls/{key}"))
             .unwrap_or_default();
         if v.is_empty() || v == "null" {
             anyhow::bail!(
-                "net.require_auth is set but the zenoh config {file} has no transport.link.tls.{key}"
+                "net.require_auth is set but the zenoh config {file} has no transport.link.tls.{key} (see deploy/zenoh/server.json5)"
             );
         }
+    }
+    let mtls = c
+        .get_json("transport/link/tls/enable_mtls")
+        .unwrap_or_default();
+    if mtls != "true" {
+        anyhow::bail!(
+            "net.require_auth is set but the zenoh config {file} does not require client certificates: set transport.link.tls.enable_mtls to true (see deploy/zenoh/server.json5)"
+        );
     }
     Ok(())
 }
@@ -208,6 +255,11 @@ mod tests {
             config(&net, Role::Listen, "quic/0.0.0.0:7447").unwrap_err()
         );
         assert!(e.contains("dictionary_file"), "{e}");
+        let e = format!(
+            "{:#}",
+            config(&net, Role::Listen, "tls/0.0.0.0:7447").unwrap_err()
+        );
+        assert!(e.contains("2557") && e.contains("quic/"), "{e}");
         // connecting is not what require_auth guards
         config(&net, Role::Connect, "tcp/127.0.0.1:7447").unwrap();
     }
@@ -228,5 +280,71 @@ mod tests {
     #[test]
     fn endpoints_are_quoted_for_json5() {
         assert_eq!(serde_quote(r#"a"b\c"#), r#""a\"b\\c""#);
+    }
+
+    fn with_tls(dir: &std::path::Path, mtls: bool, ca: bool) -> NetConfig {
+        let ca_line = if ca {
+            r#"root_ca_certificate: "ca.pem","#
+        } else {
+            ""
+        };
+        let text = format!(
+            r#"{{ transport: {{ link: {{ tls: {{ {ca_line} listen_certificate: "s.pem", listen_private_key: "s.key", enable_mtls: {mtls} }} }}, auth: {{ usrpwd: {{ dictionary_file: "users.txt" }} }} }} }}"#
+        );
+        let path = dir.join(format!("z-{mtls}-{ca}.json5"));
+        std::fs::write(&path, text).unwrap();
+        NetConfig {
+            require_auth: true,
+            zenoh_config: Some(path.display().to_string()),
+            ..NetConfig::default()
+        }
+    }
+
+    #[test]
+    fn require_auth_wants_client_certificates_and_a_ca() {
+        let tmp = std::env::temp_dir().join(format!("net-test-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp).unwrap();
+        let ep = "quic/0.0.0.0:7447";
+        config(&with_tls(&tmp, true, true), Role::Listen, ep).unwrap();
+        let e = format!(
+            "{:#}",
+            config(&with_tls(&tmp, false, true), Role::Listen, ep).unwrap_err()
+        );
+        assert!(e.contains("enable_mtls"), "{e}");
+        let e = format!(
+            "{:#}",
+            config(&with_tls(&tmp, true, false), Role::Listen, ep).unwrap_err()
+        );
+        assert!(e.contains("root_ca_certificate"), "{e}");
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+
+    #[test]
+    fn beyond_loopback_without_authentication_needs_insecure() {
+        for ep in ["tcp/127.0.0.1:7447", "tcp/localhost:7447", "tcp/[::1]:7447"] {
+            assert!(is_loopback(ep), "{ep}");
+            config(&NetConfig::default(), Role::Listen, ep).unwrap();
+        }
+        assert!(is_loopback("tcp/127.0.0.2:1?iface=lo#x"));
+        for ep in [
+            "tcp/0.0.0.0:7447",
+            "tcp/[::]:7447",
+            "quic/10.1.2.3:7447",
+            "tcp/example.org:7447",
+        ] {
+            assert!(!is_loopback(ep), "{ep}");
+            let e = format!(
+                "{:#}",
+                config(&NetConfig::default(), Role::Listen, ep).unwrap_err()
+            );
+            assert!(e.contains("--insecure") && e.contains("make-certs"), "{e}");
+            let open = NetConfig {
+                insecure: true,
+                ..NetConfig::default()
+            };
+            config(&open, Role::Listen, ep).unwrap();
+        }
+        // a client may connect anywhere
+        config(&NetConfig::default(), Role::Connect, "tcp/10.1.2.3:7447").unwrap();
     }
 }

@@ -29,6 +29,10 @@ pub struct Args {
     /// A zenoh config file (JSON5) for TLS or authentication.
     #[arg(long)]
     pub zenoh_config: Option<String>,
+    /// Listen beyond loopback without authentication (sets net.insecure):
+    /// anyone who reaches the port can join, steer or stop the run.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 /// The default config file.
@@ -58,6 +62,10 @@ fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
     }
     if let Some(z) = &args.zenoh_config {
         cfg.net.zenoh_config = Some(z.clone());
+        changed = true;
+    }
+    if args.insecure && !cfg.net.insecure {
+        cfg.net.insecure = true;
         changed = true;
     }
     cfg.validate().context("invalid options")?;

@@ -4,8 +4,9 @@
 //! them, seeding, and turning a segment into the gradient and episode
 //! messages to send.
 
+use std::collections::BTreeMap;
 use std::sync::{Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use agent::rollout::Rollout;
 use agent::Policy;
@@ -59,6 +60,80 @@ impl Mailbox {
     }
 }
 
+/// The fastest a server can move its weights' version (gradients applied
+/// per second): a weights message more than this many versions per second
+/// ahead of the first one this worker took from that server cannot be the
+/// server's. 100,000/s is twenty times the server's throughput goal.
+pub const MAX_UPDATES_PER_S: f64 = 100_000.0;
+
+/// At most this many live server incarnations are tracked.
+pub const MAX_SERVERS: usize = 16;
+
+/// The server incarnations whose liveliness tokens (`alive/server/<hex>`)
+/// are up: a worker takes weights and control only from them.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct LiveServers {
+    live: BTreeMap<u64, ()>,
+}
+
+impl LiveServers {
+    /// The incarnation a token's last key chunk names (16 hex digits).
+    pub fn parse(chunk: &str) -> Option<u64> {
+        if chunk.len() != 16 {
+            return None;
+        }
+        u64::from_str_radix(chunk, 16).ok()
+    }
+
+    /// A token appeared; false when the key names no incarnation or too
+    /// many are tracked.
+    pub fn up(&mut self, chunk: &str) -> bool {
+        match Self::parse(chunk) {
+            Some(i) if self.live.contains_key(&i) || self.live.len() < MAX_SERVERS => {
+                self.live.insert(i, ());
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// A token went away.
+    pub fn down(&mut self, chunk: &str) {
+        if let Some(i) = Self::parse(chunk) {
+            self.live.remove(&i);
+        }
+    }
+
+    /// Whether `incarnation` is alive.
+    pub fn contains(&self, incarnation: u64) -> bool {
+        self.live.contains_key(&incarnation)
+    }
+
+    /// How many are alive.
+    pub fn len(&self) -> usize {
+        self.live.len()
+    }
+
+    /// Whether none is.
+    pub fn is_empty(&self) -> bool {
+        self.live.is_empty()
+    }
+}
+
+/// Why a well-formed weights message was not taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Not newer than the weights held.
+    NotNewer,
+    /// From an incarnation with no live token.
+    NotLive,
+    /// A version the live server cannot have reached yet.
+    TooFarAhead,
+    /// Broadcast by an incarnation whose weights were not fetched (queried)
+    /// first: the first weights of an incarnation come from its queryable.
+    NotFetched,
+}
+
 /// Which weights the worker's policy holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct HeldWeights {
@@ -68,6 +143,15 @@ pub struct HeldWeights {
     pub incarnation: u64,
     /// The last of this worker's gradients they include.
     pub ack: u64,
+}
+
+/// The first weights taken from an incarnation: the base of the version
+/// bound.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FirstSeen {
+    incarnation: u64,
+    version: u64,
+    at: Instant,
 }
 
 /// One worker's walker, policy and counters.
@@ -82,6 +166,7 @@ pub struct WorkerState {
     /// Counters.
     pub summary: WorkerSummary,
     seq: u64,
+    first: Option<FirstSeen>,
 }
 
 /// The messages one segment produced.
@@ -113,42 +198,108 @@ impl WorkerState {
             held: None,
             summary: WorkerSummary::default(),
             seq: 0,
+            first: None,
         })
     }
 
     /// Forgets the weights held (the server went away: refetch).
     pub fn forget(&mut self) {
         self.held = None;
+        self.first = None;
     }
 
-    /// Loads a weights message when it is newer than what is held (another
-    /// incarnation, or a higher version); counts a refused one. Returns
-    /// whether it loaded.
-    pub fn load(&mut self, bytes: &[u8]) -> bool {
+    /// The incarnation whose weights were fetched, if any.
+    pub fn fetched(&self) -> Option<u64> {
+        self.first.map(|f| f.incarnation)
+    }
+
+    /// Loads a reply of the weights queryable (the first weights of an
+    /// incarnation); as [`WorkerState::load`] otherwise.
+    pub fn load_fetched(&mut self, bytes: &[u8], live: &LiveServers, now: Instant) -> bool {
+        self.take(bytes, live, now, true)
+    }
+
+    /// Loads a broadcast weights message when it comes from a live server
+    /// incarnation whose weights were fetched, is newer than what is held
+    /// and within what that server can have reached ([`MAX_UPDATES_PER_S`]
+    /// since the weights fetched from it); counts every refusal but "not
+    /// newer" and "not fetched" (a broadcast that overtook the reply).
+    /// Returns whether it loaded.
+    pub fn load(&mut self, bytes: &[u8], live: &LiveServers, now: Instant) -> bool {
+        self.take(bytes, live, now, false)
+    }
+
+    fn take(&mut self, bytes: &[u8], live: &LiveServers, now: Instant, fetched: bool) -> bool {
         let n = self.policy.net.len();
-        match proto::decode_weights(bytes, &self.me.run, Some(n)) {
-            Ok((_, w)) => {
-                let newer = match &self.held {
-                    Some(h) => w.incarnation != h.incarnation || w.version > h.version,
-                    None => true,
-                };
-                if newer && self.policy.net.set_weights(&w.weights).is_ok() {
-                    self.held = Some(HeldWeights {
-                        version: w.version,
-                        incarnation: w.incarnation,
-                        ack: w.acks.get(&self.me.sender).copied().unwrap_or(0),
-                    });
-                    self.summary.weight_updates += 1;
-                    return true;
-                }
-                false
-            }
+        let w = match proto::decode_weights(bytes, &self.me.run, Some(n)) {
+            Ok((_, w)) => w,
             Err(e) => {
                 self.summary.weights_rejected += 1;
                 tracing::warn!("refused a weights message: {e}");
-                false
+                return false;
+            }
+        };
+        let admitted = match self.admit(w.incarnation, w.version, live, now) {
+            Ok(()) if !fetched && self.fetched() != Some(w.incarnation) => Err(Refusal::NotFetched),
+            r => r,
+        };
+        match admitted {
+            Ok(()) => {}
+            Err(Refusal::NotNewer | Refusal::NotFetched) => return false,
+            Err(why) => {
+                self.summary.weights_rejected += 1;
+                tracing::warn!(
+                    "refused weights version {} of incarnation {:016x}: {why:?}",
+                    w.version,
+                    w.incarnation
+                );
+                return false;
             }
         }
+        if self.policy.net.set_weights(&w.weights).is_err() {
+            self.summary.weights_rejected += 1;
+            return false;
+        }
+        if fetched && self.first.is_none_or(|f| f.incarnation != w.incarnation) {
+            self.first = Some(FirstSeen {
+                incarnation: w.incarnation,
+                version: w.version,
+                at: now,
+            });
+        }
+        self.held = Some(HeldWeights {
+            version: w.version,
+            incarnation: w.incarnation,
+            ack: w.acks.get(&self.me.sender).copied().unwrap_or(0),
+        });
+        self.summary.weight_updates += 1;
+        true
+    }
+
+    /// Whether weights (`incarnation`, `version`) may replace those held.
+    pub fn admit(
+        &self,
+        incarnation: u64,
+        version: u64,
+        live: &LiveServers,
+        now: Instant,
+    ) -> Result<(), Refusal> {
+        if !live.contains(incarnation) {
+            return Err(Refusal::NotLive);
+        }
+        if let Some(h) = &self.held {
+            if h.incarnation == incarnation && version <= h.version {
+                return Err(Refusal::NotNewer);
+            }
+        }
+        if let Some(f) = self.first.filter(|f| f.incarnation == incarnation) {
+            let secs = now.saturating_duration_since(f.at).as_secs_f64() + 1.0;
+            let bound = f.version as f64 + MAX_UPDATES_PER_S * secs;
+            if version as f64 > bound {
+                return Err(Refusal::TooFarAhead);
+            }
+        }
+        Ok(())
     }
 
     /// Runs one segment on the weights held and encodes what to send
@@ -234,17 +385,33 @@ mod tests {
         assert_ne!(seed_of(1, "w0"), seed_of(2, "w0"));
     }
 
+    fn live(incarnations: &[u64]) -> LiveServers {
+        let mut l = LiveServers::default();
+        for i in incarnations {
+            assert!(l.up(&format!("{i:016x}")));
+        }
+        l
+    }
+
     #[test]
     fn only_newer_weights_load_and_nothing_is_sent_before_any() {
         let mut s = WorkerState::new(&cfg(), "w0").unwrap();
+        let (l, t) = (live(&[1, 2]), Instant::now());
         assert!(s.segment(0).unwrap().is_none());
-        assert!(s.load(&weights(&s, 5, 1, 0, 0.01)));
-        assert!(!s.load(&weights(&s, 5, 1, 0, 0.02)), "same version");
-        assert!(!s.load(&weights(&s, 4, 1, 0, 0.02)), "older version");
-        assert!(s.load(&weights(&s, 6, 1, 3, 0.02)));
+        assert!(!s.load(&weights(&s, 5, 1, 0, 0.01), &l, t), "not fetched");
+        assert_eq!(
+            s.summary.weights_rejected, 0,
+            "a broadcast before the reply"
+        );
+        assert!(s.load_fetched(&weights(&s, 5, 1, 0, 0.01), &l, t));
+        assert!(!s.load(&weights(&s, 5, 1, 0, 0.02), &l, t), "same version");
+        assert!(!s.load(&weights(&s, 4, 1, 0, 0.02), &l, t), "older version");
+        assert!(s.load(&weights(&s, 6, 1, 3, 0.02), &l, t));
         assert_eq!(s.policy.net.weights().unwrap()[0], 0.02);
-        // another incarnation (a restarted server) resets the version
-        assert!(s.load(&weights(&s, 1, 2, 0, 0.03)));
+        // another incarnation (a restarted server) resets the version, once
+        // its weights are fetched
+        assert!(!s.load(&weights(&s, 1, 2, 0, 0.03), &l, t));
+        assert!(s.load_fetched(&weights(&s, 1, 2, 0, 0.03), &l, t));
         assert_eq!(
             s.held,
             Some(HeldWeights {
@@ -254,17 +421,59 @@ mod tests {
             })
         );
         // garbage, a foreign run, a wrong length: refused and counted
-        assert!(!s.load(b"junk"));
+        assert!(!s.load(b"junk", &l, t));
         let foreign = WorkerState::new(&RunConfig::default(), "w0").unwrap();
-        assert!(!s.load(&weights(&foreign, 9, 2, 0, 0.0)));
+        assert!(!s.load(&weights(&foreign, 9, 2, 0, 0.0), &l, t));
         assert_eq!(s.summary.weights_rejected, 2);
         assert_eq!(s.summary.weight_updates, 3);
     }
 
     #[test]
+    fn weights_come_only_from_a_live_server_and_never_too_far_ahead() {
+        let mut s = WorkerState::new(&cfg(), "w0").unwrap();
+        let t = Instant::now();
+        let mut l = live(&[7]);
+        // an incarnation with no token: refused and counted
+        assert!(!s.load_fetched(&weights(&s, 1, 8, 0, 0.01), &l, t));
+        assert_eq!((s.summary.weights_rejected, s.held), (1, None));
+        assert!(s.load_fetched(&weights(&s, 1000, 7, 0, 0.01), &l, t));
+        // the pinning attack: the live incarnation with a huge version
+        assert!(!s.load(&weights(&s, u64::MAX, 7, 0, 0.5), &l, t));
+        let bound = 1000 + MAX_UPDATES_PER_S as u64;
+        assert!(!s.load(&weights(&s, bound + 2, 7, 0, 0.5), &l, t));
+        assert_eq!(s.summary.weights_rejected, 3);
+        assert_eq!(s.held.unwrap().version, 1000, "still the server's weights");
+        // the bound grows with time: a second later, twice as far
+        assert!(s.load(
+            &weights(&s, bound + 2, 7, 0, 0.02),
+            &l,
+            t + Duration::from_secs(1)
+        ));
+        // once the token is gone, its weights are not taken either
+        l.down(&format!("{:016x}", 7u64));
+        assert!(!s.load(&weights(&s, bound + 3, 7, 0, 0.02), &l, t));
+        assert_eq!(s.summary.weights_rejected, 4);
+    }
+
+    #[test]
+    fn live_servers_parse_tokens_and_stay_bounded() {
+        let mut l = LiveServers::default();
+        assert!(!l.up("server-x"), "not an incarnation");
+        assert!(!l.up("12"), "not 16 hex digits");
+        for i in 0..(MAX_SERVERS as u64 + 5) {
+            l.up(&format!("{i:016x}"));
+        }
+        assert_eq!(l.len(), MAX_SERVERS);
+        assert!(l.up(&format!("{:016x}", 3u64)), "a known one again");
+        l.down(&format!("{:016x}", 3u64));
+        assert!(!l.contains(3) && l.contains(4));
+    }
+
+    #[test]
     fn a_segment_is_a_gradient_on_the_held_weights_and_sync_waits_for_its_ack() {
         let mut s = WorkerState::new(&cfg(), "w0").unwrap();
-        assert!(s.load(&weights(&s, 7, 42, 0, 0.01)));
+        let (l, t) = (live(&[42]), Instant::now());
+        assert!(s.load_fetched(&weights(&s, 7, 42, 0, 0.01), &l, t));
         let out = s.segment(0).unwrap().unwrap();
         let n = s.policy.net.len();
         let (env, g) = proto::decode_gradient(&out.gradient, "r", Some(n)).unwrap();
@@ -272,7 +481,7 @@ mod tests {
         assert_eq!((g.base_version, g.incarnation, g.seq), (7, 42, 1));
         assert!(g.grad.iter().all(|x| x.is_finite()));
         assert!(!s.synced(&out));
-        assert!(s.load(&weights(&s, 8, 42, 1, 0.01)));
+        assert!(s.load(&weights(&s, 8, 42, 1, 0.01), &l, t));
         assert!(s.synced(&out));
         // episodes end sooner or later; their reports carry the version held
         let mut reports = u64::from(out.episode.is_some());

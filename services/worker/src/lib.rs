@@ -6,9 +6,9 @@
 pub mod cli;
 pub mod core;
 
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use net::ZResultExt;
@@ -17,7 +17,7 @@ use runs::RunConfig;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
-use crate::core::{Mailbox, WorkerState};
+use crate::core::{LiveServers, Mailbox, WorkerState};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -88,13 +88,23 @@ pub async fn run(
         .zerr()?;
     let (stop2, told2, run2) = (stop.clone(), told.clone(), run.clone());
     let bad2 = signals.clone();
+    let live2 = signals.clone();
     let _csub = session
         .declare_subscriber(keys::control(&run))
         .callback(
             move |s| match proto::decode_json::<Control>(&s.payload().to_bytes(), &run2) {
-                Ok((_, Control::Stop)) => {
+                Ok((env, Control::Stop)) if live2.sent_by_live_server(&env.sender) => {
                     told2.store(true, Ordering::SeqCst);
                     stop2.store(true, Ordering::SeqCst);
+                }
+                Ok((env, Control::Stop)) => {
+                    let n = bad2.bad_control.fetch_add(1, Ordering::SeqCst) + 1;
+                    if n.is_power_of_two() {
+                        tracing::warn!(
+                            "refused a stop from `{}`, no live server ({n} refused so far)",
+                            env.sender
+                        );
+                    }
                 }
                 Err(e) => {
                     let n = bad2.bad_control.fetch_add(1, Ordering::SeqCst) + 1;
@@ -112,19 +122,21 @@ pub async fn run(
         .declare_subscriber(keys::alive_all(&run, "server"))
         .history(true)
         .callback(move |s| {
+            let chunk = keys::last(s.key_expr().as_str());
+            let Ok(mut live) = sv.servers.lock() else {
+                return;
+            };
             if s.kind() == SampleKind::Put {
-                let n = sv.servers.fetch_add(1, Ordering::SeqCst) + 1;
-                tracing::info!(
-                    "server {} alive ({n} known)",
-                    keys::last(s.key_expr().as_str())
-                );
+                if live.up(chunk) {
+                    tracing::info!("server {chunk} alive ({} known)", live.len());
+                } else {
+                    tracing::warn!(
+                        "ignored a server token `{chunk}`: not an incarnation, or too many"
+                    );
+                }
             } else {
-                let _ = sv
-                    .servers
-                    .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
-                        Some(n.saturating_sub(1))
-                    });
-                tracing::info!("server {} gone", keys::last(s.key_expr().as_str()));
+                live.down(chunk);
+                tracing::info!("server {chunk} gone");
             }
         })
         .await
@@ -172,12 +184,26 @@ pub async fn run(
 /// What the zenoh callbacks tell the walker thread.
 #[derive(Debug, Default)]
 struct Signals {
-    /// Parameter servers alive (liveliness).
-    servers: AtomicU32,
+    /// Parameter server incarnations alive (liveliness).
+    servers: Mutex<LiveServers>,
     /// Control messages refused.
     bad_control: AtomicU64,
     /// Weights messages refused by the frame check.
     bad_weights: AtomicU64,
+}
+
+impl Signals {
+    fn live(&self) -> LiveServers {
+        self.servers.lock().map(|l| l.clone()).unwrap_or_default()
+    }
+
+    /// Whether an envelope's sender (`server-<incarnation>`) is a live server.
+    fn sent_by_live_server(&self, sender: &str) -> bool {
+        sender
+            .strip_prefix("server-")
+            .and_then(LiveServers::parse)
+            .is_some_and(|i| self.live().contains(i))
+    }
 }
 
 fn compute_loop(
@@ -196,7 +222,8 @@ fn compute_loop(
     let mut said_waiting = false;
     let sync = Duration::from_millis(cfg.train.sync_timeout_ms);
     while !stop.load(Ordering::SeqCst) {
-        let alive = signals.servers.load(Ordering::SeqCst) > 0;
+        let live = signals.live();
+        let alive = !live.is_empty();
         if !alive {
             if was_alive {
                 tracing::warn!("no parameter server alive: pausing");
@@ -211,8 +238,9 @@ fn compute_loop(
             std::thread::sleep(Duration::from_millis(50));
             continue;
         }
-        if !was_alive {
-            // (re)joined: fetch the current weights at once
+        if !was_alive || w.fetched().is_none_or(|i| !live.contains(i)) {
+            // (re)joined, or the server we fetched from is gone: fetch the
+            // current weights of the live one at once
             was_alive = true;
             w.forget();
             if let Ok(replies) = session
@@ -222,13 +250,13 @@ fn compute_loop(
             {
                 while let Ok(reply) = replies.recv() {
                     if let Ok(sample) = reply.result() {
-                        w.load(&sample.payload().to_bytes());
+                        w.load_fetched(&sample.payload().to_bytes(), &live, Instant::now());
                     }
                 }
             }
         }
         if let Some(bytes) = latest.take() {
-            w.load(&bytes);
+            w.load(&bytes, &live, Instant::now());
         }
         let dropped =
             signals.bad_weights.load(Ordering::SeqCst) + signals.bad_control.load(Ordering::SeqCst);
@@ -258,7 +286,7 @@ fn compute_loop(
                     break;
                 }
                 if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
-                    w.load(&bytes);
+                    w.load(&bytes, &signals.live(), Instant::now());
                 }
                 if w.synced(&out) {
                     break;
