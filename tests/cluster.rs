@@ -201,7 +201,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         let session = client(&endpoint, None).await;
         wait_alive(&session, &run, "worker", 2, 60).await;
         progress_until(&session, &run, 60, "both workers train", |p| {
-            p.gradients.get("w0").is_some() && p.gradients.get("w1").is_some()
+            p.gradients.contains_key("w0") && p.gradients.contains_key("w1")
         })
         .await;
         // the server's real incarnation is public: its liveliness token
