@@ -200,7 +200,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     rt.block_on(async {
         let session = client(&endpoint, None).await;
         wait_alive(&session, &run, "worker", 2, 60).await;
-        progress_until(&session, &run, 60, "both workers train", |p| {
+        let at_forgery = progress_until(&session, &run, 60, "both workers train", |p| {
             p.gradients.contains_key("w0") && p.gradients.contains_key("w1")
         })
         .await;
@@ -239,19 +239,29 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             (proto::keys::weights(&run), pin),
         ];
         put_all(&session, &garbage).await;
-        // the workers' episode reports carry their counts to the server
+        // the workers' episode reports carry their counts to the server: the
+        // 2 bad weights and the 2 bad stops at least (the pinning weights
+        // are refused too, unless a newer broadcast replaced them in the
+        // worker's mailbox unseen); and neither worker is pinned: a pinned
+        // one waits out its 1-s sync after every segment for an ack that
+        // never comes, so it could not send 100 more gradients
+        let g0 = |w: &str| at_forgery.gradients.get(w).copied().unwrap_or(0);
         progress_until(
             &session,
             &run,
             60,
-            "the workers report their refusals",
+            "the workers report their refusals and keep training",
             |p| {
                 let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
-                let both = seen("w0") >= 5 && seen("w1") >= 5;
+                let sent = |w: &str| p.gradients.get(w).copied().unwrap_or(0);
+                let both = ["w0", "w1"]
+                    .iter()
+                    .all(|w| seen(w) >= 4 && sent(w) >= g0(w) + 100);
                 assert!(
                     both || !p.done,
-                    "the run ended first: {:?}",
-                    p.worker_dropped
+                    "the run ended first: {:?} {:?}",
+                    p.worker_dropped,
+                    p.gradients
                 );
                 both
             },
@@ -271,11 +281,12 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     assert_eq!(r.wrong_version, 1, "{s:?}");
     assert_eq!(r.oversized, 1, "{s:?}");
     // each worker refused the 2 bad weights, the bad control message, the
-    // stranger's stop and the pinning weights, and said so in its episode
-    // reports (and kept training: the run completed)
-    let wd = &s.worker_dropped;
-    assert_eq!(wd.get("w0"), Some(&5), "{s:?}");
-    assert_eq!(wd.get("w1"), Some(&5), "{s:?}");
+    // stranger's stop (and the pinning weights, when it saw them), and said
+    // so in its episode reports
+    for w in ["w0", "w1"] {
+        let n = s.worker_dropped.get(w).copied().unwrap_or(0);
+        assert!((4..=5).contains(&n), "{w}: {s:?}");
+    }
     let counted = c.dir().read_metrics().unwrap().len() as u64;
     assert_eq!(
         s.episodes, counted,
@@ -335,13 +346,28 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
     assert_eq!(last["version"].as_u64(), Some(s.version));
 }
 
-/// The documented encryption + user/password example (deploy/zenoh/: QUIC
-/// with client certificates), with certificates made by its own script: a
-/// worker with the credentials trains; peers without them (plain TCP, no
-/// client certificate, a foreign CA, a wrong password, no password) cannot
-/// read the weights or get a gradient applied.
+/// The documented deployment (deploy/zenoh/: QUIC with client certificates,
+/// passwords, access control by role), with the secrets made by its own
+/// script: a worker with its credential trains; peers without credentials
+/// (plain TCP, no client certificate, a foreign CA, a wrong password, no
+/// password) cannot read the weights or get a gradient applied, even one
+/// carrying the server's real incarnation; and a peer with the worker's or
+/// the watcher's credential cannot do what its role may not (publish
+/// weights, stop, progress, a server token; a watcher's gradient).
 #[test]
-fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
+fn with_tls_passwords_and_roles_each_peer_does_only_what_its_role_may() {
+    roles(true);
+}
+
+/// The positive control of the test above: the same deployment with its
+/// access control off lets the worker's credential show a fake progress and
+/// a fake server token, and stop the legit worker in the server's name.
+#[test]
+fn without_the_access_control_the_same_forgeries_get_through() {
+    roles(false);
+}
+
+fn roles(acl: bool) {
     let _g = lock();
     let mut c = Cluster::new("episodes = 100000\nstop_when_solved = false");
     let d = c.tmp().to_path_buf();
@@ -361,30 +387,42 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
     make(&d.join("certs"));
     make(&d.join("other"));
     let certs = d.join("certs").display().to_string();
-    let from_example = |file: &str, name: &str, edit: &dyn Fn(String) -> String| {
-        let text = fs::read_to_string(repo.join("deploy/zenoh").join(file)).unwrap();
+    let other = d.join("other").display().to_string();
+    let server_text = fs::read_to_string(repo.join("deploy/zenoh/server.json5"))
+        .unwrap()
+        .replace("deploy/zenoh/certs", &certs);
+    assert!(server_text.contains("enabled: true"), "the ACL is on");
+    let server_text = if acl {
+        server_text
+    } else {
+        server_text.replace("enabled: true", "enabled: false")
+    };
+    let server_cfg = d.join("server.json5");
+    fs::write(&server_cfg, &server_text).unwrap();
+    let server_cfg = server_cfg.display().to_string();
+    let worker_cfg = format!("{certs}/worker.json5");
+    let watcher_cfg = format!("{certs}/watcher.json5");
+    let worker_text = fs::read_to_string(&worker_cfg).unwrap();
+    let variant = |name: &str, edit: &dyn Fn(&str) -> String| {
         let p = d.join(name);
-        fs::write(&p, edit(text.replace("deploy/zenoh/certs", &certs))).unwrap();
+        fs::write(&p, edit(&worker_text)).unwrap();
         p.display().to_string()
     };
-    let server_cfg = from_example("server.json5", "server.json5", &|t| t);
-    let client_cfg = from_example("client.json5", "client.json5", &|t| t);
-    let no_cert = from_example("client.json5", "no-cert.json5", &|t| {
+    let no_cert = variant("no-cert.json5", &|t| {
         t.lines()
             .filter(|l| !l.contains("connect_certificate") && !l.contains("connect_private_key"))
             .collect::<Vec<_>>()
             .join("\n")
     });
-    let other = d.join("other").display().to_string();
-    let foreign_ca = from_example("client.json5", "foreign-ca.json5", &|t| {
-        t.replace(&certs, &other)
+    let foreign_ca = variant("foreign-ca.json5", &|t| t.replace(&certs, &other));
+    let wrong_pwd = variant("wrong-password.json5", &|t| {
+        let (a, b) = t.split_once("password: \"").unwrap();
+        let rest = &b[b.find('"').unwrap()..];
+        format!("{a}password: \"guess{rest}")
     });
-    let wrong_pwd = from_example("client.json5", "wrong-password.json5", &|t| {
-        t.replace("change-me-worker", "guess")
-    });
-    let no_pwd = from_example("client.json5", "no-password.json5", &|t| {
+    let no_pwd = variant("no-password.json5", &|t| {
         t.lines()
-            .filter(|l| !l.contains("user:") && !l.contains("password:"))
+            .filter(|l| !l.contains("usrpwd"))
             .collect::<Vec<_>>()
             .join("\n")
     });
@@ -428,34 +466,66 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
             "--id",
             "legit",
             "--zenoh-config",
-            &client_cfg,
+            &worker_cfg,
         ],
     );
     let run = c.run.clone();
     let rt = process::runtime().unwrap();
     let logs = c.logs();
     rt.block_on(async {
-        let session = client(&tls, Some(client_cfg.clone())).await;
+        let watcher = client(&tls, Some(watcher_cfg.clone())).await;
+        let worker = client(&tls, Some(worker_cfg.clone())).await;
         let before = progress_until(
-            &session,
+            &watcher,
             &run,
             90,
             &format!("the worker with credentials trains\n{logs}"),
             |p| p.gradients.get("legit").copied().unwrap_or(0) >= 5,
         )
         .await;
-        // a peer with the credentials reads the weights
-        let replies = session.get(proto::keys::weights(&run)).await.unwrap();
-        let reply = replies.recv_async().await.expect("a weights reply");
-        let bytes = reply.result().expect("weights").payload().to_bytes();
+        // the worker's credential reads the weights; the watcher's cannot
+        let read = |s: &zenoh::Session| {
+            let (s, run) = (s.clone(), run.clone());
+            async move {
+                let replies = s
+                    .get(proto::keys::weights(&run))
+                    .timeout(Duration::from_secs(2))
+                    .await
+                    .unwrap();
+                replies
+                    .recv_async()
+                    .await
+                    .ok()
+                    .and_then(|r| r.result().ok().map(|s| s.payload().to_bytes().into_owned()))
+            }
+        };
+        let bytes = read(&worker).await.expect("the worker reads the weights");
         let (_, w) = proto::decode_weights(&bytes, &run, None).expect("weights decode");
         assert!(w.version > 0);
-        let n = w.weights.len();
-        // strangers, all at once
-        // the first entry is the control: the same code path with the
-        // credentials must open a session and read the weights
+        if acl {
+            assert!(read(&watcher).await.is_none(), "a watcher read the weights");
+        }
+        let (n, incarnation) = (w.weights.len(), w.incarnation);
+        let stranger_grad = |sender: &str| {
+            let g = proto::Gradient {
+                base_version: w.version,
+                incarnation,
+                seq: 1,
+                steps: 10,
+                period: 10,
+                episode_reward: 0.0,
+                grad: vec![1.0; n],
+            };
+            let env = proto::Envelope {
+                run: run.clone(),
+                sender: sender.into(),
+            };
+            proto::encode_gradient(&env, &g)
+        };
+        // strangers, all at once; the first is the control: the same code
+        // path with the worker's credential must read the weights
         let strangers: Vec<(&str, Option<String>, String)> = vec![
-            ("control", Some(client_cfg.clone()), tls.clone()),
+            ("control", Some(worker_cfg.clone()), tls.clone()),
             ("plain-tcp", None, format!("tcp/127.0.0.1:{port}")),
             ("no-client-cert", Some(no_cert.clone()), tls.clone()),
             ("foreign-ca", Some(foreign_ca.clone()), tls.clone()),
@@ -465,6 +535,7 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
         let mut tasks = Vec::new();
         for (name, zc, ep) in strangers {
             let run = run.clone();
+            let grad = stranger_grad(name);
             tasks.push(tokio::spawn(async move {
                 let netc = net::NetConfig {
                     connect: ep.clone(),
@@ -491,25 +562,7 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
                             return "control: session opened, read the weights".to_string();
                         }
                         assert!(got.is_none(), "{name} read the weights");
-                        let g = proto::Gradient {
-                            base_version: 0,
-                            incarnation: 0,
-                            seq: 1,
-                            steps: 10,
-                            period: 10,
-                            episode_reward: 0.0,
-                            grad: vec![0.0; n],
-                        };
-                        let env = proto::Envelope {
-                            run: run.clone(),
-                            sender: name.into(),
-                        };
-                        let _ = s
-                            .put(
-                                proto::keys::grad(&run, name),
-                                proto::encode_gradient(&env, &g),
-                            )
-                            .await;
+                        let _ = s.put(proto::keys::grad(&run, name), grad).await;
                         let _ = s.close().await;
                         format!("{name}: session opened, saw nothing")
                     }
@@ -525,16 +578,134 @@ fn with_tls_and_passwords_only_peers_with_credentials_take_part() {
                 assert!(said.contains("read the weights"), "{said}");
             }
         }
-        // the legit worker goes on; no stranger's gradient was applied
-        progress_until(&session, &run, 60, "training goes on", |p| {
+        // what the worker's credential may not do: the server's messages,
+        // in the server's own name, with its real incarnation
+        let me = proto::Envelope {
+            run: run.clone(),
+            sender: format!("server-{incarnation:016x}"),
+        };
+        let pin = proto::encode_weights(
+            &me,
+            &proto::Weights {
+                version: u64::MAX,
+                incarnation,
+                episodes: 0,
+                acks: Default::default(),
+                weights: vec![0.0; n],
+            },
+        );
+        const FAKE: u64 = 424_242;
+        let fake_progress = proto::Progress {
+            version: FAKE,
+            done: true,
+            ..proto::Progress::default()
+        };
+        let forged = [
+            (proto::keys::weights(&run), pin),
+            (
+                proto::keys::control(&run),
+                proto::encode_json(&me, &proto::Control::Stop),
+            ),
+            (
+                proto::keys::progress(&run),
+                proto::encode_json(&me, &fake_progress),
+            ),
+        ];
+        let progress = watcher
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        put_all(&worker, &forged).await;
+        let fake_server = worker
+            .liveliness()
+            .declare_token(proto::keys::alive(&run, "server", "00000000000000ab"))
+            .await;
+        // and the watcher's: a gradient
+        let _ = watcher
+            .put(proto::keys::grad(&run, "watcher"), stranger_grad("watcher"))
+            .await;
+        if !acl {
+            // the fake progress reaches the watcher, the fake token is seen
+            let t0 = std::time::Instant::now();
+            loop {
+                let s = tokio::time::timeout(Duration::from_secs(30), progress.recv_async())
+                    .await
+                    .expect("progress")
+                    .unwrap();
+                let (_, p) =
+                    proto::decode_json::<proto::Progress>(&s.payload().to_bytes(), &run).unwrap();
+                if p.version == FAKE {
+                    break;
+                }
+                assert!(
+                    t0.elapsed() < Duration::from_secs(30),
+                    "the fake progress never came"
+                );
+            }
+            let tokens = watcher
+                .liveliness()
+                .get(proto::keys::alive_all(&run, "server"))
+                .await
+                .unwrap();
+            let mut n = 0;
+            while tokens.recv_async().await.is_ok() {
+                n += 1;
+            }
+            assert_eq!(n, 2, "the fake server token is not seen");
+            drop(fake_server);
+            worker.close().await.unwrap();
+            watcher.close().await.unwrap();
+            return;
+        }
+        drop(progress);
+        // the legit worker goes on, refused nothing (nothing reached it), and
+        // no stranger's gradient was applied; the fake progress never shows
+        progress_until(&watcher, &run, 60, "training goes on", |p| {
+            assert_ne!(p.version, FAKE, "the worker's credential posted progress");
             assert!(
                 p.gradients.keys().all(|k| k == "legit"),
                 "a stranger's gradient was applied: {:?}",
                 p.gradients
             );
+            assert_eq!(
+                p.worker_dropped.get("legit").copied().unwrap_or(0),
+                0,
+                "a forgery reached the worker"
+            );
             p.gradients["legit"] > before.gradients["legit"] + 5
         })
         .await;
-        session.close().await.unwrap();
+        let tokens = watcher
+            .liveliness()
+            .get(proto::keys::alive_all(&run, "server"))
+            .await
+            .unwrap();
+        let mut servers = Vec::new();
+        while let Ok(t) = tokens.recv_async().await {
+            if let Ok(s) = t.result() {
+                servers.push(s.key_expr().to_string());
+            }
+        }
+        assert_eq!(
+            servers,
+            [proto::keys::alive(
+                &run,
+                "server",
+                &format!("{incarnation:016x}")
+            )],
+            "the worker's credential declared a server token"
+        );
+        drop(fake_server);
+        worker.close().await.unwrap();
+        watcher.close().await.unwrap();
     });
+    if acl {
+        assert!(c.procs[1].running(), "the legit worker was stopped");
+    } else {
+        let stopped = c.procs[1].wait_or_kill(Duration::from_secs(20));
+        assert!(
+            stopped,
+            "the stop in the server's name did not stop the worker"
+        );
+    }
 }
