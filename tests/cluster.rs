@@ -213,16 +213,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         let token = replies.recv_async().await.expect("the server's token");
         let key = token.result().expect("a token").key_expr().to_string();
         let incarnation = u64::from_str_radix(proto::keys::last(&key), 16).expect("hex");
-        let pin = proto::encode_weights(
-            &me,
-            &proto::Weights {
-                version: u64::MAX,
-                incarnation,
-                episodes: 0,
-                acks: Default::default(),
-                weights: vec![0.0; n],
-            },
-        );
+        let pin = pinning_weights(&me, incarnation, n);
         let garbage = [
             (proto::keys::weights(&run), b"\x00garbage weights".to_vec()),
             (proto::keys::weights(&run), vec![0u8; 1000]),
@@ -584,16 +575,7 @@ fn roles(acl: bool) {
             run: run.clone(),
             sender: format!("server-{incarnation:016x}"),
         };
-        let pin = proto::encode_weights(
-            &me,
-            &proto::Weights {
-                version: u64::MAX,
-                incarnation,
-                episodes: 0,
-                acks: Default::default(),
-                weights: vec![0.0; n],
-            },
-        );
+        let pin = pinning_weights(&me, incarnation, n);
         const FAKE: u64 = 424_242;
         let fake_progress = proto::Progress {
             version: FAKE,
@@ -708,4 +690,19 @@ fn roles(acl: bool) {
             "the stop in the server's name did not stop the worker"
         );
     }
+}
+
+/// The pinning attack: well-formed weights of the live server's
+/// incarnation at version `u64::MAX` (all zero).
+fn pinning_weights(me: &proto::Envelope, incarnation: u64, n: usize) -> Vec<u8> {
+    proto::encode_weights(
+        me,
+        &proto::Weights {
+            version: u64::MAX,
+            incarnation,
+            episodes: 0,
+            acks: Default::default(),
+            weights: vec![0.0; n],
+        },
+    )
 }
