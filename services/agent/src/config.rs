@@ -9,6 +9,11 @@ use crate::optim::OptimizerConfig;
 use crate::period::UpdatePeriod;
 use crate::variant::Variant;
 
+/// The most parameters the networks may have: a weights or gradient message
+/// carries them as f32 and must stay under `proto::MAX_MESSAGE_BYTES`
+/// (64 MiB), with room for its header.
+pub const MAX_PARAMS: usize = (proto::MAX_MESSAGE_BYTES - (1 << 20)) / 4;
+
 /// Observation scaling: each input is `(x − center) / scale`, so that the
 /// states a walking biped visits land in roughly `[−1, 1]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -189,6 +194,21 @@ impl AgentConfig {
             return Err(bad(
                 "agent.period.factor",
                 format!("must be a finite number >= 0, got {}", self.period.factor),
+            ));
+        }
+        let params = crate::networks::NetShape {
+            obs_dim: self.variant.obs_dim(),
+            act_dim: self.variant.act_dim(),
+            hidden: self.hidden.clone(),
+        }
+        .len();
+        if params > MAX_PARAMS {
+            return Err(bad(
+                "agent.hidden",
+                format!(
+                    "{:?} gives {params} parameters; at most {MAX_PARAMS} fit a weights or gradient message (64 MiB)",
+                    self.hidden
+                ),
             ));
         }
         self.optimizer.validate("agent.optimizer")?;

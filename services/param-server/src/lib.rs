@@ -239,8 +239,8 @@ fn compute_loop(
     let (mut metrics, mut judged) = dir.appenders()?;
     let started = Instant::now();
     let ck_dir = dir.checkpoints();
-    let progress_every = Duration::from_secs_f64(1.0 / t.progress_hz);
-    let ck_every = Duration::from_secs_f64(t.checkpoint_every_s);
+    let progress_every = t.progress_every();
+    let ck_every = t.checkpoint_every();
     let mut last_progress = Instant::now() - progress_every;
     let mut last_ck = Instant::now();
     let mut ck_version = core.learner.version;

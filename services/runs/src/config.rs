@@ -193,25 +193,41 @@ impl RunConfig {
                 format!("must be in (0, 10], got {}", t.judge_theta_dot0),
             ));
         }
-        if t.judge_every > 0 && t.judge_steps == 0 {
+        if t.judge_every > 0 && !(1..=MAX_JUDGE_STEPS).contains(&t.judge_steps) {
             return Err(bad(
                 "train.judge_steps",
-                "must be at least 1 when judging".into(),
+                format!(
+                    "must be in 1..={MAX_JUDGE_STEPS} when judging, got {}",
+                    t.judge_steps
+                ),
             ));
         }
-        if !(t.checkpoint_every_s.is_finite() && t.checkpoint_every_s > 0.0) {
+        if !(t.checkpoint_every_s.is_finite() && (0.01..=86_400.0).contains(&t.checkpoint_every_s))
+        {
             return Err(bad(
                 "train.checkpoint_every_s",
-                format!("must be > 0, got {}", t.checkpoint_every_s),
+                format!(
+                    "must be in [0.01, 86400] seconds, got {}",
+                    t.checkpoint_every_s
+                ),
             ));
         }
-        if t.keep_checkpoints == 0 {
-            return Err(bad("train.keep_checkpoints", "must be at least 1".into()));
+        if !(1..=1000).contains(&t.keep_checkpoints) {
+            return Err(bad(
+                "train.keep_checkpoints",
+                format!("must be in 1..=1000, got {}", t.keep_checkpoints),
+            ));
         }
-        if !(t.progress_hz.is_finite() && t.progress_hz > 0.0 && t.progress_hz <= 100.0) {
+        if !(t.progress_hz.is_finite() && (0.01..=100.0).contains(&t.progress_hz)) {
             return Err(bad(
                 "train.progress_hz",
-                format!("must be in (0, 100], got {}", t.progress_hz),
+                format!("must be in [0.01, 100], got {}", t.progress_hz),
+            ));
+        }
+        if t.sync_timeout_ms > 600_000 {
+            return Err(bad(
+                "train.sync_timeout_ms",
+                format!("must be at most 600000 (10 min), got {}", t.sync_timeout_ms),
             ));
         }
         for (k, v) in [
@@ -229,7 +245,29 @@ impl RunConfig {
     }
 }
 
+/// The most steps a judgement may walk (a judgement runs on the server's
+/// learning thread).
+pub const MAX_JUDGE_STEPS: u64 = 1_000_000;
+
 impl TrainConfig {
+    /// Time between progress messages (`1 / progress_hz`); valid for a
+    /// validated config.
+    pub fn progress_every(&self) -> std::time::Duration {
+        std::time::Duration::try_from_secs_f64(1.0 / self.progress_hz)
+            .unwrap_or(std::time::Duration::from_secs(100))
+    }
+
+    /// Time between checkpoints.
+    pub fn checkpoint_every(&self) -> std::time::Duration {
+        std::time::Duration::try_from_secs_f64(self.checkpoint_every_s)
+            .unwrap_or(std::time::Duration::from_secs(86_400))
+    }
+
+    /// A worker's wait for the weights that include its gradient.
+    pub fn sync_timeout(&self) -> std::time::Duration {
+        std::time::Duration::from_millis(self.sync_timeout_ms)
+    }
+
     /// The judging rule these keys describe.
     pub fn judge_rule(&self) -> agent::JudgeRule {
         agent::JudgeRule {

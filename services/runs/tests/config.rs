@@ -37,6 +37,28 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
         ("[run]\nname = \"a/b\"\n", "run.name"),
         ("[train]\nworkers = 0\n", "train.workers"),
         ("[nett]\n", "nett"),
+        // durations and rates that would overflow a Duration, sizes that
+        // would not fit a message or the learning thread
+        ("[train]\nprogress_hz = 1e-30\n", "train.progress_hz"),
+        (
+            "[train]\ncheckpoint_every_s = 1e20\n",
+            "train.checkpoint_every_s",
+        ),
+        (
+            "[train]\ncheckpoint_every_s = 0.0001\n",
+            "train.checkpoint_every_s",
+        ),
+        (
+            "[train]\nsync_timeout_ms = 9223372036854775807\n",
+            "train.sync_timeout_ms",
+        ),
+        ("[train]\njudge_steps = 1000000000\n", "train.judge_steps"),
+        (
+            "[train]\nkeep_checkpoints = 100000\n",
+            "train.keep_checkpoints",
+        ),
+        ("[agent]\nhidden = [2900, 2900]\n", "agent.hidden"),
+        ("[agent]\nhidden = [65536, 65536]\n", "agent.hidden"),
     ] {
         let e = RunConfig::from_toml(text).unwrap_err().to_string();
         assert!(e.contains(key), "{text:?}: {e}");

@@ -90,13 +90,41 @@ const VALUES: &[&str] = &[
     "9223372036854775807",
     "\"tcp/127.0.0.1:7447\"",
     "1979-05-27",
+    "1e-30",
+    "1e30",
+    "0.001",
+    "600001",
+    "[2900, 2900]",
+    "[65536, 65536]",
 ];
+
+/// Every key of every section, read off the default config as TOML, so
+/// that a key added to a section is fuzzed without editing this list; plus
+/// the hand-written `KEYS` (which include unknown ones).
+fn all_keys() -> Vec<String> {
+    let mut keys: Vec<String> = RunConfig::default()
+        .to_toml()
+        .lines()
+        .filter_map(|l| l.split_once(" = ").map(|(k, _)| k.trim().to_string()))
+        .filter(|k| !k.starts_with('['))
+        .collect();
+    keys.extend(KEYS.iter().map(|k| k.to_string()));
+    keys.sort();
+    keys.dedup();
+    keys
+}
 
 fn check(text: &str) -> Result<(), TestCaseError> {
     match RunConfig::from_toml(text) {
         Ok(cfg) => {
-            // anything accepted is valid and round-trips
+            // anything accepted is valid, its durations convert, and it
+            // round-trips
             prop_assert!(cfg.validate().is_ok());
+            let _ = (
+                cfg.train.progress_every(),
+                cfg.train.checkpoint_every(),
+                cfg.train.sync_timeout(),
+            );
             prop_assert_eq!(RunConfig::from_toml(&cfg.to_toml()).ok(), Some(cfg));
         }
         Err(e) => {
@@ -108,8 +136,9 @@ fn check(text: &str) -> Result<(), TestCaseError> {
 }
 
 fn assembled() -> impl Strategy<Value = String> {
-    let line = (0..KEYS.len(), 0..VALUES.len())
-        .prop_map(|(k, v)| format!("{} = {}\n", KEYS[k], VALUES[v]));
+    let keys = all_keys();
+    let line = (0..keys.len(), 0..VALUES.len())
+        .prop_map(move |(k, v)| format!("{} = {}\n", keys[k], VALUES[v]));
     let table = (0..SECTIONS.len(), proptest::collection::vec(line, 0..6))
         .prop_map(|(s, lines)| format!("[{}]\n{}", SECTIONS[s], lines.concat()));
     proptest::collection::vec(table, 0..5).prop_map(|t| t.concat())
@@ -147,5 +176,23 @@ proptest! {
             }
         }
         check(&lines.join("\n"))?;
+    }
+}
+
+#[test]
+fn every_key_of_the_default_config_is_fuzzed() {
+    let keys = all_keys();
+    for k in [
+        "progress_hz",
+        "checkpoint_every_s",
+        "sync_timeout_ms",
+        "keep_checkpoints",
+        "judge_theta_dot0",
+        "insecure",
+        "theta_center",
+        "nominal_step_time",
+        "velocity_noise",
+    ] {
+        assert!(keys.iter().any(|x| x == k), "{k} is not fuzzed: {keys:?}");
     }
 }

@@ -220,7 +220,7 @@ fn compute_loop(
     let mut w = WorkerState::new(cfg, &opts.id)?;
     let mut was_alive = false;
     let mut said_waiting = false;
-    let sync = Duration::from_millis(cfg.train.sync_timeout_ms);
+    let sync = cfg.train.sync_timeout();
     while !stop.load(Ordering::SeqCst) {
         let live = signals.live();
         let alive = !live.is_empty();
