@@ -289,6 +289,27 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
 }
 
 #[test]
+fn a_run_that_never_ends_still_leaves_its_best_model() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    c.server();
+    c.worker("w0");
+    // the server writes the model whenever the judged policy improves, before
+    // it appends the judgement
+    c.wait_for("a judged policy that walks 5,500 steps", 180, || {
+        c.dir()
+            .read_judged()
+            .ok()
+            .flatten()
+            .filter(|j| j.iter().any(|l| l.steps == 5500))
+    });
+    assert!(c.procs[0].running(), "the run is still going");
+    assert!(c.summary().is_none(), "no summary: the run has not ended");
+    let e = c.eval_model(5500);
+    assert_eq!(e["steps_walked"], 5500, "{e}");
+}
+
+#[test]
 fn watch_attached_mid_run_sees_the_servers_episode_count() {
     let _g = lock();
     let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");

@@ -19,9 +19,10 @@ pub fn lock() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The `biped` executable under test.
+/// The `biped` executable under test: this crate's `biped-e2e` (the same
+/// `biped::main`), always built fresh for these tests.
 pub fn biped() -> PathBuf {
-    cluster::biped_exe().expect("the biped executable (cargo test --workspace builds it)")
+    PathBuf::from(env!("CARGO_BIN_EXE_biped-e2e"))
 }
 
 /// `biped <args>` run to the end, with its output.

@@ -129,6 +129,10 @@ impl ServerState {
 
     /// A gradient arrived on `grad/<worker>`.
     pub fn on_gradient(&mut self, worker: &str, bytes: &[u8]) -> GradOutcome {
+        if !proto::keys::valid_id(worker) {
+            self.rejected.malformed += 1;
+            return GradOutcome::Dropped("the key's worker id is not a valid id".into());
+        }
         let n = self.learner.weights.len();
         let g = match proto::decode_gradient(bytes, &self.cfg.run.name, Some(n)) {
             Ok((_, g)) => g,
@@ -167,6 +171,10 @@ impl ServerState {
 
     /// An episode report arrived; returns the metrics line if it counted.
     pub fn on_episode(&mut self, worker: &str, bytes: &[u8]) -> Option<MetricLine> {
+        if !proto::keys::valid_id(worker) {
+            self.rejected.malformed += 1;
+            return None;
+        }
         let rep: EpisodeReport = match proto::decode_json(bytes, &self.cfg.run.name) {
             Ok((_, r)) => r,
             Err(e) => {
@@ -204,8 +212,18 @@ impl ServerState {
     }
 
     /// A liveliness change of a worker.
+    /// A worker that goes is forgotten (its entry, ack and period), so
+    /// that departed ids never fill the per-worker maps.
     pub fn on_member(&mut self, id: &str, alive: bool) {
-        bounded_insert(&mut self.alive, id, alive);
+        if !proto::keys::valid_id(id) {
+            self.rejected.malformed += 1;
+        } else if alive {
+            bounded_insert(&mut self.alive, id, true);
+        } else {
+            self.alive.remove(id);
+            self.acks.remove(id);
+            self.periods.remove(id);
+        }
     }
 
     /// Judges the deterministic policy at the current weights.
@@ -378,5 +396,26 @@ mod tests {
         assert_eq!(c.periods.len(), MAX_MEMBERS);
         assert_eq!(c.gradients.len(), MAX_MEMBERS);
         assert_eq!(c.alive.len(), MAX_MEMBERS);
+    }
+
+    #[test]
+    fn ids_are_checked_on_every_key_and_departed_workers_forgotten() {
+        let mut c = core();
+        let long = "x".repeat(40_000);
+        let g = grad(&c, 1, 0, 42, 0.1);
+        assert!(matches!(c.on_gradient(&long, &g), GradOutcome::Dropped(_)));
+        assert!(c.on_episode("a/b", b"{}").is_none());
+        c.on_member(&long, true);
+        assert_eq!(c.rejected.malformed, 3);
+        assert!(c.acks.is_empty() && c.alive.is_empty());
+        assert_eq!(c.learner.version, 0);
+        // a worker that goes takes its ack and period with it
+        c.on_member("w", true);
+        assert_eq!(c.on_gradient("w", &g), GradOutcome::Applied(0));
+        assert!(c.acks.contains_key("w") && c.periods.contains_key("w"));
+        c.on_member("w", false);
+        assert!(!c.acks.contains_key("w") && !c.periods.contains_key("w"));
+        assert!(!c.alive.contains_key("w"));
+        assert_eq!(c.gradients["w"], 1, "its count stays in the progress");
     }
 }

@@ -58,6 +58,9 @@ pub async fn run(
     let run = cfg.run.name.clone();
     let dir = RunDir::new(&opts.run_dir);
     dir.create()?;
+    for p in dir.remove_stale_tmp() {
+        tracing::info!("removed {}, left by an interrupted write", p.display());
+    }
     let ck_dir = dir.checkpoints();
     let (resume, skipped) = checkpoints::load_newest(&ck_dir);
     for (p, why) in &skipped {
@@ -221,6 +224,15 @@ fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
     )
 }
 
+/// `model.safetensors`: the best judged weights, else the current ones,
+/// written atomically.
+fn write_model(dir: &RunDir, core: &ServerState) -> Result<()> {
+    let weights = core.record.model_weights(&core.learner.weights);
+    core.policy.net.set_weights(weights)?;
+    dir.write_model(&agent::model::encode(&core.policy, &core.cfg.hash())?)?;
+    Ok(())
+}
+
 #[allow(clippy::too_many_arguments)]
 fn compute_loop(
     core: &mut ServerState,
@@ -285,7 +297,13 @@ fn compute_loop(
                     if let Some(line) = core.on_episode(&w, &bytes) {
                         metrics.push(&line)?;
                         if core.judge_due() {
+                            let best_before = core.record.model_judged_steps();
                             let steps = core.judge()?.steps_walked;
+                            if core.record.model_judged_steps() > best_before {
+                                // a better model: on disk at once, so that a
+                                // run that never ends still yields one
+                                write_model(dir, core)?;
+                            }
                             judged.push(&JudgedLine {
                                 episode: core.episodes,
                                 version: core.learner.version,
@@ -341,10 +359,7 @@ fn compute_loop(
     judged.sync()?;
     checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
     if completed {
-        // the model: the best judged weights, else the final ones
-        let weights = core.record.model_weights(&core.learner.weights).to_vec();
-        core.policy.net.set_weights(&weights)?;
-        dir.write_model(&agent::model::encode(&core.policy, &core.cfg.hash())?)?;
+        write_model(dir, core)?;
     }
     dir.write_summary(&summary(core, completed, resumed_from))?;
     if completed {

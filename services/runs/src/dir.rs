@@ -292,6 +292,27 @@ impl RunDir {
         ))
     }
 
+    /// Removes the temporary files (`.<name>.tmp`) that an interrupted write
+    /// left in the run directory and in `checkpoints/`; returns them.
+    pub fn remove_stale_tmp(&self) -> Vec<PathBuf> {
+        let mut removed = Vec::new();
+        for d in [self.root.clone(), self.checkpoints()] {
+            let Ok(entries) = fs::read_dir(&d) else {
+                continue;
+            };
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with('.')
+                    && name.ends_with(".tmp")
+                    && fs::remove_file(e.path()).is_ok()
+                {
+                    removed.push(e.path());
+                }
+            }
+        }
+        removed
+    }
+
     /// Keeps the first `episodes` lines of `metrics.jsonl` (a resumed run
     /// recounts what came after its checkpoint).
     pub fn trim_metrics(&self, episodes: u64) -> Result<(), RunError> {
@@ -436,5 +457,26 @@ mod tests {
             e.contains("config.toml") && e.contains("train.episodez"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn stale_temporary_files_are_removed_and_nothing_else() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = RunDir::new(tmp.path());
+        fs::create_dir_all(d.checkpoints()).unwrap();
+        for f in [
+            ".model.safetensors.tmp",
+            "checkpoints/.ckpt-000000000007.bin.tmp",
+        ] {
+            fs::write(tmp.path().join(f), "half").unwrap();
+        }
+        fs::write(d.metrics_path(), "").unwrap();
+        fs::write(d.checkpoints().join("ckpt-000000000007.bin"), "x").unwrap();
+        let mut gone = d.remove_stale_tmp();
+        gone.sort();
+        assert_eq!(gone.len(), 2, "{gone:?}");
+        assert!(d.metrics_path().exists());
+        assert!(d.checkpoints().join("ckpt-000000000007.bin").exists());
+        assert!(d.remove_stale_tmp().is_empty());
     }
 }
