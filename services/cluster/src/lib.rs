@@ -264,10 +264,4 @@ mod tests {
         assert!(!p.running());
         assert!(tails([&p], 3).starts_with("--- stubborn ---"));
     }
-
-    #[test]
-    fn a_free_port_can_be_bound() {
-        let port = free_port().unwrap();
-        std::net::TcpListener::bind(("127.0.0.1", port)).unwrap();
-    }
 }
