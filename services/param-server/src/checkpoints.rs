@@ -2,7 +2,6 @@
 //! directory), loaded newest-valid-first, corrupt ones named and skipped.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use agent::checkpoint::Checkpoint;
@@ -17,17 +16,7 @@ pub fn save(dir: &Path, ck: &Checkpoint, keep: usize) -> Result<PathBuf> {
     fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let bytes = ck.encode().context("cannot encode checkpoint")?;
     let path = dir.join(name(ck.version));
-    let tmp = dir.join(format!(".{}.tmp", name(ck.version)));
-    {
-        let mut f =
-            fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.write_all(&bytes)?;
-        f.sync_all()?;
-    }
-    fs::rename(&tmp, &path).with_context(|| format!("cannot rename to {}", path.display()))?;
-    if let Ok(d) = fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
+    runs::write_atomic(&path, &bytes)?;
     let mut all = list(dir);
     all.sort();
     while all.len() > keep {

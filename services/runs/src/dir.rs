@@ -115,9 +115,11 @@ fn io(action: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> RunEr
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename, so that
-/// a reader never sees half a file; fsyncs the file.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+/// Writes `bytes` to `path` through a temporary file (`.<name>.tmp`) and a
+/// rename, so that a reader never sees half a file; fsyncs the file, then
+/// the directory (so that the rename survives a crash). A failed write
+/// leaves no temporary file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -132,7 +134,11 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
     if r.is_err() {
         let _ = fs::remove_file(&tmp);
     }
-    r.map_err(io("write", path))
+    r.map_err(io("write", path))?;
+    if let Some(dir) = path.parent().and_then(|d| fs::File::open(d).ok()) {
+        let _ = dir.sync_all();
+    }
+    Ok(())
 }
 
 fn read_lines<T: DeserializeOwned>(path: &Path) -> Result<Vec<T>, RunError> {
