@@ -212,7 +212,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             .unwrap();
         let token = replies.recv_async().await.expect("the server's token");
         let key = token.result().expect("a token").key_expr().to_string();
-        let incarnation = u64::from_str_radix(proto::keys::last(&key), 16).expect("hex");
+        let incarnation = proto::keys::parse_incarnation(proto::keys::last(&key)).expect("hex");
         let pin = pinning_weights(&me, incarnation, n);
         let garbage = [
             (proto::keys::weights(&run), b"\x00garbage weights".to_vec()),
@@ -594,7 +594,7 @@ fn roles(acl: bool) {
         // in the server's own name, with its real incarnation
         let me = proto::Envelope {
             run: run.clone(),
-            sender: format!("server-{incarnation:016x}"),
+            sender: proto::keys::server_sender(incarnation),
         };
         let pin = pinning_weights(&me, incarnation, n);
         const FAKE: u64 = 424_242;
@@ -694,7 +694,7 @@ fn roles(acl: bool) {
             [proto::keys::alive(
                 &run,
                 "server",
-                &format!("{incarnation:016x}")
+                &proto::keys::incarnation_id(incarnation)
             )],
             "the worker's credential declared a server token"
         );

@@ -65,6 +65,31 @@ pub fn last(key: &str) -> &str {
     key.rsplit('/').next().unwrap_or(key)
 }
 
+/// A server incarnation as the last chunk of its liveliness token
+/// (`alive/server/<16 hex digits>`).
+pub fn incarnation_id(incarnation: u64) -> String {
+    format!("{incarnation:016x}")
+}
+
+/// The incarnation a token's last chunk names: exactly 16 hex digits.
+pub fn parse_incarnation(chunk: &str) -> Option<u64> {
+    if chunk.len() != 16 {
+        return None;
+    }
+    u64::from_str_radix(chunk, 16).ok()
+}
+
+/// The envelope sender of a server incarnation's messages:
+/// `server-<16 hex digits>`.
+pub fn server_sender(incarnation: u64) -> String {
+    format!("server-{}", incarnation_id(incarnation))
+}
+
+/// The incarnation a sender names, if it is a server's.
+pub fn parse_server_sender(sender: &str) -> Option<u64> {
+    sender.strip_prefix("server-").and_then(parse_incarnation)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -79,5 +104,24 @@ mod tests {
         assert_eq!(grad("r", "w1"), "biped/r/grad/w1");
         assert_eq!(last(&grad("r", "w1")), "w1");
         assert_eq!(alive("r", "worker", "7"), "biped/r/alive/worker/7");
+    }
+
+    #[test]
+    fn incarnations_spell_and_parse_one_way() {
+        let i = 0x00ab_cdef_0123_4567;
+        assert_eq!(incarnation_id(i), "00abcdef01234567");
+        assert_eq!(parse_incarnation(&incarnation_id(i)), Some(i));
+        assert_eq!(parse_server_sender(&server_sender(i)), Some(i));
+        for bad in [
+            "",
+            "12",
+            "server-x",
+            "0123456789abcdefg",
+            "zzzzzzzzzzzzzzzz",
+        ] {
+            assert_eq!(parse_incarnation(bad), None, "{bad}");
+        }
+        assert_eq!(parse_server_sender("evil"), None);
+        assert_eq!(parse_server_sender("00abcdef01234567"), None);
     }
 }

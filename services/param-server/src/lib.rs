@@ -88,7 +88,7 @@ pub async fn run(
     let mut core = ServerState::new(cfg.clone(), resume.map(|(_, c)| c), incarnation)?;
     let me = Envelope {
         run: run.clone(),
-        sender: format!("server-{incarnation:016x}"),
+        sender: keys::server_sender(incarnation),
     };
 
     let (tx, rx) = mpsc::channel::<Inbound>();
@@ -154,7 +154,11 @@ pub async fn run(
         .zerr()?;
     let _token = session
         .liveliness()
-        .declare_token(keys::alive(&run, "server", &format!("{incarnation:016x}")))
+        .declare_token(keys::alive(
+            &run,
+            "server",
+            &keys::incarnation_id(incarnation),
+        ))
         .await
         .zerr()?;
 

@@ -77,18 +77,10 @@ pub struct LiveServers {
 }
 
 impl LiveServers {
-    /// The incarnation a token's last key chunk names (16 hex digits).
-    pub fn parse(chunk: &str) -> Option<u64> {
-        if chunk.len() != 16 {
-            return None;
-        }
-        u64::from_str_radix(chunk, 16).ok()
-    }
-
     /// A token appeared; false when the key names no incarnation or too
     /// many are tracked.
     pub fn up(&mut self, chunk: &str) -> bool {
-        match Self::parse(chunk) {
+        match proto::keys::parse_incarnation(chunk) {
             Some(i) if self.live.contains_key(&i) || self.live.len() < MAX_SERVERS => {
                 self.live.insert(i, ());
                 true
@@ -99,7 +91,7 @@ impl LiveServers {
 
     /// A token went away.
     pub fn down(&mut self, chunk: &str) {
-        if let Some(i) = Self::parse(chunk) {
+        if let Some(i) = proto::keys::parse_incarnation(chunk) {
             self.live.remove(&i);
         }
     }
@@ -388,7 +380,7 @@ mod tests {
     fn live(incarnations: &[u64]) -> LiveServers {
         let mut l = LiveServers::default();
         for i in incarnations {
-            assert!(l.up(&format!("{i:016x}")));
+            assert!(l.up(&proto::keys::incarnation_id(*i)));
         }
         l
     }
@@ -450,7 +442,7 @@ mod tests {
             t + Duration::from_secs(1)
         ));
         // once the token is gone, its weights are not taken either
-        l.down(&format!("{:016x}", 7u64));
+        l.down(&proto::keys::incarnation_id(7));
         assert!(!s.load(&weights(&s, bound + 3, 7, 0, 0.02), &l, t));
         assert_eq!(s.summary.weights_rejected, 4);
     }
@@ -461,11 +453,11 @@ mod tests {
         assert!(!l.up("server-x"), "not an incarnation");
         assert!(!l.up("12"), "not 16 hex digits");
         for i in 0..(MAX_SERVERS as u64 + 5) {
-            l.up(&format!("{i:016x}"));
+            l.up(&proto::keys::incarnation_id(i));
         }
         assert_eq!(l.len(), MAX_SERVERS);
-        assert!(l.up(&format!("{:016x}", 3u64)), "a known one again");
-        l.down(&format!("{:016x}", 3u64));
+        assert!(l.up(&proto::keys::incarnation_id(3)), "a known one again");
+        l.down(&proto::keys::incarnation_id(3));
         assert!(!l.contains(3) && l.contains(4));
     }
 

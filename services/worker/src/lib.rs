@@ -199,10 +199,7 @@ impl Signals {
 
     /// Whether an envelope's sender (`server-<incarnation>`) is a live server.
     fn sent_by_live_server(&self, sender: &str) -> bool {
-        sender
-            .strip_prefix("server-")
-            .and_then(LiveServers::parse)
-            .is_some_and(|i| self.live().contains(i))
+        proto::keys::parse_server_sender(sender).is_some_and(|i| self.live().contains(i))
     }
 }
 
