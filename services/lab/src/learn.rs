@@ -21,17 +21,13 @@ pub fn learn(
     let mut metrics = Vec::new();
     let out = agent::train_in_process(&cfg.agent, &cfg.walker, &cfg.in_process(), |r| {
         tick(r);
-        metrics.push(MetricLine {
-            episode: r.episode,
-            worker: format!("w{}", r.worker),
-            reward: r.report.reward,
-            steps: r.report.steps,
-            end: r.report.end,
-            mean_step_time: r.report.mean_step_time,
-            version: r.version,
-            period: r.report.period,
-            t: t0.elapsed().as_secs_f64(),
-        });
+        metrics.push(MetricLine::of(
+            r.episode,
+            &format!("w{}", r.worker),
+            r.version,
+            t0.elapsed().as_secs_f64(),
+            &r.report,
+        ));
     })?;
     let judged: Vec<JudgedLine> = out
         .judgements

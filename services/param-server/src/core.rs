@@ -193,17 +193,13 @@ impl ServerState {
             self.recent_rewards.pop_front();
         }
         self.record.on_episode(self.episodes, rep.reward);
-        Some(MetricLine {
-            episode: self.episodes,
-            worker: worker.to_string(),
-            reward: rep.reward,
-            steps: rep.steps,
-            end: rep.end,
-            mean_step_time: rep.mean_step_time,
-            version: self.learner.version,
-            period: rep.period,
-            t: self.started.elapsed().as_secs_f64(),
-        })
+        Some(MetricLine::of(
+            self.episodes,
+            worker,
+            self.learner.version,
+            self.started.elapsed().as_secs_f64(),
+            &rep,
+        ))
     }
 
     /// Whether a judgement is due after the latest episode.

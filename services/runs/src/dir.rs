@@ -45,6 +45,30 @@ pub struct MetricLine {
     pub t: f64,
 }
 
+impl MetricLine {
+    /// The line of episode number `episode`, reported by `worker`, counted
+    /// at weights `version`, `t` seconds after the learner started.
+    pub fn of(
+        episode: u64,
+        worker: &str,
+        version: u64,
+        t: f64,
+        rep: &proto::EpisodeReport,
+    ) -> Self {
+        Self {
+            episode,
+            worker: worker.to_string(),
+            reward: rep.reward,
+            steps: rep.steps,
+            end: rep.end,
+            mean_step_time: rep.mean_step_time,
+            version,
+            period: rep.period,
+            t,
+        }
+    }
+}
+
 /// One line of `judged.jsonl`: one judgement of the deterministic policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JudgedLine {
