@@ -183,7 +183,7 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     }
     run.write_config(&cfg)?;
     let dir = run.path().to_path_buf();
-    let exe = cluster::biped_exe()?;
+    let exe = std::env::current_exe().context("cannot find the biped executable")?;
     let sup = Supervisor::new(exe, run.clone());
     let start_server = |n: u32| -> Result<Server> {
         Ok(Server {

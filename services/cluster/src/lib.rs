@@ -23,30 +23,6 @@ pub fn free_port() -> Result<u16> {
         .context("no free port on 127.0.0.1")
 }
 
-/// The `biped` executable: `$BIPED_EXE`, else this process when it is
-/// `biped`, else `biped` in the target directory this process was built in
-/// (a test binary in `target/<profile>/deps/`).
-pub fn biped_exe() -> Result<PathBuf> {
-    if let Some(p) = std::env::var_os("BIPED_EXE") {
-        return Ok(PathBuf::from(p));
-    }
-    let me = std::env::current_exe().context("cannot find this executable")?;
-    if me.file_stem().is_some_and(|s| s == "biped") {
-        return Ok(me);
-    }
-    let name = format!("biped{}", std::env::consts::EXE_SUFFIX);
-    for dir in me.ancestors().skip(1).take(3) {
-        let p = dir.join(&name);
-        if p.is_file() {
-            return Ok(p);
-        }
-    }
-    anyhow::bail!(
-        "cannot find the biped executable near {}: build it (cargo build --release -p biped) or set BIPED_EXE",
-        me.display()
-    )
-}
-
 /// One child process and its log; killed (SIGKILL) when dropped while still
 /// running.
 #[derive(Debug)]
