@@ -629,22 +629,10 @@ fn roles(acl: bool) {
             .await;
         if !acl {
             // the fake progress reaches the watcher, the fake token is seen
-            let t0 = std::time::Instant::now();
-            loop {
-                let s = tokio::time::timeout(Duration::from_secs(30), progress.recv_async())
-                    .await
-                    .expect("progress")
-                    .unwrap();
-                let (_, p) =
-                    proto::decode_json::<proto::Progress>(&s.payload().to_bytes(), &run).unwrap();
-                if p.version == FAKE {
-                    break;
-                }
-                assert!(
-                    t0.elapsed() < Duration::from_secs(30),
-                    "the fake progress never came"
-                );
-            }
+            progress_on(&progress, &run, 30, "the fake progress", |p| {
+                p.version == FAKE
+            })
+            .await;
             let tokens = watcher
                 .liveliness()
                 .get(proto::keys::alive_all(&run, "server"))

@@ -248,12 +248,24 @@ pub async fn progress_until(
     run: &str,
     secs: u64,
     what: &str,
-    mut done: impl FnMut(&proto::Progress) -> bool,
+    done: impl FnMut(&proto::Progress) -> bool,
 ) -> proto::Progress {
     let sub = session
         .declare_subscriber(proto::keys::progress(run))
         .await
         .unwrap();
+    progress_on(&sub, run, secs, what, done).await
+}
+
+/// As [`progress_until`], on a progress subscriber declared earlier (so
+/// that it sees what was published after it, before this call).
+pub async fn progress_on(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    run: &str,
+    secs: u64,
+    what: &str,
+    mut done: impl FnMut(&proto::Progress) -> bool,
+) -> proto::Progress {
     let limit = Duration::from_secs(secs);
     let t0 = Instant::now();
     loop {
