@@ -11,8 +11,6 @@ pub mod checkpoints;
 pub mod cli;
 pub mod core;
 
-pub use runs::Summary;
-
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -22,7 +20,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use net::ZResultExt;
 use proto::{keys, Control, Envelope, Weights};
-use runs::{JudgedLine, RunConfig, RunDir};
+use runs::{JudgedLine, RunConfig, RunDir, Summary};
 use tokio::sync::watch;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
