@@ -158,10 +158,11 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             let g = proto::encode_gradient(&me, &good(vec![0.0; n]));
             g[..g.len() / 2].to_vec()
         }),
-        // oversized: over the 64 MiB limit, rejected before decoding
+        // oversized: a byte longer than any gradient of this run can be,
+        // refused by size before it is copied or decoded
         (
             proto::keys::grad(&run, "evil"),
-            vec![0u8; proto::MAX_MESSAGE_BYTES + 1],
+            vec![0u8; proto::max_binary_len(n) + 1],
         ),
         // an episode report with a NaN reward
         (proto::keys::episode(&run, "evil"), {
@@ -190,6 +191,17 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         progress_until(&session, &run, 30, "rejections counted", |p| {
             p.rejected.total() >= messages.len() as u64
         })
+        .await;
+        // over the protocol's 64 MiB: zenoh itself drops it while
+        // reassembling (its max_message_size), so the server never sees it
+        // (the summary's oversized count stays 1) and the session lives on
+        put_all(
+            &session,
+            &[(
+                proto::keys::grad(&run, "evil"),
+                vec![0u8; proto::MAX_MESSAGE_BYTES + 1],
+            )],
+        )
         .await;
         session.close().await.unwrap();
     });

@@ -3,4 +3,5 @@
 //! the per-test cluster over the shared supervisor (`cluster`).
 
 mod cluster;
+mod flood;
 mod util;

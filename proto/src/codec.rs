@@ -13,6 +13,25 @@ pub const PROTOCOL_VERSION: u16 = 1;
 /// Nothing larger is decoded (a 300-200 network is ~0.5 MB).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
+/// A JSON message (episode report, progress, control) is at most this long.
+pub const MAX_JSON_BYTES: usize = 1 << 20;
+/// A binary message's bincode body is at most this long.
+pub const MAX_BODY_BYTES: usize = 1 << 16;
+/// A weights message acknowledges at most this many workers, so that its
+/// body fits [`MAX_BODY_BYTES`] by design: each ack is at most 1 + 64
+/// (a [`crate::keys::valid_id`]) + 10 bytes, 512 of them under 39 KiB.
+pub const MAX_ACKS: usize = 512;
+
+/// The longest a binary message (gradient or weights) with `n` floats can
+/// be: its header (magic, version, kind, run and sender ids, lengths), the
+/// largest body, and the vector. A receiver can refuse anything longer
+/// before copying it.
+pub fn max_binary_len(n: usize) -> usize {
+    // magic 4, version 2, kind 1, two u8-prefixed strings, two u32 lengths
+    let header = 4 + 2 + 1 + 2 * (1 + 255) + 2 * 4;
+    (header + MAX_BODY_BYTES + 4 * n).min(MAX_MESSAGE_BYTES)
+}
+
 const KIND_GRADIENT: u8 = 1;
 const KIND_WEIGHTS: u8 = 2;
 
@@ -73,7 +92,7 @@ pub enum DecodeError {
 }
 
 fn bincode_cfg() -> impl bincode::config::Config {
-    bincode::config::standard().with_limit::<{ 1 << 16 }>()
+    bincode::config::standard().with_limit::<MAX_BODY_BYTES>()
 }
 
 fn put_str(out: &mut Vec<u8>, s: &str) {
@@ -321,7 +340,8 @@ pub fn decode_json<T: DeserializeOwned>(
     bytes: &[u8],
     run: &str,
 ) -> Result<(Envelope, T), DecodeError> {
-    if bytes.len() > MAX_MESSAGE_BYTES {
+    // checked before parsing: a JSON value takes many times its text's size
+    if bytes.len() > MAX_JSON_BYTES {
         return Err(DecodeError::Oversized(bytes.len()));
     }
     let v: serde_json::Value =

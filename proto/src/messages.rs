@@ -102,6 +102,9 @@ pub struct Rejections {
     pub stale: u64,
     /// Larger than the size limit.
     pub oversized: u64,
+    /// Shed by the server's bounded inbox: pushed out by a newer message of
+    /// the same worker, or the inbox was full.
+    pub shed: u64,
 }
 
 impl Rejections {
@@ -114,6 +117,7 @@ impl Rejections {
             + self.non_finite
             + self.stale
             + self.oversized
+            + self.shed
     }
 }
 
@@ -160,6 +164,14 @@ pub struct Progress {
     pub solved_at: Option<u64>,
     /// Dropped messages by reason.
     pub rejected: Rejections,
+    /// Weights messages replaced by newer ones before the broadcaster sent
+    /// them.
+    #[serde(default)]
+    pub weights_superseded: u64,
+    /// Weights broadcasts that took over a second (a subscriber not
+    /// reading) or failed.
+    #[serde(default)]
+    pub weights_stalled: u64,
     /// Whether training has finished.
     pub done: bool,
 }

@@ -116,6 +116,22 @@ fn bad_binary_messages_are_typed_errors() {
         decode_gradient(&big, "run1", None),
         Err(DecodeError::Oversized(_))
     ));
+    // a JSON array of zeros just over the JSON limit is refused unparsed
+    // (parsed, 1 MiB of `0,` would be half a million values)
+    let mut arr = b"[".to_vec();
+    while arr.len() < MAX_JSON_BYTES {
+        arr.extend_from_slice(b"0,");
+    }
+    arr.extend_from_slice(b"0]");
+    assert!(matches!(
+        decode_json::<EpisodeReport>(&arr, "run1"),
+        Err(DecodeError::Oversized(n)) if n == arr.len()
+    ));
+    // the same bytes under the limit are parsed, and refused as no message
+    assert!(matches!(
+        decode_json::<EpisodeReport>(&arr[arr.len() - MAX_JSON_BYTES + 1..], "run1"),
+        Err(DecodeError::Malformed(_))
+    ));
 }
 
 #[test]
@@ -227,4 +243,44 @@ proptest! {
         bytes[p] = val;
         let _ = decode_gradient(&bytes, "run1", Some(60));
     }
+}
+
+#[test]
+fn the_weights_header_fits_by_design_and_max_binary_len_bounds_every_message() {
+    // the largest acks a server sends: MAX_ACKS ids of 64 characters, each
+    // at the widest sequence number
+    let acks = (0..proto::MAX_ACKS)
+        .map(|i| (format!("{i:0>64}"), u64::MAX))
+        .collect();
+    let w = Weights {
+        version: u64::MAX,
+        incarnation: u64::MAX,
+        episodes: u64::MAX,
+        acks,
+        weights: vec![0.5; 1000],
+    };
+    let long = Envelope {
+        run: "r".repeat(255),
+        sender: "s".repeat(255),
+    };
+    let bytes = encode_weights(&long, &w);
+    assert!(
+        bytes.len() <= proto::max_binary_len(1000),
+        "{}",
+        bytes.len()
+    );
+    let (_, back) = decode_weights(&bytes, &long.run, Some(1000)).unwrap();
+    assert_eq!(back.acks.len(), proto::MAX_ACKS);
+    assert_eq!(back, w);
+    // one ack more than 2×MAX_ACKS no longer fits the body limit: the bound is
+    // what keeps the header decodable
+    let too_many = Weights {
+        acks: (0..2 * proto::MAX_ACKS)
+            .map(|i| (format!("{i:0>64}"), u64::MAX))
+            .collect(),
+        ..w.clone()
+    };
+    assert!(decode_weights(&encode_weights(&long, &too_many), &long.run, Some(1000)).is_err());
+    let g = grad(1000);
+    assert!(encode_gradient(&long, &g).len() <= proto::max_binary_len(1000));
 }

@@ -105,6 +105,7 @@ fn dropped(p: &Progress) -> String {
         ("non_finite", r.non_finite),
         ("stale", r.stale),
         ("oversized", r.oversized),
+        ("shed", r.shed),
     ]
     .iter()
     .filter(|(_, n)| *n > 0)

@@ -94,6 +94,13 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         }
     }
     set(&mut c, "scouting/multicast/enabled", "false")?;
+    // zenoh reassembles messages up to 1 GiB by default: nothing larger
+    // than the protocol's limit is ever sent, so nothing larger is taken
+    set(
+        &mut c,
+        "transport/link/rx/max_message_size",
+        &proto::MAX_MESSAGE_BYTES.to_string(),
+    )?;
     if role == Role::Listen {
         if net.require_auth {
             require_auth(&c, net, endpoint)?;

@@ -79,6 +79,7 @@ mod tests {
             optimizer,
             rng_state: vec![7],
             config_hash: "x".into(),
+            learnt: Default::default(),
         }
     }
 

@@ -8,6 +8,9 @@ use agent::{Judgement, Learner, Policy, Record};
 use proto::{DecodeError, EpisodeReport, Progress, Rejections};
 use runs::{MetricLine, RunConfig};
 
+use crate::broadcast::BroadcastStats;
+use crate::inbox::Shed;
+
 /// At most this many distinct worker ids are tracked (acks, periods,
 /// liveliness), so that a peer inventing ids cannot grow the server's memory
 /// or the weights message without bound.
@@ -19,6 +22,35 @@ fn bounded_insert<V>(map: &mut BTreeMap<String, V>, key: &str, value: V) {
         *v = value;
     } else if map.len() < MAX_MEMBERS {
         map.insert(key.to_string(), value);
+    }
+}
+
+/// Keeps an occasional task (judging) to at most `share` of a thread: after
+/// a run that took `d`, the next may start `d / share - d` later.
+#[derive(Debug, Clone, Copy)]
+pub struct Pace {
+    share: f64,
+    next: Option<Instant>,
+}
+
+impl Pace {
+    /// A pace that allows `share` (0, 1] of the time.
+    pub fn new(share: f64) -> Self {
+        Self {
+            share: share.clamp(1e-3, 1.0),
+            next: None,
+        }
+    }
+
+    /// Whether the task may run at `now`.
+    pub fn allows(&self, now: Instant) -> bool {
+        self.next.is_none_or(|t| now >= t)
+    }
+
+    /// The task ran from `start` to `end`.
+    pub fn took(&mut self, start: Instant, end: Instant) {
+        let d = end.duration_since(start).as_secs_f64();
+        self.next = Some(end + std::time::Duration::from_secs_f64(d / self.share - d));
     }
 }
 
@@ -57,6 +89,10 @@ pub struct ServerState {
     pub started: Instant,
     /// Weights changed since the last broadcast.
     pub dirty: bool,
+    /// What the inbox shed (set by the compute loop).
+    pub shed: Shed,
+    /// What the weights broadcaster did (set by the compute loop).
+    pub broadcast: BroadcastStats,
 }
 
 /// Why a gradient was not applied.
@@ -78,6 +114,7 @@ impl ServerState {
         let policy = Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?;
         let mut learner = Learner::new(&cfg.agent, &policy)?;
         let mut episodes = 0;
+        let mut record = Record::new(cfg.train.judge_rule(), cfg.agent.target_reward);
         if let Some(ck) = resume {
             if ck.weights.len() != learner.weights.len() {
                 anyhow::bail!(
@@ -90,9 +127,10 @@ impl ServerState {
             learner.version = ck.version;
             learner.optimizer = ck.optimizer;
             episodes = ck.episodes;
+            record.restore(ck.learnt);
         }
         Ok(Self {
-            record: Record::new(cfg.train.judge_rule(), cfg.agent.target_reward),
+            record,
             cfg,
             learner,
             policy,
@@ -110,6 +148,8 @@ impl ServerState {
             steps_total: 0,
             started: Instant::now(),
             dirty: true,
+            shed: Shed::default(),
+            broadcast: BroadcastStats::default(),
         })
     }
 
@@ -141,13 +181,22 @@ impl ServerState {
                 return GradOutcome::Dropped(e.to_string());
             }
         };
-        bounded_insert(&mut self.acks, worker, g.seq);
+        self.ack(worker, g.seq);
         self.dirty = true;
         if g.incarnation != self.incarnation {
             self.rejected.stale += 1;
             return GradOutcome::Dropped("computed on another server incarnation's weights".into());
         }
-        let staleness = self.learner.version.saturating_sub(g.base_version);
+        if g.base_version > self.learner.version {
+            // no weights of that version were ever sent: a forged claim of
+            // staleness 0
+            self.rejected.malformed += 1;
+            return GradOutcome::Dropped(format!(
+                "computed on version {} but the weights are at {}",
+                g.base_version, self.learner.version
+            ));
+        }
+        let staleness = self.learner.version - g.base_version;
         let bound = self.cfg.train.max_staleness;
         if bound > 0 && staleness > bound {
             self.rejected.stale += 1;
@@ -167,6 +216,41 @@ impl ServerState {
             self.staleness.pop_front();
         }
         GradOutcome::Applied(staleness)
+    }
+
+    /// Records the last gradient `seq` of `worker` for the weights' acks,
+    /// which hold at most [`proto::MAX_ACKS`] ids (so that the weights
+    /// header fits by design). When full, a live worker takes the place of
+    /// an id with no liveliness token; an id without one gets no ack.
+    fn ack(&mut self, worker: &str, seq: u64) {
+        if let Some(v) = self.acks.get_mut(worker) {
+            *v = seq;
+            return;
+        }
+        if self.acks.len() >= proto::MAX_ACKS {
+            if !self.alive.contains_key(worker) {
+                return;
+            }
+            let Some(k) = self
+                .acks
+                .keys()
+                .find(|k| !self.alive.contains_key(*k))
+                .cloned()
+            else {
+                return;
+            };
+            self.acks.remove(&k);
+        }
+        self.acks.insert(worker.to_string(), seq);
+    }
+
+    /// Every message dropped: by this state and by the inbox before it.
+    pub fn rejections(&self) -> Rejections {
+        let mut r = self.rejected.clone();
+        r.oversized += self.shed.oversized;
+        r.malformed += self.shed.bad_id;
+        r.shed += self.shed.overflow + self.shed.full;
+        r
     }
 
     /// An episode report arrived; returns the metrics line if it counted.
@@ -253,6 +337,7 @@ impl ServerState {
             optimizer: self.learner.optimizer.clone(),
             rng_state: self.incarnation.to_le_bytes().to_vec(),
             config_hash: self.cfg.hash(),
+            learnt: self.record.learnt(),
         }
     }
 
@@ -294,7 +379,9 @@ impl ServerState {
             worker_dropped: self.worker_dropped.clone(),
             judged_steps: self.record.judged_steps,
             solved_at: self.record.solved_at,
-            rejected: self.rejected.clone(),
+            rejected: self.rejections(),
+            weights_superseded: self.broadcast.superseded,
+            weights_stalled: self.broadcast.stalled,
             done,
         }
     }
@@ -373,6 +460,12 @@ mod tests {
             GradOutcome::Dropped(_)
         ));
         assert_eq!((c.rejected.non_finite, c.rejected.malformed), (1, 1));
+        // a base version from the future is a forged staleness of 0
+        assert!(matches!(
+            c.on_gradient("w", &grad(&c, 12, v + 1, 42, 0.1)),
+            GradOutcome::Dropped(_)
+        ));
+        assert_eq!(c.rejected.malformed, 2);
         assert_eq!(c.learner.version, v);
         // only applied gradients are counted per worker, and shown
         assert_eq!(c.gradients["w"], v);
@@ -388,10 +481,78 @@ mod tests {
             c.on_gradient(&id, &g);
             c.on_member(&id, true);
         }
-        assert_eq!(c.acks.len(), MAX_MEMBERS);
+        assert_eq!(c.acks.len(), proto::MAX_ACKS);
         assert_eq!(c.periods.len(), MAX_MEMBERS);
         assert_eq!(c.gradients.len(), MAX_MEMBERS);
         assert_eq!(c.alive.len(), MAX_MEMBERS);
+    }
+
+    #[test]
+    fn a_resumed_server_remembers_what_was_learnt() {
+        let mut c = core();
+        c.record.on_episode(1, 77.0);
+        c.record.best = Some((300, vec![0.5; c.learner.weights.len()]));
+        c.record.judged_steps = Some(300);
+        c.episodes = 1;
+        let ck = c.checkpoint();
+        let back = agent::checkpoint::Checkpoint::decode(&ck.encode().unwrap()).unwrap();
+        let mut r = ServerState::new(c.cfg.clone(), Some(back), 43).unwrap();
+        assert_eq!(r.record.best_reward, 77.0);
+        assert_eq!(r.record.best, c.record.best);
+        assert_eq!(r.record.model_judged_steps(), Some(300));
+        assert_eq!(r.progress(false).best_reward, 77.0);
+    }
+
+    #[test]
+    fn the_pace_keeps_a_task_to_its_share_of_the_time() {
+        use std::time::Duration;
+        let t0 = Instant::now();
+        let mut p = Pace::new(0.2);
+        assert!(p.allows(t0));
+        // a run of 100 ms: the next waits 400 ms after it ends
+        p.took(t0, t0 + Duration::from_millis(100));
+        assert!(!p.allows(t0 + Duration::from_millis(499)));
+        assert!(p.allows(t0 + Duration::from_millis(500)));
+        // so that however often it is asked, it runs at most a fifth of the time
+        let (mut now, mut busy) = (t0, Duration::ZERO);
+        let end = t0 + Duration::from_secs(100);
+        while now < end {
+            if p.allows(now) {
+                let d = Duration::from_millis(37);
+                p.took(now, now + d);
+                busy += d;
+                now += d;
+            } else {
+                now += Duration::from_millis(1);
+            }
+        }
+        let share = busy.as_secs_f64() / 100.0;
+        assert!((0.19..=0.201).contains(&share), "{share}");
+    }
+
+    #[test]
+    fn when_the_acks_are_full_a_live_worker_replaces_an_id_without_a_token() {
+        let mut c = core();
+        for i in 0..proto::MAX_ACKS {
+            let g = grad(&c, 1, c.learner.version, 42, 0.0);
+            c.on_gradient(&format!("fake{i}"), &g);
+        }
+        assert_eq!(c.acks.len(), proto::MAX_ACKS);
+        let g = grad(&c, 5, c.learner.version, 42, 0.0);
+        c.on_gradient("nobody", &g);
+        assert!(!c.acks.contains_key("nobody"), "no token, no room");
+        c.on_member("real", true);
+        c.on_gradient("real", &g);
+        assert_eq!(c.acks.get("real"), Some(&5));
+        assert_eq!(c.acks.len(), proto::MAX_ACKS);
+        // the weights message still decodes with every ack in it
+        let me = proto::Envelope {
+            run: "r".into(),
+            sender: "server".into(),
+        };
+        let bytes = crate::encode_weights(&me, &c);
+        let (_, w) = proto::decode_weights(&bytes, "r", Some(c.learner.weights.len())).unwrap();
+        assert_eq!(w.acks, c.acks);
     }
 
     #[test]

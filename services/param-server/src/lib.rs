@@ -7,13 +7,14 @@
 //! [`run`] is the whole service over a zenoh session, so that tests can
 //! start it in-process; `main` is a thin shell around it.
 
+pub mod broadcast;
 pub mod checkpoints;
 pub mod cli;
 pub mod core;
+pub mod inbox;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -27,7 +28,9 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
+use crate::broadcast::Latest;
 use crate::core::{GradOutcome, ServerState};
+use crate::inbox::{Inbound, Inbox, Limits};
 
 /// What the server is started with.
 #[derive(Debug, Clone)]
@@ -37,12 +40,6 @@ pub struct ServerOptions {
     /// The run directory (`runs/<run>`): checkpoints, metrics, model. Its
     /// `config.toml` is the caller's to write (the server never rewrites it).
     pub run_dir: PathBuf,
-}
-
-enum Inbound {
-    Grad(String, Vec<u8>),
-    Episode(String, Vec<u8>),
-    Member(String, bool),
 }
 
 /// Runs the parameter server until the training cycle completes or
@@ -89,49 +86,68 @@ pub async fn run(
         sender: keys::server_sender(incarnation),
     };
 
-    let (tx, rx) = mpsc::channel::<Inbound>();
+    let n_weights = core.learner.weights.len();
+    let inbox = Arc::new(Inbox::new(Limits::for_gradients_of(proto::max_binary_len(
+        n_weights,
+    ))));
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
     let current: Arc<Mutex<ZBytes>> =
         Arc::new(Mutex::new(ZBytes::from(encode_weights(&me, &core))));
 
-    let txg = tx.clone();
+    // zenoh's callbacks only check the id and the size, copy, and queue:
+    // nothing is parsed on zenoh's threads
+    let on_message = |episode: bool| {
+        let inbox = inbox.clone();
+        move |s: zenoh::sample::Sample| {
+            let id = keys::last(s.key_expr().as_str());
+            if !inbox.admits(episode, s.payload().len()) {
+                inbox.shed_oversized();
+                return;
+            }
+            let bytes = s.payload().to_bytes().into_owned();
+            inbox.push(if episode {
+                Inbound::Episode(id.to_string(), bytes)
+            } else {
+                Inbound::Grad(id.to_string(), bytes)
+            });
+        }
+    };
     let _grad_sub = session
         .declare_subscriber(keys::grad_all(&run))
-        .callback(move |s| {
-            let w = keys::last(s.key_expr().as_str()).to_string();
-            let _ = txg.send(Inbound::Grad(w, s.payload().to_bytes().into_owned()));
-        })
+        .callback(on_message(false))
         .await
         .zerr()?;
-    let txe = tx.clone();
     let _ep_sub = session
         .declare_subscriber(keys::episode_all(&run))
-        .callback(move |s| {
-            let w = keys::last(s.key_expr().as_str()).to_string();
-            let _ = txe.send(Inbound::Episode(w, s.payload().to_bytes().into_owned()));
-        })
+        .callback(on_message(true))
         .await
         .zerr()?;
-    let txm = tx.clone();
+    let inbox_m = inbox.clone();
     let _alive_sub = session
         .liveliness()
         .declare_subscriber(keys::alive_all(&run, "worker"))
         .history(true)
         .callback(move |s| {
             let id = keys::last(s.key_expr().as_str()).to_string();
-            let _ = txm.send(Inbound::Member(id, s.kind() == SampleKind::Put));
+            inbox_m.push(Inbound::Member(id, s.kind() == SampleKind::Put));
         })
         .await
         .zerr()?;
     let cur_q = current.clone();
+    let replies = tokio::runtime::Handle::current();
     let wkey = keys::weights(&run);
     let wkey_q = wkey.clone();
     let _queryable = session
         .declare_queryable(&wkey)
         .callback(move |q| {
             if let Ok(bytes) = cur_q.lock().map(|b| b.clone()) {
-                let _ = q.reply(&wkey_q, bytes).wait();
+                // replied from a task: a querier that stopped reading must
+                // not hold up a zenoh thread
+                let key = wkey_q.clone();
+                replies.spawn(async move {
+                    let _ = q.reply(&key, bytes).await;
+                });
             }
         })
         .await
@@ -160,21 +176,29 @@ pub async fn run(
         .await
         .zerr()?;
 
+    // the weights go out from their own thread, newest only: a subscriber
+    // that stops reading holds up the broadcaster, never the learner
+    let (latest, broadcaster) = broadcast::spawn("param-server-broadcast", move |bytes: ZBytes| {
+        weights_pub.put(bytes).wait().zerr()
+    })
+    .context("cannot start the broadcast thread")?;
     let stop = Arc::new(AtomicBool::new(false));
     let stop2 = stop.clone();
+    let inbox_c = inbox.clone();
+    let latest_c = latest.clone();
     let (done_tx, done_rx) = tokio::sync::oneshot::channel();
     let thread = std::thread::Builder::new()
         .name("param-server-compute".into())
         .spawn(move || {
             let r = compute_loop(
                 &mut core,
-                &rx,
+                &inbox_c,
                 &dir,
                 &me,
                 &current,
                 &stop2,
                 resumed_from,
-                |bytes| weights_pub.put(bytes).wait().zerr(),
+                &latest_c,
                 |bytes| progress_pub.put(bytes).wait().zerr(),
                 |bytes| control_pub.put(bytes).wait().zerr(),
             );
@@ -190,7 +214,9 @@ pub async fn run(
         }
     };
     let _ = tokio::task::spawn_blocking(move || thread.join()).await;
-    drop(tx);
+    inbox.close();
+    latest.close();
+    let _ = tokio::task::spawn_blocking(move || broadcaster.join()).await;
     result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
 }
 
@@ -206,7 +232,7 @@ fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>
         model_judged_steps: core.record.model_judged_steps(),
         completed,
         resumed_from,
-        rejected: core.rejected.clone(),
+        rejected: core.rejections(),
         worker_dropped: core.worker_dropped.clone(),
         wall_s: core.started.elapsed().as_secs_f64(),
     }
@@ -238,13 +264,13 @@ fn write_model(dir: &RunDir, core: &ServerState) -> Result<()> {
 #[allow(clippy::too_many_arguments)]
 fn compute_loop(
     core: &mut ServerState,
-    rx: &mpsc::Receiver<Inbound>,
+    inbox: &Inbox,
     dir: &RunDir,
     me: &Envelope,
     current: &Mutex<ZBytes>,
     stop: &AtomicBool,
     resumed_from: Option<(u64, u64)>,
-    publish_weights: impl Fn(ZBytes) -> Result<()>,
+    weights: &Latest<ZBytes>,
     publish_progress: impl Fn(Vec<u8>) -> Result<()>,
     publish_control: impl Fn(Vec<u8>) -> Result<()>,
 ) -> Result<bool> {
@@ -260,30 +286,21 @@ fn compute_loop(
     let mut ck_version = core.learner.version;
     let mut ck_episodes = core.episodes;
     let mut last_judged = u64::MAX;
+    let mut judge_pending = false;
+    let mut judge_pace = crate::core::Pace::new(0.2);
     // publish the starting weights at once, for workers already waiting
     let w = encode_weights(me, core);
     let w = ZBytes::from(w);
     *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
-    publish_weights(w)?;
+    weights.offer(w);
     core.dirty = false;
     let completed = loop {
         if stop.load(Ordering::SeqCst) {
             break false;
         }
-        let first = rx.recv_timeout(Duration::from_millis(20));
-        let mut batch: Vec<Inbound> = Vec::new();
-        match first {
-            Ok(m) => batch.push(m),
-            Err(mpsc::RecvTimeoutError::Timeout) => {}
-            Err(mpsc::RecvTimeoutError::Disconnected) => break false,
-        }
-        // coalesce: apply everything queued, then broadcast once
-        while batch.len() < 256 {
-            match rx.try_recv() {
-                Ok(m) => batch.push(m),
-                Err(_) => break,
-            }
-        }
+        // coalesce: apply up to 256 queued messages, one per worker in
+        // turn, then broadcast once
+        let batch = inbox.pop_batch(256, Duration::from_millis(20));
         let mut finished = false;
         for m in batch {
             match m {
@@ -298,34 +315,7 @@ fn compute_loop(
                     }
                     if let Some(line) = core.on_episode(&w, &bytes) {
                         metrics.push(&line)?;
-                        if core.judge_due() {
-                            let best_before = core.record.model_judged_steps();
-                            let steps = core.judge()?.steps_walked;
-                            if core.record.model_judged_steps() > best_before {
-                                // a better model: on disk at once, so that a
-                                // run that never ends still yields one
-                                write_model(dir, core)?;
-                            }
-                            judged.push(&JudgedLine {
-                                episode: core.episodes,
-                                version: core.learner.version,
-                                steps,
-                                seconds: started.elapsed().as_secs_f64(),
-                            })?;
-                            // every 100 episodes, and whenever it changes, at info
-                            if steps != last_judged || core.episodes.is_multiple_of(100) {
-                                tracing::info!(
-                                    "episode {}: the deterministic policy walks {steps} steps",
-                                    core.episodes
-                                );
-                            } else {
-                                tracing::debug!(
-                                    "episode {}: the deterministic policy walks {steps} steps",
-                                    core.episodes
-                                );
-                            }
-                            last_judged = steps;
-                        }
+                        judge_pending |= core.judge_due();
                         if core.finished() {
                             finished = true;
                         }
@@ -334,16 +324,55 @@ fn compute_loop(
                 Inbound::Member(id, up) => core.on_member(&id, up),
             }
         }
+        // judging takes at most a fifth of this thread, whatever the rate
+        // of episode reports: a judgement due meanwhile waits (several
+        // become one), none is skipped; the last one is never put off
+        if judge_pending && (finished || judge_pace.allows(Instant::now())) {
+            judge_pending = false;
+            let t0 = Instant::now();
+            let best_before = core.record.model_judged_steps();
+            let steps = core.judge()?.steps_walked;
+            judge_pace.took(t0, Instant::now());
+            if core.record.model_judged_steps() > best_before {
+                // a better model: on disk at once, so that a run that never
+                // ends still yields one
+                write_model(dir, core)?;
+            }
+            judged.push(&JudgedLine {
+                episode: core.episodes,
+                version: core.learner.version,
+                steps,
+                seconds: started.elapsed().as_secs_f64(),
+            })?;
+            // every 100 episodes, and whenever it changes, at info
+            if steps != last_judged || core.episodes.is_multiple_of(100) {
+                tracing::info!(
+                    "episode {}: the deterministic policy walks {steps} steps",
+                    core.episodes
+                );
+            } else {
+                tracing::debug!(
+                    "episode {}: the deterministic policy walks {steps} steps",
+                    core.episodes
+                );
+            }
+            last_judged = steps;
+            if core.finished() {
+                finished = true;
+            }
+        }
         if core.dirty {
             let w = encode_weights(me, core);
             let w = ZBytes::from(w);
             *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
-            publish_weights(w)?;
+            weights.offer(w);
             core.dirty = false;
         }
         if finished {
             break true;
         }
+        core.shed = inbox.shed();
+        core.broadcast = weights.stats();
         if last_progress.elapsed() >= progress_every {
             last_progress = Instant::now();
             publish_progress(proto::encode_json(me, &core.progress(false)))?;
@@ -357,6 +386,9 @@ fn compute_loop(
             ck_episodes = core.episodes;
         }
     };
+    weights.close();
+    core.shed = inbox.shed();
+    core.broadcast = weights.stats();
     metrics.sync()?;
     judged.sync()?;
     checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;

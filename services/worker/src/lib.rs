@@ -46,6 +46,9 @@ pub struct WorkerSummary {
     pub told_to_stop: bool,
 }
 
+/// The largest control message a worker parses.
+pub const MAX_CONTROL_BYTES: usize = 4096;
+
 /// Runs the worker until the server says stop or `shutdown` turns true.
 pub async fn run(
     session: Session,
@@ -91,8 +94,15 @@ pub async fn run(
     let live2 = signals.clone();
     let _csub = session
         .declare_subscriber(keys::control(&run))
-        .callback(
-            move |s| match proto::decode_json::<Control>(&s.payload().to_bytes(), &run2) {
+        .callback(move |s| {
+            // a control message is a few dozen bytes: anything over 4 KiB is
+            // refused before it is copied or parsed
+            let decoded = if s.payload().len() > MAX_CONTROL_BYTES {
+                Err(proto::DecodeError::Oversized(s.payload().len()))
+            } else {
+                proto::decode_json::<Control>(&s.payload().to_bytes(), &run2)
+            };
+            match decoded {
                 Ok((env, Control::Stop)) if live2.sent_by_live_server(&env.sender) => {
                     told2.store(true, Ordering::SeqCst);
                     stop2.store(true, Ordering::SeqCst);
@@ -112,8 +122,8 @@ pub async fn run(
                         tracing::warn!("refused a control message ({n} so far): {e}");
                     }
                 }
-            },
-        )
+            }
+        })
         .await
         .zerr()?;
     let sv = signals.clone();

@@ -1,0 +1,157 @@
+//! Floods: a client that sends valid gradients as fast as its link takes
+//! them, with the server's live incarnation and current version (so that
+//! each would be applied), beside two real workers. The server's inbox serves
+//! the workers in turn and keeps each one's queue short: the real workers
+//! keep training at a bounded fraction of their unflooded rate, and the
+//! server's memory stays bounded.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+
+use crate::util::*;
+
+/// Resident memory of `pid` in MiB (Linux).
+fn rss_mib(pid: u32) -> f64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+fn applied(p: &proto::Progress, w: &str) -> u64 {
+    p.gradients.get(w).copied().unwrap_or(0)
+}
+
+#[test]
+fn a_client_flooding_gradients_cannot_starve_the_workers_nor_grow_the_server() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let server = c.server();
+    c.worker("w0");
+    c.worker("w1");
+    let pid = c.procs[server].pid();
+    let cfg = runs::RunConfig::default();
+    let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)
+        .unwrap()
+        .net
+        .len();
+    let run = c.run.clone();
+    let endpoint = c.endpoint();
+    let rt = process::runtime().unwrap();
+    rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        wait_alive(&session, &run, "worker", 2, 60).await;
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        let both = |p: &proto::Progress| applied(p, "w0") > 0 && applied(p, "w1") > 0;
+        let p0 = progress_on(&sub, &run, 60, "both workers train", both).await;
+        // the unflooded rate: 8 s of the server's own clock
+        let p1 = progress_on(&sub, &run, 30, "8 s of training", |p| {
+            p.elapsed_s >= p0.elapsed_s + 8.0
+        })
+        .await;
+        let dt1 = p1.elapsed_s - p0.elapsed_s;
+        let base = |w: &str| (applied(&p1, w) - applied(&p0, w)) as f64 / dt1;
+        let rss0 = rss_mib(pid);
+
+        // the flooder follows the live version from the weights it receives
+        let version = Arc::new(AtomicU64::new(0));
+        let incarnation = Arc::new(AtomicU64::new(0));
+        let (v2, i2, run2) = (version.clone(), incarnation.clone(), run.clone());
+        let _wsub = session
+            .declare_subscriber(proto::keys::weights(&run))
+            .callback(move |s| {
+                if let Ok((_, w)) = proto::decode_weights(&s.payload().to_bytes(), &run2, None) {
+                    v2.store(w.version, Ordering::SeqCst);
+                    i2.store(w.incarnation, Ordering::SeqCst);
+                }
+            })
+            .await
+            .unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let sent = Arc::new(AtomicU64::new(0));
+        let (stop2, sent2, s2) = (stop.clone(), sent.clone(), session.clone());
+        let key = proto::keys::grad(&run, "flood");
+        let me = proto::Envelope {
+            run: run.clone(),
+            sender: "flood".into(),
+        };
+        let flooder = tokio::spawn(async move {
+            let mut seq = 0;
+            while !stop2.load(Ordering::SeqCst) {
+                seq += 1;
+                let g = proto::Gradient {
+                    base_version: version.load(Ordering::SeqCst),
+                    incarnation: incarnation.load(Ordering::SeqCst),
+                    seq,
+                    steps: 10,
+                    period: 10,
+                    episode_reward: 0.0,
+                    grad: vec![1e-9; n],
+                };
+                s2.put(&key, proto::encode_gradient(&me, &g))
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .await
+                    .unwrap();
+                sent2.fetch_add(1, Ordering::SeqCst);
+            }
+        });
+        // 2 s to build the backlog, then 10 s measured
+        let p2 = progress_on(&sub, &run, 30, "2 s of flood", |p| {
+            p.elapsed_s >= p1.elapsed_s + 2.0
+        })
+        .await;
+        let sent2_at = sent.load(Ordering::SeqCst);
+        let mut rss_max = rss_mib(pid);
+        let p3 = progress_on(&sub, &run, 40, "10 s of flood", |p| {
+            rss_max = rss_max.max(rss_mib(pid));
+            p.elapsed_s >= p2.elapsed_s + 10.0
+        })
+        .await;
+        let flood_sent = sent.load(Ordering::SeqCst) - sent2_at;
+        stop.store(true, Ordering::SeqCst);
+        flooder.await.unwrap();
+        let dt3 = p3.elapsed_s - p2.elapsed_s;
+        let during = |w: &str| (applied(&p3, w) - applied(&p2, w)) as f64 / dt3;
+        let flood_rate = flood_sent as f64 / dt3;
+        let flood_applied = (applied(&p3, "flood") - applied(&p2, "flood")) as f64 / dt3;
+        let real = during("w0") + during("w1");
+        eprintln!(
+            "flood: unflooded w0 {:.0}/s w1 {:.0}/s; flooded w0 {:.0}/s w1 {:.0}/s; the flooder sent {flood_rate:.0}/s, {flood_applied:.0}/s applied; real workers' share {:.2}; shed {}; server RSS {rss0:.0} -> max {rss_max:.0} MiB",
+            base("w0"),
+            base("w1"),
+            during("w0"),
+            during("w1"),
+            real / (real + flood_applied),
+            p3.rejected.shed,
+        );
+        // the flood is a flood: 20× the rate of each real worker
+        assert!(
+            flood_rate >= 20.0 * during("w0").max(during("w1")),
+            "the flooder sent only {flood_rate:.0}/s"
+        );
+        // its backlog was shed, not queued
+        assert!(p3.rejected.shed > 0, "{:?}", p3.rejected);
+        // each real worker keeps at least a quarter of its unflooded rate
+        // (in arrival order, behind the flooder's backlog, each would wait
+        // out its 1-s sync after every gradient: a few per second)
+        for w in ["w0", "w1"] {
+            assert!(
+                during(w) >= 0.25 * base(w),
+                "{w}: {:.0}/s flooded vs {:.0}/s",
+                during(w),
+                base(w)
+            );
+        }
+        // and the server's memory stays bounded: the flooder's queue holds
+        // at most 8 gradients of 0.5 MB
+        assert!(
+            rss_max - rss0 <= 100.0,
+            "server RSS grew from {rss0:.0} to {rss_max:.0} MiB"
+        );
+        session.close().await.unwrap();
+    });
+}
