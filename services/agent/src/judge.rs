@@ -84,6 +84,26 @@ impl Record {
         }
     }
 
+    /// Its state, for a checkpoint.
+    pub fn learnt(&self) -> crate::checkpoint::Learnt {
+        crate::checkpoint::Learnt {
+            best_reward: self.best_reward,
+            first_at_target: self.first_at_target,
+            judged_steps: self.judged_steps,
+            best: self.best.clone(),
+            solved_at: self.solved_at,
+        }
+    }
+
+    /// Takes up the state of a checkpoint.
+    pub fn restore(&mut self, l: crate::checkpoint::Learnt) {
+        self.best_reward = l.best_reward;
+        self.first_at_target = l.first_at_target;
+        self.judged_steps = l.judged_steps;
+        self.best = l.best;
+        self.solved_at = l.solved_at;
+    }
+
     /// Episode number `episode` (from 1) ended with `reward`.
     pub fn on_episode(&mut self, episode: u64, reward: f64) {
         self.best_reward = self.best_reward.max(reward);

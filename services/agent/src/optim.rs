@@ -126,6 +126,36 @@ impl Optimizer {
         }
     }
 
+    /// Checks state read from a file against `len` parameters: every
+    /// vector's length, the split, and finite moments (a second moment is
+    /// never negative). A bad one would panic or poison every later update.
+    pub fn validate(&self, len: usize) -> Result<(), String> {
+        let m_len = match self.config.kind {
+            OptimizerKind::Adam => len,
+            OptimizerKind::Rmsprop => 0,
+        };
+        if self.v.len() != len || self.m.len() != m_len {
+            return Err(format!(
+                "optimizer moments of {} and {} values, expected {m_len} and {len}",
+                self.m.len(),
+                self.v.len()
+            ));
+        }
+        if self.split > len {
+            return Err(format!(
+                "optimizer split {} beyond its {len} parameters",
+                self.split
+            ));
+        }
+        if let Some(i) = self.m.iter().position(|x| !x.is_finite()) {
+            return Err(format!("non-finite first moment at {i}"));
+        }
+        if let Some(i) = self.v.iter().position(|x| !(x.is_finite() && *x >= 0.0)) {
+            return Err(format!("second moment at {i} is {}", self.v[i]));
+        }
+        Ok(())
+    }
+
     /// Number of parameters it is sized for.
     pub fn len(&self) -> usize {
         self.v.len()
@@ -165,6 +195,16 @@ impl Optimizer {
             }
         };
         let (sa, sc) = (scale(actor_norm) as f32, scale(critic_norm) as f32);
+        // no element's square may overflow f32: a second moment that turns
+        // infinite freezes its parameter for good (every element is at most
+        // its part's norm, so this bound is enough)
+        let limit = f64::from(f32::MAX.sqrt());
+        if actor_norm * f64::from(sa) >= limit || critic_norm * f64::from(sc) >= limit {
+            return Err(AgentError::NonFinite {
+                what: "squared gradient (norm over 1.8e19)",
+                index: 0,
+            });
+        }
         self.t += 1;
         let decay = c.decay as f32;
         let eps = c.eps as f32;
@@ -178,9 +218,11 @@ impl Optimizer {
             }
             OptimizerKind::Adam => {
                 let b1 = c.momentum as f32;
-                let t = self.t as i32;
-                let bc1 = 1.0 - (c.momentum).powi(t);
-                let bc2 = 1.0 - (c.decay).powi(t);
+                // the step count as f64: exact to 2^53 updates, and no
+                // wrap-around (an i32 exponent turns negative after 2^31)
+                let t = self.t as f64;
+                let bc1 = 1.0 - (c.momentum).powf(t);
+                let bc2 = 1.0 - (c.decay).powf(t);
                 let step_a = (c.actor_lr * bc2.sqrt() / bc1) as f32;
                 let step_c = (c.critic_lr * bc2.sqrt() / bc1) as f32;
                 let (ma, mc) = self.m.split_at_mut(split);
@@ -290,5 +332,63 @@ mod tests {
         assert!(o.apply(&mut p, &[1.0, 0.0]).is_err());
         assert_eq!(p, vec![1.0; 3]);
         assert_eq!(o.t, 0);
+    }
+
+    #[test]
+    fn a_huge_finite_gradient_is_refused_before_it_poisons_a_moment() {
+        for kind in [OptimizerKind::Adam, OptimizerKind::Rmsprop] {
+            // clipping off, as every experiment config has it
+            let cfg = OptimizerConfig {
+                kind,
+                max_grad_norm: 0.0,
+                ..OptimizerConfig::default()
+            };
+            let mut o = Optimizer::new(cfg, 2, 1);
+            let mut p = vec![1.0f32; 2];
+            // 2e19² overflows f32: it would make v infinite for good
+            assert!(o.apply(&mut p, &[2e19, 0.0]).is_err(), "{kind:?}");
+            assert_eq!((o.t, p.clone()), (0, vec![1.0; 2]));
+            assert!(o.v.iter().all(|v| v.is_finite()));
+            // the largest still taken leaves every moment and weight finite
+            o.apply(&mut p, &[1e19, 0.0]).unwrap();
+            o.apply(&mut p, &[1.0, 0.0]).unwrap();
+            assert!(o.validate(2).is_ok(), "{kind:?}: {:?}", o.v);
+            assert!(p.iter().all(|x| x.is_finite()), "{kind:?}: {p:?}");
+        }
+    }
+
+    #[test]
+    fn the_adam_step_count_has_no_wrap_around() {
+        let mut o = Optimizer::new(OptimizerConfig::default(), 2, 1);
+        // past i32::MAX updates: the bias corrections are ~1, not garbage
+        o.t = u64::from(u32::MAX) + 7;
+        let mut p = vec![0.0f32; 2];
+        o.apply(&mut p, &[1.0, 1.0]).unwrap();
+        assert!(p.iter().all(|x| x.is_finite() && *x < 0.0), "{p:?}");
+    }
+
+    #[test]
+    fn validate_names_what_is_wrong_with_stored_state() {
+        let good = Optimizer::new(OptimizerConfig::default(), 4, 2);
+        assert!(good.validate(4).is_ok());
+        assert!(good
+            .validate(5)
+            .unwrap_err()
+            .contains("of 4 and 4 values, expected 5 and 5"));
+        let mut m_short = good.clone();
+        m_short.m.pop();
+        assert!(m_short.validate(4).unwrap_err().contains("moments of 3"));
+        let mut split = good.clone();
+        split.split = 9;
+        assert!(split.validate(4).unwrap_err().contains("split 9"));
+        let mut inf = good.clone();
+        inf.v[1] = f32::INFINITY;
+        assert!(inf.validate(4).unwrap_err().contains("second moment at 1"));
+        let mut neg = good.clone();
+        neg.v[2] = -1.0;
+        assert!(neg.validate(4).is_err());
+        let mut nan = good;
+        nan.m[0] = f32::NAN;
+        assert!(nan.validate(4).unwrap_err().contains("first moment at 0"));
     }
 }

@@ -161,6 +161,13 @@ fn checkpoint() -> Checkpoint {
         optimizer,
         rng_state: vec![1, 2, 3],
         config_hash: "cafe".into(),
+        learnt: agent::checkpoint::Learnt {
+            best_reward: 3.5,
+            first_at_target: Some(2),
+            judged_steps: Some(100),
+            best: Some((100, weights.clone())),
+            solved_at: None,
+        },
     }
 }
 
