@@ -150,6 +150,89 @@ fn mutated_messages_never_panic_nor_over_allocate() {
     });
 }
 
+/// A gradient of `n` floats, framed as the real ones are.
+fn big_gradient(n: usize) -> Vec<u8> {
+    let g = Gradient {
+        base_version: 1,
+        incarnation: 2,
+        seq: 3,
+        steps: 10,
+        period: 10,
+        episode_reward: 1.0,
+        grad: vec![0.5; n],
+    };
+    encode_gradient(&envelope(), &g)
+}
+
+/// JSON nested `depth` deep around a long array: the shapes that make a
+/// parser allocate or recurse the most for its size.
+fn json_body(depth: usize, width: usize, item: &str) -> String {
+    let mut s = String::new();
+    for _ in 0..depth {
+        s.push('[');
+    }
+    s.push_str(&vec![item; width].join(","));
+    for _ in 0..depth {
+        s.push(']');
+    }
+    s
+}
+
+#[test]
+fn structure_aware_inputs_up_to_1_mib_never_panic_nor_over_allocate() {
+    // fewer cases: each input is up to 1 MiB
+    let cfg = ProptestConfig {
+        cases: (config().cases / 20).max(50),
+        ..config()
+    };
+    let end = deadline();
+    let kinds = (0usize..5, 1usize..(1 << 20), 0usize..300, any::<u64>());
+    proptest!(cfg, |((kind, size, depth, val) in kinds)| {
+        if Instant::now() >= end {
+            return Ok(());
+        }
+        let b: Vec<u8> = match kind {
+            // a real gradient of up to 1 MiB with one length field overwritten
+            0 => {
+                let mut b = big_gradient(size / 4);
+                let at = (val as usize) % b.len();
+                for (i, x) in (val as u32).to_le_bytes().iter().enumerate() {
+                    if let Some(t) = b.get_mut(at + i) { *t = *x; }
+                }
+                b
+            }
+            // a real header followed by random bytes
+            1 => {
+                let mut b = big_gradient(16);
+                b.truncate(24.min(b.len()));
+                let mut x = val;
+                b.extend((0..size).map(|_| {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    (x >> 56) as u8
+                }));
+                b
+            }
+            // the envelope of a JSON message around a deep or long body
+            2 | 3 => {
+                let item = if kind == 2 { "0" } else { "{\"a\":[]}" };
+                let width = (size / (item.len() + 1)).max(1);
+                format!(
+                    "{{\"magic\":\"BA3C\",\"protocol\":1,\"run\":\"run1\",\"sender\":\"w0\",\"body\":{}}}",
+                    json_body(depth, width, item)
+                )
+                .into_bytes()
+            }
+            // a string field of up to 1 MiB
+            _ => format!(
+                "{{\"magic\":\"BA3C\",\"protocol\":1,\"run\":\"{}\",\"sender\":\"w0\",\"body\":{{\"command\":\"stop\"}}}}",
+                "r".repeat(size)
+            )
+            .into_bytes(),
+        };
+        decode_all(&b)?;
+    });
+}
+
 #[test]
 fn the_cap_refuses_what_a_trusted_length_field_would_ask() {
     // the negative control: a 4 GB request (a u32 length taken at its
