@@ -12,6 +12,7 @@ pub mod args;
 pub mod bench;
 pub mod eval;
 pub mod experiments;
+pub mod flood;
 pub mod health;
 pub mod render;
 pub mod report;

@@ -12,6 +12,8 @@
 
 use std::fs;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
@@ -43,6 +45,10 @@ pub struct SoakArgs {
     /// Largest allowed growth of the server's memory after warm-up.
     #[arg(long, default_value_t = 0.10)]
     pub max_growth: f64,
+    /// Also run a client that floods the server with valid gradients as
+    /// fast as the link takes them (`biped::flood`).
+    #[arg(long)]
+    pub flood: bool,
 }
 
 impl SoakArgs {
@@ -76,6 +82,7 @@ impl SoakArgs {
             kill_every,
             warmup,
             max_growth: self.max_growth,
+            flood: self.flood,
         })
     }
 }
@@ -105,6 +112,8 @@ pub struct SoakOpts {
     pub warmup: Duration,
     /// Largest allowed growth of the server's RSS after warm-up (0.10 = 10 %).
     pub max_growth: f64,
+    /// Run the flooder beside the workers.
+    pub flood: bool,
 }
 
 /// What a soak measured.
@@ -135,6 +144,11 @@ pub struct SoakReport {
     pub rss_growth: f64,
     /// Dropped messages at the server.
     pub rejected: u64,
+    /// With `--flood`: gradients the flooder sent, per second.
+    pub flood_sent_per_s: Option<f64>,
+    /// With `--flood`: of the gradients the last server incarnation applied,
+    /// the real workers' share (the flooder has the rest).
+    pub workers_share: Option<f64>,
     /// Whether every check passed.
     pub passed: bool,
 }
@@ -197,6 +211,18 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         sup.worker(&format!("w{i}"), &format!("w{i}-{n}"), &[])
     };
     let mut server = start_server(0)?;
+    let stop_flood = Arc::new(AtomicBool::new(false));
+    let flooder = if o.flood {
+        let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
+        Some(crate::flood::spawn(
+            &cfg.net,
+            &cfg.run.name,
+            n,
+            stop_flood.clone(),
+        )?)
+    } else {
+        None
+    };
     let mut workers: Vec<Proc> = (0..o.workers)
         .map(|i| start_worker(i, 0))
         .collect::<Result<_>>()?;
@@ -245,6 +271,14 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         ));
     }
     bar.finish_and_clear();
+    stop_flood.store(true, Ordering::SeqCst);
+    let flood = match flooder {
+        Some(h) => Some(
+            h.join()
+                .map_err(|_| anyhow::anyhow!("the flooder panicked"))??,
+        ),
+        None => None,
+    };
     server.proc.terminate();
     server.proc.wait_or_kill(Duration::from_secs(20));
     if let Some(w) = server.warm_rss {
@@ -296,6 +330,21 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         rss_kib: rss_done,
         rss_growth: growth,
         rejected: summary.rejected.total(),
+        flood_sent_per_s: flood
+            .as_ref()
+            .map(|f| f.sent as f64 / t0.elapsed().as_secs_f64()),
+        workers_share: flood
+            .as_ref()
+            .and_then(|f| f.last_progress.as_ref())
+            .map(|p| {
+                let all: u64 = p.gradients.values().sum();
+                let flooder = p
+                    .gradients
+                    .get(crate::flood::FLOOD_ID)
+                    .copied()
+                    .unwrap_or(0);
+                (all - flooder) as f64 / all.max(1) as f64
+            }),
         passed,
     };
     fs::write(
