@@ -100,6 +100,98 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
 }
 
 #[test]
+fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistently() {
+    let _g = lock();
+    // no periodic checkpoint within the test: the first is the final one
+    let mut c = Cluster::new("episodes = 80\nstop_when_solved = false\ncheckpoint_every_s = 3600");
+    let server = c.server();
+    c.worker("w0");
+    c.wait_for("30 episodes counted", 120, || {
+        (c.episodes() >= 30).then_some(())
+    });
+    c.kill9(server);
+    assert_eq!(c.newest_checkpoint(), None, "killed before any checkpoint");
+    let before = c.episodes();
+    assert!(before >= 30);
+    c.server();
+    let s = c.wait_summary(300);
+    assert!(s.completed, "{s:?}");
+    assert_eq!(s.resumed_from, None, "{s:?}");
+    let numbers: Vec<u64> = c
+        .dir()
+        .read_metrics()
+        .unwrap()
+        .iter()
+        .map(|m| m.episode)
+        .collect();
+    // the lines of the lost weights are gone: 1..=80 once each, not
+    // 1..=before followed by 1..=80
+    assert_eq!(
+        numbers,
+        (1..=80).collect::<Vec<_>>(),
+        "{before} lines before the kill"
+    );
+    let judged = c.dir().read_judged().unwrap().unwrap_or_default();
+    assert!(
+        judged.windows(2).all(|w| w[0].episode < w[1].episode),
+        "judgements in order, none repeated: {:?}",
+        judged.iter().map(|j| j.episode).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn a_second_server_or_train_on_a_running_run_is_refused_and_touches_nothing() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let server = c.server();
+    c.worker("w0");
+    c.wait_for("20 episodes counted", 120, || {
+        (c.episodes() >= 20).then_some(())
+    });
+    let config = fs::read(c.dir().config_path()).unwrap();
+    let dir = c.dir().path().display().to_string();
+    let other = cluster::free_port().unwrap();
+    let listen = format!("tcp/127.0.0.1:{other}");
+    // the same run directory, another port
+    let out = biped_output(&["param-server", "--run-dir", &dir, "--listen", &listen]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("already running") && err.contains("server.lock"),
+        "{err}"
+    );
+    // started from the run's own config (which names this run directory):
+    // refused before config.toml is rewritten
+    let cfg = c.tmp().join("copy.toml");
+    fs::write(&cfg, &config).unwrap();
+    let cfg = cfg.display().to_string();
+    for args in [
+        vec!["param-server", "--config", &cfg, "--listen", &listen],
+        vec!["train", "--config", &cfg],
+    ] {
+        let out = biped_output(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains("already running"), "{args:?}: {err}");
+    }
+    assert_eq!(fs::read(c.dir().config_path()).unwrap(), config);
+    // and the first server goes on with its numbering intact
+    let n = c.episodes();
+    c.wait_for("10 more episodes", 120, || {
+        (c.episodes() >= n + 10).then_some(())
+    });
+    assert!(c.procs[server].running());
+    let numbers: Vec<u64> = c
+        .dir()
+        .read_metrics()
+        .unwrap()
+        .iter()
+        .map(|m| m.episode)
+        .collect();
+    assert_eq!(numbers, (1..=numbers.len() as u64).collect::<Vec<_>>());
+}
+
+#[test]
 fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     let _g = lock();
     // the bad messages go first, before any worker starts, so that they are
@@ -163,6 +255,12 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         (
             proto::keys::grad(&run, "evil"),
             vec![0u8; proto::max_binary_len(n) + 1],
+        ),
+        // a valid gradient on a 40,000-character worker id (measured once
+        // to make every later weights message undecodable at the workers)
+        (
+            proto::keys::grad(&run, &"x".repeat(40_000)),
+            proto::encode_gradient(&me, &good(vec![0.0; n])),
         ),
         // an episode report with a NaN reward
         (proto::keys::episode(&run, "evil"), {
@@ -275,9 +373,10 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     let s = c.wait_summary(300);
     assert!(s.completed, "{s:?}");
     let r = &s.rejected;
-    // malformed: the garbage, the bad report, the truncated gradient, and
-    // the NaN report (JSON has no NaN: it travels as null and is refused)
-    assert_eq!(r.malformed, 4, "{s:?}");
+    // malformed: the garbage, the bad report, the truncated gradient, the
+    // long id, and the NaN report (JSON has no NaN: it travels as null and
+    // is refused)
+    assert_eq!(r.malformed, 5, "{s:?}");
     assert_eq!(r.foreign_run, 1, "{s:?}");
     assert_eq!(r.non_finite, 1, "{s:?}");
     assert_eq!(r.wrong_length, 1, "{s:?}");
@@ -726,4 +825,88 @@ fn pinning_weights(me: &proto::Envelope, incarnation: u64, n: usize) -> Vec<u8> 
             weights: vec![0.0; n],
         },
     )
+}
+
+#[test]
+fn a_full_disk_holds_back_the_run_files_but_not_training_and_loses_no_episode() {
+    let _g = lock();
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let server = c.server();
+    c.worker("w0");
+    c.wait_for("20 episodes counted", 120, || {
+        (c.episodes() >= 20).then_some(())
+    });
+    let pid = c.procs[server].pid().to_string();
+    let metrics = c.dir().metrics_path();
+    // a file-size limit just above metrics.jsonl's size: its next lines,
+    // every checkpoint and model write fail (EFBIG), as on a full disk
+    let limit = fs::metadata(&metrics).unwrap().len() + 2000;
+    let prlimit = |soft: &str| {
+        let out = Command::new("prlimit")
+            .args(["--pid", &pid, &format!("--fsize={soft}:unlimited")])
+            .output()
+            .expect("prlimit (util-linux) runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    prlimit(&limit.to_string());
+    let ck_before = c.newest_checkpoint();
+    // training goes on: the server counts episodes the file cannot hold
+    // (the server's own log is under the same limit: the test reads the
+    // files and the progress, not the log)
+    let rt = process::runtime().unwrap();
+    let endpoint = c.endpoint();
+    let run = c.run.clone();
+    let on_disk = rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        let p = progress_until(
+            &session,
+            &run,
+            120,
+            "40 episodes counted past the file",
+            |p| p.episodes >= c.episodes() + 40,
+        )
+        .await;
+        session.close().await.unwrap();
+        p.episodes
+    });
+    assert!(c.procs[server].running(), "{}", c.logs());
+    assert!(fs::metadata(&metrics).unwrap().len() <= limit);
+    assert_eq!(
+        c.newest_checkpoint(),
+        ck_before,
+        "no checkpoint while the disk is full"
+    );
+    // space returns: the kept lines are written, checkpoints resume
+    prlimit("unlimited");
+    c.wait_for("the kept lines on disk", 60, || {
+        (c.episodes() >= on_disk).then_some(())
+    });
+    c.wait_for("a new checkpoint", 60, || {
+        (c.newest_checkpoint() != ck_before).then_some(())
+    });
+    c.procs[server].terminate();
+    let s = c.wait_summary(60);
+    let numbers: Vec<u64> = c
+        .dir()
+        .read_metrics()
+        .unwrap()
+        .iter()
+        .map(|m| m.episode)
+        .collect();
+    assert_eq!(
+        numbers,
+        (1..=s.episodes).collect::<Vec<_>>(),
+        "every episode on disk once, in order: {s:?}"
+    );
+    // no half line, no temporary file left behind
+    let left: Vec<_> = fs::read_dir(c.dir().checkpoints())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }

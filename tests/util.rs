@@ -53,8 +53,14 @@ impl Cluster {
         let tmp = tempfile::tempdir().expect("temp dir");
         let port = cluster::free_port().expect("a free port");
         let run = format!("t{port}");
+        // checkpoints every 0.2 s unless `train` says otherwise
+        let ck = if train.contains("checkpoint_every_s") {
+            ""
+        } else {
+            "checkpoint_every_s = 0.2\n"
+        };
         let cfg = format!(
-            "[run]\nname = \"{run}\"\nseed = 3\ndir = \"{}\"\n\n[train]\ncheckpoint_every_s = 0.2\nprogress_hz = 10.0\n{train}\n\n[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n",
+            "[run]\nname = \"{run}\"\nseed = 3\ndir = \"{}\"\n\n[train]\n{ck}progress_hz = 10.0\n{train}\n\n[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n",
             tmp.path().display()
         );
         let dir = RunDir::new(tmp.path().join(&run));

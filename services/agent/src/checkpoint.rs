@@ -37,6 +37,9 @@ pub struct Checkpoint {
     /// What the run has learnt by the judging rule: the best judged weights
     /// and the counters, so that a restart forgets none of them.
     pub learnt: Learnt,
+    /// The run's resolved config (TOML) when it was written, so that a
+    /// resume under another one can name the differences (empty in format 1).
+    pub config: String,
 }
 
 /// The judging record's state ([`crate::Record`] without its rule).
@@ -166,6 +169,7 @@ impl Checkpoint {
                 rng_state: v1.rng_state,
                 config_hash: v1.config_hash,
                 learnt: Learnt::default(),
+                config: String::new(),
             };
             (ck, used)
         } else {
@@ -235,6 +239,7 @@ mod tests {
                 best: Some((40, vec![0.5; n])),
                 solved_at: None,
             },
+            config: "[run]\nname = \"r\"\n".into(),
         }
     }
 

@@ -134,7 +134,22 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
             meta.shape.hidden
         )));
     }
-    let mut flat = Vec::with_capacity(meta.shape.len());
+    // bounded before anything is allocated: the tensors must be in the file
+    if meta.shape.hidden.len() > 16 {
+        return Err(file_err(format!(
+            "{} hidden layers: at most 16",
+            meta.shape.hidden.len()
+        )));
+    }
+    let n = meta.shape.len();
+    if n > crate::config::MAX_PARAMS || n.saturating_mul(4) > bytes.len() {
+        return Err(file_err(format!(
+            "the metadata claims {n} parameters ({} bytes), but the file has {} bytes",
+            n.saturating_mul(4),
+            bytes.len()
+        )));
+    }
+    let mut flat = Vec::with_capacity(n);
     for (name, dims) in meta.shape.params() {
         let t = st
             .tensor(&name)

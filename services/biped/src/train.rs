@@ -66,8 +66,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let view = if args.json { View::Json } else { View::Bar };
     let dir = RunDir::of(&cfg);
     if args.in_process {
+        // held for the whole run: it writes the run's files itself
+        let _lock = dir.lock()?;
         return in_process(&cfg, &dir);
     }
+    // nothing of a running run is touched: the lock is free (its
+    // param-server takes it next) or this refuses before writing anything
+    drop(dir.lock()?);
     // the run directory's config.toml is the children's only config
     dir.write_config(&cfg)?;
     let exe = std::env::current_exe().context("cannot find the biped executable")?;

@@ -4,9 +4,9 @@
 //! on at once; a broadcaster thread publishes the newest one offered. A
 //! message not yet sent when a newer one arrives is superseded (workers
 //! only ever want the newest weights). A publish that takes longer than
-//! [`STALL`] (a subscriber that stopped reading: zenoh blocks, then closes
-//! that peer's transport after its `wait_before_close`) is counted as
-//! stalled; it holds up the broadcaster, never the learner.
+//! [`STALL`] (a subscriber that stopped reading) is counted as stalled, and
+//! the broadcaster then pauses for [`STALL`] so that zenoh can close the
+//! stuck transport; it holds up the broadcaster, never the learner.
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -127,12 +127,16 @@ pub fn spawn<T: Send + 'static>(
                     match &r {
                         Err(e) => tracing::warn!("cannot publish the weights: {e:#}"),
                         Ok(()) => tracing::warn!(
-                            "publishing the weights took {:.1} s: a subscriber is not reading (zenoh drops it after its wait_before_close); the learner goes on (logged at most once a minute)",
+                            "publishing the weights took {:.1} s: a subscriber is not reading; the learner goes on (logged at most once a minute)",
                             took.as_secs_f64()
                         ),
                     }
                 }
                 l2.count(took, r.is_ok());
+                if took > STALL {
+                    // give a stuck transport time to close before the next
+                    std::thread::sleep(STALL);
+                }
             }
         })?;
     Ok((latest, handle))

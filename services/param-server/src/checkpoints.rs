@@ -80,6 +80,7 @@ mod tests {
             rng_state: vec![7],
             config_hash: "x".into(),
             learnt: Default::default(),
+            config: String::new(),
         }
     }
 

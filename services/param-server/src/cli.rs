@@ -81,10 +81,17 @@ pub fn main_with(args: Args) -> Result<()> {
         .unwrap_or_else(|| RunDir::of(&cfg));
     let rt = process::runtime()?;
     rt.block_on(async move {
+        // a file-size limit (RLIMIT_FSIZE) must give a write error, as a
+        // full disk does, not kill the server: SIGXFSZ (25 on Linux) gets a
+        // handler, which replaces its default action for good
+        #[cfg(target_os = "linux")]
+        let _xfsz = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(25));
         let session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
         if !from_dir {
             // the run directory records the configuration it was started
-            // with (once it could start with it)
+            // with (once it could start with it), unless a server of the
+            // run holds it (then `run` refuses, with nothing touched)
+            drop(dir.lock()?);
             dir.write_config(&cfg)?;
         }
         let shutdown = process::shutdown_on_signal();

@@ -123,9 +123,18 @@ impl ServerState {
                     learner.weights.len()
                 );
             }
+            if ck.optimizer.config.kind != cfg.agent.optimizer.kind {
+                anyhow::bail!(
+                    "the checkpoint's optimizer is {:?} but the config's agent.optimizer.kind is {:?}: their moments do not carry over; resume with the checkpoint's kind, or start a new run (another run.name or run directory)",
+                    ck.optimizer.config.kind,
+                    cfg.agent.optimizer.kind
+                );
+            }
             learner.weights = ck.weights;
             learner.version = ck.version;
             learner.optimizer = ck.optimizer;
+            // the moments carry over; the settings are the config's
+            learner.optimizer.config = cfg.agent.optimizer;
             episodes = ck.episodes;
             record.restore(ck.learnt);
         }
@@ -338,6 +347,7 @@ impl ServerState {
             rng_state: self.incarnation.to_le_bytes().to_vec(),
             config_hash: self.cfg.hash(),
             learnt: self.record.learnt(),
+            config: self.cfg.to_toml(),
         }
     }
 
@@ -501,6 +511,26 @@ mod tests {
         assert_eq!(r.record.best, c.record.best);
         assert_eq!(r.record.model_judged_steps(), Some(300));
         assert_eq!(r.progress(false).best_reward, 77.0);
+    }
+
+    #[test]
+    fn a_resume_honours_the_configs_optimizer_settings_and_refuses_another_kind() {
+        let c = core();
+        let ck = c.checkpoint();
+        let mut cfg = c.cfg.clone();
+        cfg.agent.optimizer.actor_lr *= 0.5;
+        let r = ServerState::new(cfg.clone(), Some(ck.clone()), 1).unwrap();
+        assert_eq!(r.learner.optimizer.config, cfg.agent.optimizer);
+        assert_eq!(
+            r.learner.optimizer.v, ck.optimizer.v,
+            "the moments carry over"
+        );
+        cfg.agent.optimizer.kind = match cfg.agent.optimizer.kind {
+            agent::optim::OptimizerKind::Adam => agent::optim::OptimizerKind::Rmsprop,
+            agent::optim::OptimizerKind::Rmsprop => agent::optim::OptimizerKind::Adam,
+        };
+        let e = ServerState::new(cfg, Some(ck), 1).unwrap_err().to_string();
+        assert!(e.contains("agent.optimizer.kind"), "{e}");
     }
 
     #[test]

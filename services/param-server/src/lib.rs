@@ -52,7 +52,23 @@ pub async fn run(
     let cfg = opts.config.clone();
     let run = cfg.run.name.clone();
     let dir = RunDir::new(&opts.run_dir);
-    dir.create()?;
+    // one server per run directory (an OS lock, gone with the process)
+    let _lock = dir.lock()?;
+    // and one per run on the network this session reaches
+    let others = session
+        .liveliness()
+        .get(keys::alive_all(&run, "server"))
+        .timeout(Duration::from_millis(500))
+        .await
+        .zerr()?;
+    if let Ok(reply) = others.recv_async().await {
+        if let Ok(token) = reply.result() {
+            anyhow::bail!(
+                "another param-server of run `{run}` is live ({}): stop it first, or use another run.name",
+                token.key_expr()
+            );
+        }
+    }
     for p in dir.remove_stale_tmp() {
         tracing::info!("removed {}, left by an interrupted write", p.display());
     }
@@ -70,15 +86,45 @@ pub async fn run(
             c.episodes
         );
         if c.config_hash != cfg.hash() {
-            tracing::warn!(
-                "checkpoint {} was written under another config (hash {} vs {})",
-                p.display(),
-                c.config_hash,
-                cfg.hash()
-            );
+            // the config is honoured (the optimizer's moments carry over,
+            // its settings are the config's); the differences are named
+            let diffs = cfg.differences(&c.config);
+            if c.config.is_empty() || diffs.is_empty() {
+                tracing::warn!(
+                    "checkpoint {} was written under another config (hash {} vs {}); resuming under this one",
+                    p.display(),
+                    c.config_hash,
+                    cfg.hash()
+                );
+            } else {
+                tracing::warn!(
+                    "checkpoint {} was written under another config; resuming under this one, which changes {}",
+                    p.display(),
+                    diffs.join(", ")
+                );
+            }
         }
-        dir.trim_metrics(c.episodes)?;
     }
+    // episode numbers never repeat: lines past the checkpoint (or every
+    // line, when there is none: a crash before the first one) belong to
+    // weights that are gone
+    let kept = resume.as_ref().map_or(0, |(_, c)| c.episodes);
+    // a full disk is waited out here (never a crash loop under a restart
+    // policy), logged once a minute
+    let mut disk = Disk::default();
+    loop {
+        match dir.trim_metrics(kept).and_then(|()| dir.trim_judged(kept)) {
+            Ok(()) => break,
+            Err(e) => {
+                disk.failed("the run's lines", &e);
+                tokio::select! {
+                    _ = tokio::time::sleep(disk.backoff) => {}
+                    _ = process::wait_true(&mut shutdown) => anyhow::bail!("stopped while the disk refused writes: {e}"),
+                }
+            }
+        }
+    }
+    disk.ok();
     let incarnation: u64 = rand::random();
     let mut core = ServerState::new(cfg.clone(), resume.map(|(_, c)| c), incarnation)?;
     let me = Envelope {
@@ -152,9 +198,14 @@ pub async fn run(
         })
         .await
         .zerr()?;
+    // Drop, not Block: a subscriber that stopped reading (a worker killed
+    // behind a QUIC link, which no reset announces) must not hold a zenoh
+    // queue lock while zenoh closes its transport (eclipse-zenoh/zenoh#1876,
+    // #2709: with Block every new session then stalls); a worker that misses
+    // a broadcast fetches the weights by query after its sync timeout
     let weights_pub = session
         .declare_publisher(wkey)
-        .congestion_control(CongestionControl::Block)
+        .congestion_control(CongestionControl::Drop)
         .await
         .zerr()?;
     let progress_pub = session
@@ -261,6 +312,54 @@ fn write_model(dir: &RunDir, core: &ServerState) -> Result<()> {
     Ok(())
 }
 
+/// Writes the disk refused (a full disk): the server keeps training, keeps
+/// what it could not write, retries with a backoff (0.1 s doubling to
+/// 30 s) and logs it at most once a minute.
+#[derive(Debug, Default)]
+struct Disk {
+    failures: u64,
+    last_log: Option<Instant>,
+    next_try: Option<Instant>,
+    backoff: Duration,
+}
+
+impl Disk {
+    fn failed(&mut self, what: &str, e: &dyn std::fmt::Display) {
+        self.failures += 1;
+        if self
+            .last_log
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
+        {
+            self.last_log = Some(Instant::now());
+            tracing::warn!(
+                "cannot write {what}: {e}; training goes on, what was not written is kept and retried ({} failed writes so far; logged at most once a minute)",
+                self.failures
+            );
+        }
+        self.backoff =
+            (self.backoff * 2).clamp(Duration::from_millis(100), Duration::from_secs(30));
+        self.next_try = Some(Instant::now() + self.backoff);
+    }
+
+    fn ok(&mut self) {
+        if self.failures > 0 {
+            tracing::info!(
+                "the run directory takes writes again (after {} failed writes)",
+                self.failures
+            );
+        }
+        *self = Self::default();
+    }
+
+    fn due(&self) -> bool {
+        self.next_try.is_none_or(|t| Instant::now() >= t)
+    }
+
+    fn troubled(&self) -> bool {
+        self.failures > 0
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn compute_loop(
     core: &mut ServerState,
@@ -288,6 +387,8 @@ fn compute_loop(
     let mut last_judged = u64::MAX;
     let mut judge_pending = false;
     let mut judge_pace = crate::core::Pace::new(0.2);
+    let mut disk = Disk::default();
+    let mut model_pending = false;
     // publish the starting weights at once, for workers already waiting
     let w = encode_weights(me, core);
     let w = ZBytes::from(w);
@@ -314,7 +415,10 @@ fn compute_loop(
                         continue;
                     }
                     if let Some(line) = core.on_episode(&w, &bytes) {
-                        metrics.push(&line)?;
+                        // kept in memory while the disk refuses it
+                        if let Err(e) = metrics.push(&line) {
+                            disk.failed("metrics.jsonl", &e);
+                        }
                         judge_pending |= core.judge_due();
                         if core.finished() {
                             finished = true;
@@ -336,14 +440,22 @@ fn compute_loop(
             if core.record.model_judged_steps() > best_before {
                 // a better model: on disk at once, so that a run that never
                 // ends still yields one
-                write_model(dir, core)?;
+                model_pending = true;
+                if let Err(e) = write_model(dir, core) {
+                    disk.failed("model.safetensors", &e);
+                } else {
+                    model_pending = false;
+                }
             }
-            judged.push(&JudgedLine {
+            let line = JudgedLine {
                 episode: core.episodes,
                 version: core.learner.version,
                 steps,
                 seconds: started.elapsed().as_secs_f64(),
-            })?;
+            };
+            if let Err(e) = judged.push(&line) {
+                disk.failed("judged.jsonl", &e);
+            }
             // every 100 episodes, and whenever it changes, at info
             if steps != last_judged || core.episodes.is_multiple_of(100) {
                 tracing::info!(
@@ -377,25 +489,82 @@ fn compute_loop(
             last_progress = Instant::now();
             publish_progress(proto::encode_json(me, &core.progress(false)))?;
         }
+        if disk.troubled() && disk.due() {
+            let r = metrics
+                .retry()
+                .and_then(|()| judged.retry())
+                .map_err(anyhow::Error::from)
+                .and_then(|()| {
+                    if model_pending {
+                        write_model(dir, core)
+                    } else {
+                        Ok(())
+                    }
+                });
+            match r {
+                Ok(()) => {
+                    model_pending = false;
+                    disk.ok();
+                }
+                Err(e) => disk.failed("the run directory", &e),
+            }
+        }
+        // a checkpoint only once every episode it counts is on disk
+        // (fsynced), so that a resume never leaves a gap in the numbering
         if last_ck.elapsed() >= ck_every
             && (core.learner.version != ck_version || core.episodes != ck_episodes)
+            && metrics.pending() == 0
         {
             last_ck = Instant::now();
-            checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
-            ck_version = core.learner.version;
-            ck_episodes = core.episodes;
+            let r = metrics
+                .sync()
+                .and_then(|()| judged.sync())
+                .map_err(anyhow::Error::from)
+                .and_then(|()| {
+                    checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints).map(|_| ())
+                });
+            match r {
+                Ok(()) => {
+                    ck_version = core.learner.version;
+                    ck_episodes = core.episodes;
+                }
+                Err(e) => disk.failed("a checkpoint", &e),
+            }
         }
     };
     weights.close();
     core.shed = inbox.shed();
     core.broadcast = weights.stats();
-    metrics.sync()?;
-    judged.sync()?;
-    checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints)?;
-    if completed {
-        write_model(dir, core)?;
+    // the last writes: a few tries before giving up with the error
+    let mut tries = 0;
+    loop {
+        let r = metrics
+            .retry()
+            .and_then(|()| judged.retry())
+            .and_then(|()| metrics.sync())
+            .and_then(|()| judged.sync())
+            .map_err(anyhow::Error::from)
+            .and_then(|()| {
+                checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints).map(|_| ())
+            })
+            .and_then(|()| {
+                if completed || model_pending {
+                    write_model(dir, core)
+                } else {
+                    Ok(())
+                }
+            })
+            .and_then(|()| Ok(dir.write_summary(&summary(core, completed, resumed_from))?));
+        match r {
+            Ok(()) => break,
+            Err(e) if tries < 5 => {
+                tries += 1;
+                disk.failed("the run's last files", &e);
+                std::thread::sleep(Duration::from_secs(1));
+            }
+            Err(e) => return Err(e.context("cannot write the run's last files")),
+        }
     }
-    dir.write_summary(&summary(core, completed, resumed_from))?;
     if completed {
         publish_control(proto::encode_json(me, &Control::Stop))?;
     }

@@ -145,6 +145,49 @@ impl RunConfig {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 
+    /// Every key whose value differs between this config and `other` (the
+    /// TOML of another resolved config), as `key: other → this`, in key
+    /// order; a key only one of them has shows `(none)` on the other side.
+    pub fn differences(&self, other: &str) -> Vec<String> {
+        fn flatten(
+            prefix: &str,
+            v: &toml::Value,
+            out: &mut std::collections::BTreeMap<String, String>,
+        ) {
+            match v {
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let key = if prefix.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{prefix}.{k}")
+                        };
+                        flatten(&key, v, out);
+                    }
+                }
+                v => {
+                    out.insert(prefix.to_string(), v.to_string());
+                }
+            }
+        }
+        let table = |text: &str| {
+            let mut out = std::collections::BTreeMap::new();
+            if let Ok(v) = text.parse::<toml::Table>() {
+                flatten("", &toml::Value::Table(v), &mut out);
+            }
+            out
+        };
+        let (mine, theirs) = (table(&self.to_toml()), table(other));
+        let keys: std::collections::BTreeSet<&String> = mine.keys().chain(theirs.keys()).collect();
+        let none = "(none)".to_string();
+        keys.into_iter()
+            .filter_map(|k| {
+                let (a, b) = (theirs.get(k).unwrap_or(&none), mine.get(k).unwrap_or(&none));
+                (a != b).then(|| format!("{k}: {a} → {b}"))
+            })
+            .collect()
+    }
+
     /// A short hash of the resolved configuration.
     pub fn hash(&self) -> String {
         format!("{:08x}", crc32fast::hash(self.to_toml().as_bytes()))

@@ -357,6 +357,67 @@ impl RunDir {
         }
         write_atomic(&path, out.as_bytes())
     }
+
+    /// `server.lock`: held by the one process that trains this run.
+    pub fn lock_path(&self) -> PathBuf {
+        self.root.join("server.lock")
+    }
+
+    /// Takes the run directory's lock (an OS file lock, released when the
+    /// process ends however it ends), or says who holds it. The lock file
+    /// names its holder (`pid <n>`).
+    pub fn lock(&self) -> Result<RunLock, RunError> {
+        use std::io::{Seek, Write};
+        self.create()?;
+        let path = self.lock_path();
+        let mut file = fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)
+            .map_err(io("open", &path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                let holder = fs::read_to_string(&path).unwrap_or_default();
+                let holder = holder.trim();
+                return Err(RunError::Locked {
+                    path,
+                    holder: if holder.is_empty() {
+                        "unknown".into()
+                    } else {
+                        holder.to_string()
+                    },
+                });
+            }
+            Err(fs::TryLockError::Error(e)) => return Err(io("lock", &path)(e)),
+        }
+        file.set_len(0).map_err(io("write", &path))?;
+        file.rewind().map_err(io("write", &path))?;
+        writeln!(file, "pid {}", std::process::id()).map_err(io("write", &path))?;
+        Ok(RunLock { _file: file })
+    }
+
+    /// Keeps only the judgements made at or before `episodes` episodes.
+    pub fn trim_judged(&self, episodes: u64) -> Result<(), RunError> {
+        let path = self.judged_path();
+        let Ok(text) = fs::read_to_string(&path) else {
+            return Ok(());
+        };
+        let mut out = String::new();
+        for l in text.lines() {
+            let keep = serde_json::from_str::<JudgedLine>(l).is_ok_and(|j| j.episode <= episodes);
+            if keep {
+                out.push_str(l);
+                out.push('\n');
+            }
+        }
+        if out.len() == text.len() {
+            return Ok(());
+        }
+        write_atomic(&path, out.as_bytes())
+    }
 }
 
 /// Appends typed lines to one JSON-lines file of a run directory.
@@ -364,7 +425,14 @@ impl RunDir {
 pub struct Appender {
     path: PathBuf,
     file: fs::File,
+    // lines not yet on disk (a full disk), oldest first
+    pending: std::collections::VecDeque<String>,
+    lost: u64,
 }
+
+/// Lines an [`Appender`] keeps in memory while the disk refuses them; past
+/// this the oldest are lost (and counted).
+pub const MAX_PENDING_LINES: usize = 100_000;
 
 impl Appender {
     fn open(path: PathBuf) -> Result<Self, RunError> {
@@ -373,16 +441,52 @@ impl Appender {
             .append(true)
             .open(&path)
             .map_err(io("open", &path))?;
-        Ok(Self { path, file })
+        Ok(Self {
+            path,
+            file,
+            pending: Default::default(),
+            lost: 0,
+        })
     }
 
-    /// Appends one line.
+    /// Appends one line, after any the disk refused before. On an error
+    /// (a full disk) the file is cut back to its last whole line and the
+    /// line is kept to be written by the next `push` or [`Self::retry`].
     pub fn push<T: Serialize>(&mut self, line: &T) -> Result<(), RunError> {
         let mut s = serde_json::to_string(line).unwrap_or_default();
         s.push('\n');
-        self.file
-            .write_all(s.as_bytes())
-            .map_err(io("append to", &self.path))
+        if self.pending.len() >= MAX_PENDING_LINES {
+            self.pending.pop_front();
+            self.lost += 1;
+        }
+        self.pending.push_back(s);
+        self.retry()
+    }
+
+    /// Writes the lines kept back, oldest first.
+    pub fn retry(&mut self) -> Result<(), RunError> {
+        while let Some(s) = self.pending.front() {
+            let before = self.file.metadata().map(|m| m.len()).ok();
+            if let Err(e) = self.file.write_all(s.as_bytes()) {
+                // no half line stays behind
+                if let Some(len) = before {
+                    let _ = self.file.set_len(len);
+                }
+                return Err(io("append to", &self.path)(e));
+            }
+            self.pending.pop_front();
+        }
+        Ok(())
+    }
+
+    /// Lines waiting for the disk.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Lines lost because more than [`MAX_PENDING_LINES`] waited.
+    pub fn lost(&self) -> u64 {
+        self.lost
     }
 
     /// Flushes to the disk.
@@ -391,9 +495,34 @@ impl Appender {
     }
 }
 
+/// The run directory's lock, held until dropped (or the process ends).
+#[derive(Debug)]
+pub struct RunLock {
+    _file: fs::File,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_process_at_a_time_holds_a_run_directory() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = RunDir::new(tmp.path().join("r"));
+        dir.create().unwrap();
+        let held = dir.lock().unwrap();
+        // a second holder is refused, with the first one named (flock
+        // locks are per open file, so this is refused within one process too)
+        let e = dir.lock().unwrap_err();
+        assert!(matches!(e, RunError::Locked { .. }), "{e}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&format!("pid {}", std::process::id())) && msg.contains("already running"),
+            "{msg}"
+        );
+        drop(held);
+        let _again = dir.lock().unwrap();
+    }
 
     fn line(e: u64) -> MetricLine {
         MetricLine {

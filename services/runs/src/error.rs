@@ -36,6 +36,15 @@ pub enum RunError {
         /// What is wrong.
         reason: String,
     },
+    /// Another process holds the run directory's lock: a param-server (or
+    /// `biped train`) is running on it.
+    #[error("{} is in use by another process ({holder}): a param-server of this run is already running; stop it first, or use another run.name or run directory", path.display())]
+    Locked {
+        /// The lock file.
+        path: PathBuf,
+        /// What the lock file says of its holder.
+        holder: String,
+    },
     /// A config file with a bad key or value.
     #[error("in {}: {source}", path.display())]
     Config {

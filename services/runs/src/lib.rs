@@ -12,7 +12,7 @@ pub mod dir;
 mod error;
 
 pub use config::{RunConfig, RunSection, TrainConfig};
-pub use dir::{write_atomic, JudgedLine, MetricLine, RunDir, Summary};
+pub use dir::{write_atomic, JudgedLine, MetricLine, RunDir, RunLock, Summary};
 pub use error::{ConfigError, RunError};
 
 /// Loads and validates a run config file; every error names the file.

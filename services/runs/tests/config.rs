@@ -114,3 +114,31 @@ fn experiment_configs_are_the_papers() {
     assert_eq!(load("default").walker.hip, walker::Hip::Servo);
     assert_eq!(load("cluster").walker.hip, walker::Hip::Servo);
 }
+
+#[test]
+fn differences_name_each_changed_key_with_both_values() {
+    let old = RunConfig::default();
+    let mut new = old.clone();
+    new.agent.optimizer.actor_lr = 2e-4;
+    new.train.episodes = 7;
+    let d = new.differences(&old.to_toml());
+    assert_eq!(d.len(), 2, "{d:?}");
+    assert!(
+        d.iter()
+            .any(|l| l.starts_with("agent.optimizer.actor_lr: ") && l.ends_with(" → 0.0002")),
+        "{d:?}"
+    );
+    assert!(
+        d.iter()
+            .any(|l| l.starts_with("train.episodes: ") && l.ends_with(" → 7")),
+        "{d:?}"
+    );
+    assert!(new.differences(&new.to_toml()).is_empty());
+    // a key the other config lacks
+    let d = new.differences("[train]\nepisodes = 7\n");
+    assert!(
+        d.iter()
+            .any(|l| l.starts_with("agent.optimizer.actor_lr: (none) → ")),
+        "{d:?}"
+    );
+}

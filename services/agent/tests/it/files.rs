@@ -143,6 +143,23 @@ fn bad_model_files_are_refused_with_a_reason() {
     let lying = safetensors::serialize(tensors, Some(info)).unwrap();
     let e = model::decode(&lying).unwrap_err().to_string();
     assert!(e.contains("shape") || e.contains("missing"), "{e}");
+    // a tiny file whose metadata claims huge networks is refused by size,
+    // before anything of that size is reserved
+    let (_, mut huge) = model::decode(&bytes).unwrap();
+    huge.shape.hidden = vec![65536, 65536];
+    let mut info = hdr.metadata().clone().unwrap();
+    info.insert("biped".into(), serde_json::to_string(&huge).unwrap());
+    let tiny = safetensors::serialize(
+        Vec::<(String, safetensors::tensor::TensorView)>::new(),
+        Some(info),
+    )
+    .unwrap();
+    let e = model::decode(&tiny).unwrap_err().to_string();
+    assert!(
+        e.contains("the metadata claims") && e.contains("parameters"),
+        "{e}"
+    );
+    assert!(tiny.len() < 4096, "{}", tiny.len());
 }
 
 fn checkpoint() -> Checkpoint {
@@ -168,6 +185,7 @@ fn checkpoint() -> Checkpoint {
             best: Some((100, weights.clone())),
             solved_at: None,
         },
+        config: "[train]\nepisodes = 3\n".into(),
     }
 }
 
