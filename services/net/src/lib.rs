@@ -105,8 +105,18 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         if net.require_auth {
             require_auth(&c, net, endpoint)?;
         } else if !net.insecure && !is_loopback(endpoint) {
+            if passwords_and_acl(&c) {
+                // authenticated and authorised, not encrypted: zenoh's
+                // encrypted links are unusable in 1.10 for a cluster (tls/
+                // corrupts memory, zenoh#2557; a quic/ listener stops taking
+                // new sessions while one handshake hangs, zenoh#2719)
+                tracing::warn!(
+                    "listening on `{endpoint}` with passwords and access control but without encryption: the traffic can be read on the network it crosses"
+                );
+                return Ok(c);
+            }
             anyhow::bail!(
-                "the param-server would listen on `{endpoint}`, beyond this host, without authentication: anyone who reaches it could stop or steer the run. Set up mTLS and passwords (deploy/zenoh/make-certs, then --zenoh-config deploy/zenoh/server.json5, a quic/ endpoint and require_auth = true in [net]; see deploy/zenoh/README.md), listen on 127.0.0.1, or pass --insecure to accept the risk"
+                "the param-server would listen on `{endpoint}`, beyond this host, without authentication: anyone who reaches it could stop or steer the run. Set up passwords and roles (deploy/zenoh/make-certs, then --zenoh-config deploy/zenoh/server.json5; with a quic/ endpoint and require_auth = true in [net] also mTLS; see deploy/zenoh/README.md), listen on 127.0.0.1, or pass --insecure to accept the risk"
             );
         }
     }
@@ -128,6 +138,17 @@ pub fn is_loopback(endpoint: &str) -> bool {
         || host
             .parse::<std::net::IpAddr>()
             .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// Whether a zenoh config names a user/password dictionary and enables
+/// access control: every peer must then log in, and may do only what its
+/// role's policy allows.
+fn passwords_and_acl(c: &Config) -> bool {
+    let set = |k: &str| {
+        c.get_json(k)
+            .is_ok_and(|v| !v.is_empty() && v != "null" && v != "false")
+    };
+    set("transport/auth/usrpwd/dictionary_file") && set("access_control/enabled")
 }
 
 /// `net.require_auth`: a `quic/` endpoint, and a zenoh config with a
@@ -244,6 +265,57 @@ mod tests {
         assert_eq!(get(&c, "connect/endpoints"), "[\"tcp/10.0.0.1:2\"]");
         assert_eq!(get(&c, "connect/exit_on_failure"), "false");
         assert_eq!(get(&c, "scouting/multicast/enabled"), "false");
+    }
+
+    #[test]
+    fn beyond_loopback_a_listener_needs_passwords_and_access_control_or_insecure() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, text: &str| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, text).unwrap();
+            Some(p.display().to_string())
+        };
+        let plain = NetConfig::default();
+        let e = format!(
+            "{:#}",
+            config(&plain, Role::Listen, "tcp/0.0.0.0:7447").unwrap_err()
+        );
+        assert!(
+            e.contains("without authentication") && e.contains("--insecure"),
+            "{e}"
+        );
+        // passwords alone are not enough: any logged-in peer could do anything
+        let pw = NetConfig {
+            zenoh_config: write(
+                "pw.json5",
+                r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } } }"#,
+            ),
+            ..NetConfig::default()
+        };
+        assert!(config(&pw, Role::Listen, "tcp/0.0.0.0:7447").is_err());
+        let acl = NetConfig {
+            zenoh_config: write(
+                "acl.json5",
+                r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } },
+                     access_control: { enabled: true, default_permission: "deny" } }"#,
+            ),
+            ..NetConfig::default()
+        };
+        assert!(config(&acl, Role::Listen, "tcp/0.0.0.0:7447").is_ok());
+        let off = NetConfig {
+            zenoh_config: write(
+                "off.json5",
+                r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } },
+                     access_control: { enabled: false } }"#,
+            ),
+            ..NetConfig::default()
+        };
+        assert!(config(&off, Role::Listen, "tcp/0.0.0.0:7447").is_err());
+        let insecure = NetConfig {
+            insecure: true,
+            ..NetConfig::default()
+        };
+        assert!(config(&insecure, Role::Listen, "tcp/0.0.0.0:7447").is_ok());
     }
 
     #[test]
