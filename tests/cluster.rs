@@ -51,7 +51,7 @@ fn a_worker_killed_with_sigkill_does_not_stop_training() {
     let victim = c.worker("w0");
     c.worker("w1");
     c.worker("w2");
-    c.wait_for("60 episodes", 120, || (c.episodes() >= 60).then_some(()));
+    c.wait_episodes(60, 120);
     c.kill9(victim);
     let at_kill = c.episodes();
     let s = c.wait_summary(300);
@@ -85,13 +85,7 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
     assert_eq!(s.episodes, 400);
     // the workers reconnected: gradients were applied after the restart
     assert!(s.version > version, "{s:?}");
-    let numbers: Vec<u64> = c
-        .dir()
-        .read_metrics()
-        .unwrap()
-        .iter()
-        .map(|m| m.episode)
-        .collect();
+    let numbers = c.episode_numbers();
     assert_eq!(
         numbers,
         (1..=400).collect::<Vec<_>>(),
@@ -106,9 +100,7 @@ fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistent
     let mut c = Cluster::new("episodes = 80\nstop_when_solved = false\ncheckpoint_every_s = 3600");
     let server = c.server();
     c.worker("w0");
-    c.wait_for("30 episodes counted", 120, || {
-        (c.episodes() >= 30).then_some(())
-    });
+    c.wait_episodes(30, 120);
     c.kill9(server);
     assert_eq!(c.newest_checkpoint(), None, "killed before any checkpoint");
     let before = c.episodes();
@@ -117,13 +109,7 @@ fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistent
     let s = c.wait_summary(300);
     assert!(s.completed, "{s:?}");
     assert_eq!(s.resumed_from, None, "{s:?}");
-    let numbers: Vec<u64> = c
-        .dir()
-        .read_metrics()
-        .unwrap()
-        .iter()
-        .map(|m| m.episode)
-        .collect();
+    let numbers = c.episode_numbers();
     // the lines of the lost weights are gone: 1..=80 once each, not
     // 1..=before followed by 1..=80
     assert_eq!(
@@ -145,9 +131,7 @@ fn a_second_server_or_train_on_a_running_run_is_refused_and_touches_nothing() {
     let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
     let server = c.server();
     c.worker("w0");
-    c.wait_for("20 episodes counted", 120, || {
-        (c.episodes() >= 20).then_some(())
-    });
+    c.wait_episodes(20, 120);
     let config = fs::read(c.dir().config_path()).unwrap();
     let dir = c.dir().path().display().to_string();
     let other = cluster::free_port().unwrap();
@@ -177,17 +161,9 @@ fn a_second_server_or_train_on_a_running_run_is_refused_and_touches_nothing() {
     assert_eq!(fs::read(c.dir().config_path()).unwrap(), config);
     // and the first server goes on with its numbering intact
     let n = c.episodes();
-    c.wait_for("10 more episodes", 120, || {
-        (c.episodes() >= n + 10).then_some(())
-    });
+    c.wait_episodes(n + 10, 120);
     assert!(c.procs[server].running());
-    let numbers: Vec<u64> = c
-        .dir()
-        .read_metrics()
-        .unwrap()
-        .iter()
-        .map(|m| m.episode)
-        .collect();
+    let numbers = c.episode_numbers();
     assert_eq!(numbers, (1..=numbers.len() as u64).collect::<Vec<_>>());
 }
 
@@ -199,11 +175,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     // stop_when_solved) leave time for the forgeries aimed at the workers
     let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
     c.server();
-    let cfg = runs::RunConfig::default();
-    let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)
-        .unwrap()
-        .net
-        .len();
+    let n = default_params();
     let run = c.run.clone();
     let me = proto::Envelope {
         run: run.clone(),
@@ -427,7 +399,7 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
     c.server();
     c.worker("w0");
     c.worker("w1");
-    c.wait_for("30 episodes", 120, || (c.episodes() >= 30).then_some(()));
+    c.wait_episodes(30, 120);
     let out = Command::new(biped())
         .args([
             "watch",
@@ -833,9 +805,7 @@ fn a_full_disk_holds_back_the_run_files_but_not_training_and_loses_no_episode() 
     let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
     let server = c.server();
     c.worker("w0");
-    c.wait_for("20 episodes counted", 120, || {
-        (c.episodes() >= 20).then_some(())
-    });
+    c.wait_episodes(20, 120);
     let pid = c.procs[server].pid().to_string();
     let metrics = c.dir().metrics_path();
     // a file-size limit just above metrics.jsonl's size: its next lines,
@@ -882,21 +852,13 @@ fn a_full_disk_holds_back_the_run_files_but_not_training_and_loses_no_episode() 
     );
     // space returns: the kept lines are written, checkpoints resume
     prlimit("unlimited");
-    c.wait_for("the kept lines on disk", 60, || {
-        (c.episodes() >= on_disk).then_some(())
-    });
+    c.wait_episodes(on_disk, 60);
     c.wait_for("a new checkpoint", 60, || {
         (c.newest_checkpoint() != ck_before).then_some(())
     });
     c.procs[server].terminate();
     let s = c.wait_summary(60);
-    let numbers: Vec<u64> = c
-        .dir()
-        .read_metrics()
-        .unwrap()
-        .iter()
-        .map(|m| m.episode)
-        .collect();
+    let numbers = c.episode_numbers();
     assert_eq!(
         numbers,
         (1..=s.episodes).collect::<Vec<_>>(),

@@ -34,6 +34,16 @@ pub fn biped_output(args: &[&str]) -> std::process::Output {
         .expect("biped runs")
 }
 
+/// Parameters of the default config's networks (the length of every
+/// gradient and weights vector).
+pub fn default_params() -> usize {
+    let cfg = runs::RunConfig::default();
+    agent::Policy::new(&cfg.agent, &cfg.walker, 0)
+        .unwrap()
+        .net
+        .len()
+}
+
 /// One test's cluster.
 pub struct Cluster {
     tmp_dir: tempfile::TempDir,
@@ -152,6 +162,23 @@ impl Cluster {
     /// Episodes counted so far (lines of metrics.jsonl).
     pub fn episodes(&self) -> u64 {
         self.dir().count_metrics()
+    }
+
+    /// Waits (at most `secs`) until `metrics.jsonl` holds `n` episodes.
+    pub fn wait_episodes(&self, n: u64, secs: u64) {
+        self.wait_for(&format!("{n} episodes counted"), secs, || {
+            (self.episodes() >= n).then_some(())
+        });
+    }
+
+    /// The episode numbers of `metrics.jsonl`, in file order.
+    pub fn episode_numbers(&self) -> Vec<u64> {
+        self.dir()
+            .read_metrics()
+            .unwrap()
+            .iter()
+            .map(|m| m.episode)
+            .collect()
     }
 
     /// The server's summary, once written.

@@ -12,11 +12,9 @@ use anyhow::Result;
 use net::ZResultExt;
 use zenoh::Wait;
 
-/// What the flooder did.
+/// What the flooder saw.
 #[derive(Debug, Clone, Default)]
 pub struct FloodStats {
-    /// Gradients sent.
-    pub sent: u64,
     /// The last progress it saw (for the per-worker applied counts).
     pub last_progress: Option<proto::Progress>,
 }
@@ -24,12 +22,14 @@ pub struct FloodStats {
 /// The flooder's worker id.
 pub const FLOOD_ID: &str = "flood";
 
-/// Starts the flooder on its own thread (and runtime) until `stop`.
+/// Starts the flooder on its own thread (and runtime) until `stop`,
+/// connecting to `net.connect`; it counts the gradients it sends in `sent`.
 pub fn spawn(
     net: &net::NetConfig,
     run: &str,
     n_params: usize,
     stop: Arc<AtomicBool>,
+    sent: Arc<AtomicU64>,
 ) -> Result<JoinHandle<Result<FloodStats>>> {
     let (net, run) = (net.clone(), run.to_string());
     Ok(std::thread::Builder::new()
@@ -64,7 +64,7 @@ pub fn spawn(
                 let g = proto::Gradient {
                     base_version: version.load(Ordering::SeqCst),
                     incarnation: incarnation.load(Ordering::SeqCst),
-                    seq: stats.sent + 1,
+                    seq: sent.load(Ordering::SeqCst) + 1,
                     steps: 10,
                     period: 10,
                     episode_reward: 0.0,
@@ -75,7 +75,7 @@ pub fn spawn(
                     .congestion_control(zenoh::qos::CongestionControl::Block)
                     .wait()
                     .zerr()?;
-                stats.sent += 1;
+                sent.fetch_add(1, Ordering::SeqCst);
                 while let Ok(Some(s)) = progress.try_recv() {
                     if let Ok((_, p)) = proto::decode_json(&s.payload().to_bytes(), &run) {
                         stats.last_progress = Some(p);

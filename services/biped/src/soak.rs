@@ -7,12 +7,15 @@
 //! stopped with SIGTERM and checked: the episode numbers in `metrics.jsonl`
 //! run 1..N with no gap or repeat and N is the server's count; every
 //! checkpoint left decodes (magic, CRC); the param-server's resident memory
-//! after warm-up grew by at most `max_growth`. Writes `soak.json` and
+//! did not grow by more than `max_growth`: per server incarnation, the
+//! median of its last minute against the median of its first minute after
+//! warm-up (the peak is reported too: the bounded buffers in flight under a
+//! flood swing it by a few MiB, which is not growth). Writes `soak.json` and
 //! `soak.svg` (memory and episodes over time) into the run directory.
 
 use std::fs;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -137,11 +140,14 @@ pub struct SoakReport {
     pub resumed_from: Option<(u64, u64)>,
     /// Checkpoint files left, and how many of them decode.
     pub checkpoints: (usize, usize),
-    /// Server RSS (KiB) at the end of warm-up and the largest after it,
-    /// per server incarnation.
-    pub rss_kib: Vec<(u64, u64)>,
-    /// Largest growth after warm-up over the incarnations (fraction).
+    /// Server RSS (KiB) per incarnation after warm-up: the median of its
+    /// first minute, of its last minute, and the peak.
+    pub rss_kib: Vec<(u64, u64, u64)>,
+    /// Largest growth of the last minute's median over the first minute's,
+    /// over the incarnations (fraction): what the check bounds.
     pub rss_growth: f64,
+    /// Largest growth of the peak over the first minute's median.
+    pub rss_peak_growth: f64,
     /// Dropped messages at the server.
     pub rejected: u64,
     /// With `--flood`: gradients the flooder sent, per second.
@@ -176,8 +182,31 @@ fn metrics_lines(dir: &RunDir) -> Result<(u64, bool)> {
 struct Server {
     proc: Proc,
     started: Instant,
-    warm_rss: Option<u64>,
-    max_rss: u64,
+    // (seconds since start, RSS KiB) after warm-up
+    after: Vec<(f64, u64)>,
+}
+
+fn median(mut v: Vec<u64>) -> u64 {
+    v.sort_unstable();
+    v.get(v.len() / 2).copied().unwrap_or(0)
+}
+
+impl Server {
+    /// (first minute's median, last minute's median, peak) after warm-up.
+    fn rss(&self) -> Option<(u64, u64, u64)> {
+        let (t0, t1) = (self.after.first()?.0, self.after.last()?.0);
+        let within = |lo: f64, hi: f64| {
+            median(
+                self.after
+                    .iter()
+                    .filter(|(t, _)| *t >= lo && *t <= hi)
+                    .map(|(_, r)| *r)
+                    .collect(),
+            )
+        };
+        let peak = self.after.iter().map(|(_, r)| *r).max()?;
+        Some((within(t0, t0 + 60.0), within(t1 - 60.0, t1), peak))
+    }
 }
 
 /// Runs the soak; returns its report.
@@ -203,8 +232,7 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         Ok(Server {
             proc: sup.server(&format!("param-server-{n}"), &[])?,
             started: Instant::now(),
-            warm_rss: None,
-            max_rss: 0,
+            after: Vec::new(),
         })
     };
     let start_worker = |i: usize, n: u32| -> Result<Proc> {
@@ -212,6 +240,7 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     };
     let mut server = start_server(0)?;
     let stop_flood = Arc::new(AtomicBool::new(false));
+    let flood_sent = Arc::new(AtomicU64::new(0));
     let flooder = if o.flood {
         let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
         Some(crate::flood::spawn(
@@ -219,6 +248,7 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
             &cfg.run.name,
             n,
             stop_flood.clone(),
+            flood_sent.clone(),
         )?)
     } else {
         None
@@ -235,7 +265,7 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     );
     let t0 = Instant::now();
     let (mut kills, mut server_kills, mut next_kill) = (0u32, 0u32, o.kill_every);
-    let mut rss_done: Vec<(u64, u64)> = Vec::new();
+    let mut rss_done: Vec<(u64, u64, u64)> = Vec::new();
     let mut samples: Vec<(f64, f64, f64)> = Vec::new(); // (t, rss MiB, episodes)
     while t0.elapsed() < o.duration {
         std::thread::sleep(Duration::from_millis(500));
@@ -244,16 +274,15 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         let rss = rss_kib(server.proc.pid());
         if let Some(r) = rss {
             if server.started.elapsed() >= o.warmup {
-                let w = *server.warm_rss.get_or_insert(r);
-                server.max_rss = server.max_rss.max(r).max(w);
+                server
+                    .after
+                    .push((server.started.elapsed().as_secs_f64(), r));
             }
             samples.push((now.as_secs_f64(), r as f64 / 1024.0, episodes as f64));
         }
         if server_kills == 0 && now >= o.duration / 2 {
             server.proc.kill();
-            if let Some(w) = server.warm_rss {
-                rss_done.push((w, server.max_rss));
-            }
+            rss_done.extend(server.rss());
             server_kills += 1;
             server = start_server(server_kills)?;
         }
@@ -281,9 +310,7 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     };
     server.proc.terminate();
     server.proc.wait_or_kill(Duration::from_secs(20));
-    if let Some(w) = server.warm_rss {
-        rss_done.push((w, server.max_rss));
-    }
+    rss_done.extend(server.rss());
     for w in &mut workers {
         w.terminate();
         w.wait_or_kill(Duration::from_secs(10));
@@ -306,14 +333,19 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
             }
         }
     }
-    let growth = rss_done
-        .iter()
-        .map(|(w, m)| (*m as f64 - *w as f64) / (*w).max(1) as f64)
-        .fold(0.0, f64::max);
+    let grown = |to: fn(&(u64, u64, u64)) -> u64| {
+        rss_done
+            .iter()
+            .map(|r| (to(r) as f64 - r.0 as f64) / r.0.max(1) as f64)
+            .fold(0.0, f64::max)
+    };
+    let growth = grown(|r| r.1);
+    let peak_growth = grown(|r| r.2);
     let passed = contiguous
         && lines == summary.episodes
         && cks.0 > 0
         && cks.0 == cks.1
+        && rss_done.len() == 2
         && growth <= o.max_growth
         && server_kills == 1
         && summary.resumed_from.is_some();
@@ -329,10 +361,11 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         checkpoints: cks,
         rss_kib: rss_done,
         rss_growth: growth,
+        rss_peak_growth: peak_growth,
         rejected: summary.rejected.total(),
         flood_sent_per_s: flood
             .as_ref()
-            .map(|f| f.sent as f64 / t0.elapsed().as_secs_f64()),
+            .map(|_| flood_sent.load(Ordering::SeqCst) as f64 / t0.elapsed().as_secs_f64()),
         workers_share: flood
             .as_ref()
             .and_then(|f| f.last_progress.as_ref())

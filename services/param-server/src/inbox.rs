@@ -36,13 +36,13 @@ impl Limits {
     /// `max_grad_bytes` long.
     pub fn for_gradients_of(max_grad_bytes: usize) -> Self {
         Self {
-            grads_per_worker: 8,
+            grads_per_worker: 4,
             episodes_per_worker: 64,
             max_grad_bytes,
             max_episode_bytes: 64 << 10,
-            // room for 16 workers' full gradient queues, and never under
+            // room for 32 workers' full gradient queues, and never under
             // 64 MiB (one largest message)
-            total_bytes: (16 * 8 * max_grad_bytes).max(64 << 20),
+            total_bytes: (32 * 4 * max_grad_bytes).max(64 << 20),
             members: 4096,
         }
     }
