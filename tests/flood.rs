@@ -10,13 +10,9 @@ use std::sync::Arc;
 
 use crate::util::*;
 
-/// Resident memory of `pid` in MiB (Linux).
+/// Resident memory of `pid` in MiB.
 fn rss_mib(pid: u32) -> f64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    s.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(0.0, |kb| kb / 1024.0)
+    biped::soak::rss_kib(pid).map_or(0.0, |kb| kb as f64 / 1024.0)
 }
 
 fn applied(p: &proto::Progress, w: &str) -> u64 {

@@ -159,7 +159,8 @@ pub struct SoakReport {
     pub passed: bool,
 }
 
-fn rss_kib(pid: u32) -> Option<u64> {
+/// Resident memory of process `pid` in KiB (Linux `/proc`), if readable.
+pub fn rss_kib(pid: u32) -> Option<u64> {
     let s = fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     s.lines()
         .find(|l| l.starts_with("VmRSS:"))?

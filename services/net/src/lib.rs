@@ -144,11 +144,14 @@ pub fn is_loopback(endpoint: &str) -> bool {
 /// access control: every peer must then log in, and may do only what its
 /// role's policy allows.
 fn passwords_and_acl(c: &Config) -> bool {
-    let set = |k: &str| {
-        c.get_json(k)
-            .is_ok_and(|v| !v.is_empty() && v != "null" && v != "false")
-    };
-    set("transport/auth/usrpwd/dictionary_file") && set("access_control/enabled")
+    configured(c, "transport/auth/usrpwd/dictionary_file")
+        && configured(c, "access_control/enabled")
+}
+
+/// Whether a zenoh config key has a value (not unset, null or `false`).
+fn configured(c: &Config, key: &str) -> bool {
+    c.get_json(key)
+        .is_ok_and(|v| !v.is_empty() && v != "null" && v != "false")
 }
 
 /// `net.require_auth`: a `quic/` endpoint, and a zenoh config with a
@@ -169,10 +172,7 @@ fn require_auth(c: &Config, net: &NetConfig, endpoint: &str) -> Result<()> {
         );
     }
     let file = net.zenoh_config.as_deref().unwrap_or("(none)");
-    let dict = c
-        .get_json("transport/auth/usrpwd/dictionary_file")
-        .unwrap_or_default();
-    if dict.is_empty() || dict == "null" {
+    if !configured(c, "transport/auth/usrpwd/dictionary_file") {
         anyhow::bail!(
             "net.require_auth is set but the zenoh config {file} names no transport.auth.usrpwd.dictionary_file: add one (see deploy/zenoh/README.md)"
         );
@@ -182,10 +182,7 @@ fn require_auth(c: &Config, net: &NetConfig, endpoint: &str) -> Result<()> {
         "listen_private_key",
         "root_ca_certificate",
     ] {
-        let v = c
-            .get_json(&format!("transport/link/tls/{key}"))
-            .unwrap_or_default();
-        if v.is_empty() || v == "null" {
+        if !configured(c, &format!("transport/link/tls/{key}")) {
             anyhow::bail!(
                 "net.require_auth is set but the zenoh config {file} has no transport.link.tls.{key} (see deploy/zenoh/server.json5)"
             );
@@ -270,10 +267,14 @@ mod tests {
     #[test]
     fn beyond_loopback_a_listener_needs_passwords_and_access_control_or_insecure() {
         let dir = tempfile::tempdir().unwrap();
-        let write = |name: &str, text: &str| {
+        // a NetConfig whose zenoh config file holds `text`
+        let with = |name: &str, text: &str| {
             let p = dir.path().join(name);
             std::fs::write(&p, text).unwrap();
-            Some(p.display().to_string())
+            NetConfig {
+                zenoh_config: Some(p.display().to_string()),
+                ..NetConfig::default()
+            }
         };
         let plain = NetConfig::default();
         let e = format!(
@@ -285,31 +286,22 @@ mod tests {
             "{e}"
         );
         // passwords alone are not enough: any logged-in peer could do anything
-        let pw = NetConfig {
-            zenoh_config: write(
-                "pw.json5",
-                r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } } }"#,
-            ),
-            ..NetConfig::default()
-        };
+        let pw = with(
+            "pw.json5",
+            r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } } }"#,
+        );
         assert!(config(&pw, Role::Listen, "tcp/0.0.0.0:7447").is_err());
-        let acl = NetConfig {
-            zenoh_config: write(
-                "acl.json5",
-                r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } },
+        let acl = with(
+            "acl.json5",
+            r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } },
                      access_control: { enabled: true, default_permission: "deny" } }"#,
-            ),
-            ..NetConfig::default()
-        };
+        );
         assert!(config(&acl, Role::Listen, "tcp/0.0.0.0:7447").is_ok());
-        let off = NetConfig {
-            zenoh_config: write(
-                "off.json5",
-                r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } },
+        let off = with(
+            "off.json5",
+            r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } },
                      access_control: { enabled: false } }"#,
-            ),
-            ..NetConfig::default()
-        };
+        );
         assert!(config(&off, Role::Listen, "tcp/0.0.0.0:7447").is_err());
         let insecure = NetConfig {
             insecure: true,

@@ -171,27 +171,20 @@ impl Inbox {
             self.limits.grads_per_worker
         };
         let st = &mut *s;
-        let queued = st.peers.get(&id).map_or(0, |q| {
-            if episode {
-                q.episodes.len()
-            } else {
-                q.grads.len()
-            }
-        });
         // the oldest of this worker's own messages makes room, else the
         // whole inbox must have room
-        let freed = if queued >= cap {
-            let q = st.peers.get_mut(&id).expect("queued > 0");
-            let old = if episode {
-                q.episodes.pop_front()
+        let mut freed = 0;
+        if let Some(q) = st.peers.get_mut(&id) {
+            let mine = if episode {
+                &mut q.episodes
             } else {
-                q.grads.pop_front()
+                &mut q.grads
             };
-            st.shed.overflow += 1;
-            old.map_or(0, |o| o.len())
-        } else {
-            0
-        };
+            if mine.len() >= cap {
+                freed = mine.pop_front().map_or(0, |o| o.len());
+                st.shed.overflow += 1;
+            }
+        }
         st.bytes -= freed;
         if st.bytes + payload.len() > self.limits.total_bytes {
             st.shed.full += 1;

@@ -390,10 +390,13 @@ fn compute_loop(
     let mut disk = Disk::default();
     let mut model_pending = false;
     // publish the starting weights at once, for workers already waiting
-    let w = encode_weights(me, core);
-    let w = ZBytes::from(w);
-    *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
-    weights.offer(w);
+    // (`run` encoded them into `current` for the queryable)
+    weights.offer(
+        current
+            .lock()
+            .map_err(|_| anyhow::anyhow!("poisoned"))?
+            .clone(),
+    );
     core.dirty = false;
     let completed = loop {
         if stop.load(Ordering::SeqCst) {
@@ -440,12 +443,13 @@ fn compute_loop(
             if core.record.model_judged_steps() > best_before {
                 // a better model: on disk at once, so that a run that never
                 // ends still yields one
-                model_pending = true;
-                if let Err(e) = write_model(dir, core) {
-                    disk.failed("model.safetensors", &e);
-                } else {
-                    model_pending = false;
-                }
+                model_pending = match write_model(dir, core) {
+                    Ok(()) => false,
+                    Err(e) => {
+                        disk.failed("model.safetensors", &e);
+                        true
+                    }
+                };
             }
             let line = JudgedLine {
                 episode: core.episodes,
@@ -483,10 +487,10 @@ fn compute_loop(
         if finished {
             break true;
         }
-        core.shed = inbox.shed();
-        core.broadcast = weights.stats();
         if last_progress.elapsed() >= progress_every {
             last_progress = Instant::now();
+            core.shed = inbox.shed();
+            core.broadcast = weights.stats();
             publish_progress(proto::encode_json(me, &core.progress(false)))?;
         }
         if disk.troubled() && disk.due() {
