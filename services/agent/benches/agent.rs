@@ -1,5 +1,6 @@
 //! Acting (batch 1) and the gradient of a 10-step segment, one thread, on
-//! the paper's S4 networks (3 → 300 → 200 → heads).
+//! the paper's S4 networks (3 → 300 → 200 → heads): the hand-written kernel
+//! the workers use beside candle's graph (the reference), and one Adam step.
 //!
 //! `cargo bench -p agent` (RAYON_NUM_THREADS=1 comes from .cargo/config.toml)
 
@@ -32,7 +33,16 @@ fn bench(c: &mut Criterion) {
         critic: cfg.critic_weight,
     };
     c.bench_function("gradient_10_step_segment", |b| {
+        b.iter(|| {
+            p.gradient_fast(std::hint::black_box(&batch), w)
+                .expect("gradient")
+        })
+    });
+    c.bench_function("gradient_10_step_segment_candle", |b| {
         b.iter(|| loss::gradient(&p.net, std::hint::black_box(&batch), w).expect("gradient"))
+    });
+    c.bench_function("act_batch1_candle", |b| {
+        b.iter(|| p.distribution(std::hint::black_box(&obs)).expect("act"))
     });
     let mut learner = agent::Learner::new(&cfg, &p).expect("learner");
     let (g, _) = loss::gradient(&p.net, &batch, w).expect("gradient");

@@ -10,6 +10,7 @@ pub mod config;
 mod error;
 pub mod eval;
 pub mod judge;
+pub mod kernel;
 pub mod loss;
 pub mod model;
 pub mod networks;

@@ -23,7 +23,7 @@
 //! the critic's begin.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Tensor, Var};
 use rand::Rng;
@@ -98,6 +98,9 @@ pub struct Init {
     pub sigma_min: f64,
 }
 
+/// The flat f32 weights and the generation they were taken at.
+type FlatAt = (u64, Arc<Vec<f32>>);
+
 /// Actor and critic.
 #[derive(Debug, Clone)]
 pub struct Net {
@@ -107,71 +110,11 @@ pub struct Net {
     dtype: DType,
     device: Device,
     /// Bumped by every weight load, so that copies of the weights (the
-    /// plain actor used for acting) know when they are out of date.
+    /// flat vector the kernels use) know when they are out of date.
     generation: Arc<AtomicU64>,
-}
-
-/// The actor's weights as plain f32 rows, for batch-1 acting without
-/// building a tensor graph (candle's per-op overhead dominates at batch 1).
-#[derive(Debug, Clone)]
-pub struct PlainActor {
-    /// `(weights out × in row-major, bias, in, out)` per layer, head last.
-    layers: Vec<(Vec<f32>, Vec<f32>, usize, usize)>,
-    act: usize,
-    sigma_min: f32,
-    /// The net generation these weights were taken at.
-    pub generation: (usize, u64),
-}
-
-/// A dot product in eight independent lanes, so that the compiler can use
-/// SIMD (a plain `sum()` of f32 must keep its order and stays scalar).
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f32; 8];
-    let mut ca = a.chunks_exact(8);
-    let mut cb = b.chunks_exact(8);
-    for (x, y) in (&mut ca).zip(&mut cb) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    acc.iter().sum::<f32>() + tail
-}
-
-impl PlainActor {
-    /// `(μ, σ)` of one observation; the same function as [`Net::actor`].
-    pub fn forward(&self, obs: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        let mut x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
-        let last = self.layers.len() - 1;
-        for (k, (w, b, n_in, n_out)) in self.layers.iter().enumerate() {
-            let mut y = b.clone();
-            for (j, yj) in y.iter_mut().enumerate().take(*n_out) {
-                let row = &w[j * n_in..(j + 1) * n_in];
-                *yj += dot(row, &x);
-                if k < last {
-                    *yj = yj.max(0.0);
-                }
-            }
-            x = y;
-        }
-        let act = self.act;
-        let mu = x[..act].iter().map(|&v| (v as f64).tanh()).collect();
-        let sigma = x[act..2 * act]
-            .iter()
-            .map(|&v| {
-                let v = v as f64;
-                v.max(0.0) + (-v.abs()).exp().ln_1p() + self.sigma_min as f64
-            })
-            .collect();
-        (mu, sigma)
-    }
+    /// The flat f32 weights at a generation (shared by clones, as the
+    /// variables are).
+    flat: Arc<Mutex<Option<FlatAt>>>,
 }
 
 fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
@@ -251,6 +194,7 @@ impl Net {
             dtype,
             device,
             generation: Arc::new(AtomicU64::new(0)),
+            flat: Arc::new(Mutex::new(None)),
         })
     }
 
@@ -263,28 +207,23 @@ impl Net {
         )
     }
 
-    /// The actor's current weights as plain rows.
-    pub fn plain_actor(&self) -> Result<PlainActor, AgentError> {
-        let generation = self.generation();
-        let mut layers = Vec::new();
-        for i in 0..=self.n_hidden() {
-            let w = &self.vars[2 * i];
-            let b = &self.vars[2 * i + 1];
-            let dims = w.as_tensor().dims().to_vec();
-            let wv = w
-                .as_tensor()
-                .flatten_all()?
-                .to_dtype(DType::F32)?
-                .to_vec1::<f32>()?;
-            let bv = b.as_tensor().to_dtype(DType::F32)?.to_vec1::<f32>()?;
-            layers.push((wv, bv, dims[1], dims[0]));
+    /// All parameters as one flat f32 vector, shared: taken from the last
+    /// [`Net::set_weights`] when nothing has changed since, read from the
+    /// variables otherwise (the path the hand-written kernels take).
+    pub fn shared_weights(&self) -> Result<Arc<Vec<f32>>, AgentError> {
+        let generation = self.generation.load(Ordering::SeqCst);
+        if let Ok(slot) = self.flat.lock() {
+            if let Some((g, w)) = slot.as_ref() {
+                if *g == generation {
+                    return Ok(w.clone());
+                }
+            }
         }
-        Ok(PlainActor {
-            layers,
-            act: self.shape.act_dim,
-            sigma_min: self.sigma_min as f32,
-            generation,
-        })
+        let w = Arc::new(self.weights()?);
+        if let Ok(mut slot) = self.flat.lock() {
+            *slot = Some((generation, w.clone()));
+        }
+        Ok(w)
     }
 
     /// The sizes.
@@ -395,25 +334,55 @@ impl Net {
     /// Loads a flat vector; a wrong length or a non-finite number is an
     /// error and leaves the networks unchanged.
     pub fn set_weights(&self, flat: &[f32]) -> Result<(), AgentError> {
-        let flat64: Vec<f64> = flat.iter().map(|&x| x as f64).collect();
-        self.set_weights_f64(&flat64)
+        self.set_weights_vec(flat.to_vec())
     }
 
-    /// Loads a flat f64 vector (see [`Net::set_weights`]).
-    pub fn set_weights_f64(&self, flat: &[f64]) -> Result<(), AgentError> {
-        if flat.len() != self.len() {
+    /// As [`Net::set_weights`], keeping `flat` itself as the shared flat
+    /// copy (one copy fewer).
+    pub fn set_weights_vec(&self, flat: Vec<f32>) -> Result<(), AgentError> {
+        if self.dtype != DType::F32 {
+            let flat64: Vec<f64> = flat.iter().map(|&x| x as f64).collect();
+            return self.set_weights_f64(&flat64);
+        }
+        self.check_flat(flat.len(), flat.iter().position(|x| !x.is_finite()))?;
+        let mut off = 0;
+        for v in &self.vars {
+            let dims = v.as_tensor().dims().to_vec();
+            let n: usize = dims.iter().product();
+            v.set(&Tensor::from_slice(
+                &flat[off..off + n],
+                dims.as_slice(),
+                &self.device,
+            )?)?;
+            off += n;
+        }
+        let generation = self.generation.fetch_add(1, Ordering::SeqCst) + 1;
+        if let Ok(mut slot) = self.flat.lock() {
+            *slot = Some((generation, Arc::new(flat)));
+        }
+        Ok(())
+    }
+
+    fn check_flat(&self, len: usize, non_finite: Option<usize>) -> Result<(), AgentError> {
+        if len != self.len() {
             return Err(AgentError::Length {
                 what: "weight vector",
-                got: flat.len(),
+                got: len,
                 expected: self.len(),
             });
         }
-        if let Some(i) = flat.iter().position(|x| !x.is_finite()) {
+        if let Some(i) = non_finite {
             return Err(AgentError::NonFinite {
                 what: "weight vector",
                 index: i,
             });
         }
+        Ok(())
+    }
+
+    /// Loads a flat f64 vector (see [`Net::set_weights`]).
+    pub fn set_weights_f64(&self, flat: &[f64]) -> Result<(), AgentError> {
+        self.check_flat(flat.len(), flat.iter().position(|x| !x.is_finite()))?;
         let mut off = 0;
         for v in &self.vars {
             let dims = v.as_tensor().dims().to_vec();
@@ -440,6 +409,7 @@ impl Net {
             dtype: self.dtype,
             device: self.device.clone(),
             generation: Arc::new(AtomicU64::new(0)),
+            flat: Arc::new(Mutex::new(None)),
         })
     }
 }

@@ -8,9 +8,9 @@ use walker::{Action, Range, StepStart, WalkerConfig};
 
 use crate::config::{AgentConfig, ObsScaling};
 use crate::error::AgentError;
-use std::sync::{Arc, Mutex};
-
-use crate::networks::{Init, Net, NetShape, PlainActor};
+use crate::kernel::Kernel;
+use crate::loss::{Batch, LossParts, LossWeights};
+use crate::networks::{Init, Net, NetShape};
 use crate::variant::Variant;
 
 /// Physical ranges of the actions; `[−1, 1]` maps linearly onto each.
@@ -55,9 +55,8 @@ pub struct Policy {
     pub nominal_step_time: f64,
     /// The robot the policy is made for (hip model, parameters, ranges).
     pub walker: WalkerConfig,
-    /// Plain copy of the actor for batch-1 acting, refreshed when the net's
-    /// generation moves.
-    plain: Mutex<Option<Arc<PlainActor>>>,
+    /// The hand-written passes over the net's flat weights.
+    kernel: Kernel,
 }
 
 impl Clone for Policy {
@@ -69,7 +68,7 @@ impl Clone for Policy {
             ranges: self.ranges,
             nominal_step_time: self.nominal_step_time,
             walker: self.walker.clone(),
-            plain: Mutex::new(None),
+            kernel: self.kernel.clone(),
         }
     }
 }
@@ -108,15 +107,14 @@ impl Policy {
             sigma_init: cfg.sigma_init,
             sigma_min: cfg.sigma_min,
         };
-        Ok(Self {
-            net: Net::new(shape, init, dtype)?,
-            variant: cfg.variant,
-            obs: cfg.obs,
-            ranges: ActionRanges::of(walker),
-            nominal_step_time: cfg.nominal_step_time,
-            walker: walker.clone(),
-            plain: Mutex::new(None),
-        })
+        Ok(Self::from_parts(
+            Net::new(shape, init, dtype)?,
+            cfg.variant,
+            cfg.obs,
+            ActionRanges::of(walker),
+            cfg.nominal_step_time,
+            walker.clone(),
+        ))
     }
 
     /// Assembles a policy from its parts.
@@ -128,6 +126,7 @@ impl Policy {
         nominal_step_time: f64,
         walker: WalkerConfig,
     ) -> Self {
+        let kernel = Kernel::new(net.shape(), net.sigma_min());
         Self {
             net,
             variant,
@@ -135,7 +134,7 @@ impl Policy {
             ranges,
             nominal_step_time,
             walker,
-            plain: Mutex::new(None),
+            kernel,
         }
     }
 
@@ -149,22 +148,6 @@ impl Policy {
             self.nominal_step_time,
             self.walker.clone(),
         ))
-    }
-
-    fn plain_actor(&self) -> Result<Arc<PlainActor>, AgentError> {
-        let generation = self.net.generation();
-        let mut slot = self
-            .plain
-            .lock()
-            .map_err(|_| AgentError::Shape("policy cache poisoned".into()))?;
-        match slot.as_ref() {
-            Some(p) if p.generation == generation => Ok(p.clone()),
-            _ => {
-                let p = Arc::new(self.net.plain_actor()?);
-                *slot = Some(p.clone());
-                Ok(p)
-            }
-        }
     }
 
     /// The scaled observation of a step start, given the previous step time.
@@ -195,9 +178,9 @@ impl Policy {
         }
     }
 
-    /// `(μ, σ)` for one observation, on the plain f32 copy of the actor
-    /// (the path acting takes; equal to [`Policy::distribution`] to f32
-    /// rounding).
+    /// `(μ, σ)` for one observation, by the hand-written kernel over the
+    /// flat f32 weights (the path acting takes; equal to
+    /// [`Policy::distribution`] to f32 rounding).
     pub fn distribution_fast(&self, obs: &[f64]) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
         if obs.len() != self.net.shape().obs_dim {
             return Err(AgentError::Shape(format!(
@@ -206,7 +189,7 @@ impl Policy {
                 self.net.shape().obs_dim
             )));
         }
-        Ok(self.plain_actor()?.forward(obs))
+        self.kernel.actor(&self.net.shared_weights()?, obs, 1)
     }
 
     /// `(μ, σ)` for one observation, through candle.
@@ -246,7 +229,38 @@ impl Policy {
         Ok(Choice { raw, action })
     }
 
-    /// The critic's value of one observation.
+    /// The critic's value of one observation, by the kernel.
+    pub fn value_fast(&self, obs: &[f64]) -> Result<f64, AgentError> {
+        Ok(self.kernel.critic(&self.net.shared_weights()?, obs, 1)?[0])
+    }
+
+    /// The A3C gradient of a batch by the kernel (the function
+    /// [`crate::loss::gradient`] takes through candle), as the f32 vector
+    /// that goes on the wire; a non-finite entry is an error.
+    pub fn gradient_fast(
+        &self,
+        b: &Batch,
+        w: LossWeights,
+    ) -> Result<(Vec<f32>, LossParts), AgentError> {
+        let mut g = vec![0.0f32; self.kernel.len()];
+        let parts = self
+            .kernel
+            .gradient(&self.net.shared_weights()?, b, w, &mut g)?;
+        // a vectorized scan first, the index only when there is one
+        let finite = g
+            .chunks(1024)
+            .all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()));
+        if !finite {
+            let i = g.iter().position(|x| !x.is_finite()).unwrap_or(0);
+            return Err(AgentError::NonFinite {
+                what: "gradient",
+                index: i,
+            });
+        }
+        Ok((g, parts))
+    }
+
+    /// The critic's value of one observation, through candle.
     pub fn value(&self, obs: &[f64]) -> Result<f64, AgentError> {
         let x = self.net.batch(obs, 1)?;
         let v = self.net.critic(&x)?;

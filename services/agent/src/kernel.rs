@@ -1,0 +1,692 @@
+//! Hand-written forward and backward passes of actor and critic over the
+//! flat f32 parameter layout ([`crate::networks`]'s table), batch-major.
+//!
+//! This is the path the workers take: acting (batch 1) and a segment's
+//! gradient without building a candle graph, whose per-op overhead
+//! dominates at these sizes. candle stays the reference and the model
+//! format: the tests check both passes against candle's autograd to 1e-5.
+//!
+//! The loops are written to vectorize: dot products in 32 independent lanes
+//! (four 8-wide FMA chains), weight gradients and input deltas as `a·x + y`
+//! over contiguous rows, a weight row reused for every row of the batch.
+
+use wide::f32x8;
+
+use crate::error::AgentError;
+use crate::loss::{Batch, LossParts, LossWeights};
+use crate::networks::NetShape;
+
+/// `ln(2π)`.
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// One affine layer's place in the flat vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Dense {
+    /// Offset of the `n_out × n_in` row-major weights.
+    w: usize,
+    /// Offset of the `n_out` biases.
+    b: usize,
+    n_in: usize,
+    n_out: usize,
+}
+
+/// The flat layout of a [`NetShape`], and the passes over it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Kernel {
+    actor: Vec<Dense>,
+    critic: Vec<Dense>,
+    obs: usize,
+    act: usize,
+    len: usize,
+    sigma_min: f64,
+}
+
+/// `y[r][j] = Σ_i x[r][i]·w[j][i]` for `R` rows of `x` and `J` rows of `w`
+/// (each `n` long): `R·J` independent 8-lane FMA chains that share every
+/// load, summed across lanes at the end.
+#[inline(always)]
+fn dots<const R: usize, const J: usize>(x: [&[f32]; R], w: [&[f32]; J], n: usize) -> [[f32; J]; R] {
+    let xc: [&[[f32; 8]]; R] = std::array::from_fn(|r| x[r][..n].as_chunks::<8>().0);
+    let wc: [&[[f32; 8]]; J] = std::array::from_fn(|j| w[j][..n].as_chunks::<8>().0);
+    let chunks = n / 8;
+    let mut acc = [[f32x8::ZERO; J]; R];
+    for c in 0..chunks {
+        let wv: [f32x8; J] = std::array::from_fn(|j| f32x8::from(wc[j][c]));
+        for r in 0..R {
+            let xv = f32x8::from(xc[r][c]);
+            for j in 0..J {
+                acc[r][j] = xv.mul_add(wv[j], acc[r][j]);
+            }
+        }
+    }
+    let mut out = [[0.0f32; J]; R];
+    for r in 0..R {
+        for j in 0..J {
+            let mut s = acc[r][j].reduce_add();
+            for i in chunks * 8..n {
+                s = x[r][i].mul_add(w[j][i], s);
+            }
+            out[r][j] = s;
+        }
+    }
+    out
+}
+
+/// `y[..8] = v`.
+#[inline(always)]
+fn store(y: &mut [f32], v: f32x8) {
+    if let Some(y) = y.first_chunk_mut::<8>() {
+        *y = v.to_array();
+    }
+}
+
+/// `c (m × n) = a (m × k) · b (k × n)`, `b` and `c` row-major, `a` read
+/// through `a(row, col)`: blocks of 4 rows × 24, 16 or 8 columns held in
+/// registers while `k` runs, each load of `b` shared by the 4 rows.
+fn gemm(c: &mut [f32], m: usize, n: usize, k: usize, a: impl Fn(usize, usize) -> f32, b: &[f32]) {
+    let a_at = |i: usize, kk: usize| if i < m { a(i, kk) } else { 0.0 };
+    let mut m0 = 0;
+    while m0 < m {
+        let rows = (m - m0).min(MR);
+        let mut n0 = 0;
+        while n0 + 24 <= n {
+            gemm_block::<3>(c, n, k, m0, rows, n0, &a_at, b);
+            n0 += 24;
+        }
+        if n0 + 16 <= n {
+            gemm_block::<2>(c, n, k, m0, rows, n0, &a_at, b);
+            n0 += 16;
+        }
+        if n0 + 8 <= n {
+            gemm_block::<1>(c, n, k, m0, rows, n0, &a_at, b);
+            n0 += 8;
+        }
+        for col in n0..n {
+            for i in 0..rows {
+                let mut s = 0.0f32;
+                for kk in 0..k {
+                    s = a(m0 + i, kk).mul_add(b[kk * n + col], s);
+                }
+                c[(m0 + i) * n + col] = s;
+            }
+        }
+        m0 += MR;
+    }
+}
+
+/// Rows of one register block of [`gemm`].
+const MR: usize = 4;
+
+/// One block of [`gemm`]: rows `m0..m0 + rows` (of [`MR`]), columns
+/// `n0..n0 + 8·NB`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm_block<const NB: usize>(
+    c: &mut [f32],
+    n: usize,
+    k: usize,
+    m0: usize,
+    rows: usize,
+    n0: usize,
+    a_at: &impl Fn(usize, usize) -> f32,
+    b: &[f32],
+) {
+    let load = |at: usize| -> f32x8 {
+        b.get(at..)
+            .and_then(|s| s.first_chunk::<8>())
+            .map_or(f32x8::ZERO, |v| f32x8::from(*v))
+    };
+    let mut acc = [[f32x8::ZERO; NB]; MR];
+    for kk in 0..k {
+        let bv: [f32x8; NB] = std::array::from_fn(|q| load(kk * n + n0 + 8 * q));
+        for (i, acc) in acc.iter_mut().enumerate() {
+            let av = f32x8::splat(a_at(m0 + i, kk));
+            for q in 0..NB {
+                acc[q] = av.mul_add(bv[q], acc[q]);
+            }
+        }
+    }
+    for (i, acc) in acc.iter().enumerate().take(rows) {
+        let at = (m0 + i) * n + n0;
+        for (q, v) in acc.iter().enumerate() {
+            store(&mut c[at + 8 * q..at + 8 * q + 8], *v);
+        }
+    }
+}
+
+impl Dense {
+    /// `y = W x + b` for `n` rows of `x` (`n × n_in`) into `y` (`n ×
+    /// n_out`), ReLU'd when `relu`: blocks of 4 rows × 2 outputs (a batch),
+    /// then single rows against 8 outputs at a time (acting).
+    fn forward(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32], relu: bool) {
+        let (ni, no) = (self.n_in, self.n_out);
+        let w = |j: usize| &p[self.w + j * ni..self.w + (j + 1) * ni];
+        let xr = |r: usize| &x[r * ni..(r + 1) * ni];
+        let mut put = |r: usize, j: usize, v: f32| {
+            let v = v + p[self.b + j];
+            y[r * no + j] = if relu { v.max(0.0) } else { v };
+        };
+        let mut r = 0;
+        while r + 4 <= n {
+            let rows = [xr(r), xr(r + 1), xr(r + 2), xr(r + 3)];
+            let mut j = 0;
+            while j + 2 <= no {
+                let d = dots::<4, 2>(rows, [w(j), w(j + 1)], ni);
+                for (i, row) in d.iter().enumerate() {
+                    put(r + i, j, row[0]);
+                    put(r + i, j + 1, row[1]);
+                }
+                j += 2;
+            }
+            if j < no {
+                let d = dots::<4, 1>(rows, [w(j)], ni);
+                for (i, row) in d.iter().enumerate() {
+                    put(r + i, j, row[0]);
+                }
+            }
+            r += 4;
+        }
+        while r < n {
+            let mut j = 0;
+            while j + 8 <= no {
+                let ws = [
+                    w(j),
+                    w(j + 1),
+                    w(j + 2),
+                    w(j + 3),
+                    w(j + 4),
+                    w(j + 5),
+                    w(j + 6),
+                    w(j + 7),
+                ];
+                let d = dots::<1, 8>([xr(r)], ws, ni);
+                for (k, &v) in d[0].iter().enumerate() {
+                    put(r, j + k, v);
+                }
+                j += 8;
+            }
+            while j < no {
+                put(r, j, dots::<1, 1>([xr(r)], [w(j)], ni)[0][0]);
+                j += 1;
+            }
+            r += 1;
+        }
+    }
+
+    /// Writes this layer's weight and bias gradients for output deltas `d`
+    /// (`n × n_out`) at inputs `x` into `g`, and, when `dx` is given, the
+    /// deltas of the inputs (`n × n_in`), masked where the input (a ReLU's
+    /// output) is 0.
+    fn backward(
+        &self,
+        p: &[f32],
+        g: &mut [f32],
+        x: &[f32],
+        d: &[f32],
+        n: usize,
+        dx: Option<&mut [f32]>,
+    ) {
+        let (ni, no) = (self.n_in, self.n_out);
+        // dW (no × ni) = dᵀ (no × n) · x (n × ni)
+        gemm(
+            &mut g[self.w..self.w + no * ni],
+            no,
+            ni,
+            n,
+            |j, r| d[r * no + j],
+            &x[..n * ni],
+        );
+        for j in 0..no {
+            g[self.b + j] = (0..n).map(|r| d[r * no + j]).sum::<f32>();
+        }
+        if let Some(dx) = dx {
+            // dx (n × ni) = d (n × no) · W (no × ni), then the ReLU's mask
+            gemm(
+                &mut dx[..n * ni],
+                n,
+                ni,
+                no,
+                |r, j| d[r * no + j],
+                &p[self.w..self.w + no * ni],
+            );
+            // the ReLU's mask, and deltas too small to matter flushed to 0
+            // (subnormal ones would slow every later product tenfold)
+            for (dx, &x) in dx[..n * ni].iter_mut().zip(&x[..n * ni]) {
+                if x <= 0.0 || dx.abs() < 1e-30 {
+                    *dx = 0.0;
+                }
+            }
+        }
+    }
+}
+
+/// Activations of one network for a batch: the input, then every layer's
+/// output (the last one linear).
+#[derive(Debug, Default, Clone)]
+struct Acts(Vec<Vec<f32>>);
+
+fn softplus(x: f64) -> f64 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+fn sigmoid(x: f64) -> f64 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+impl Kernel {
+    /// The layout of `shape` with the σ floor `sigma_min`.
+    pub fn new(shape: &NetShape, sigma_min: f64) -> Self {
+        let mut off = 0usize;
+        let mut net = |head_out: usize| {
+            let mut v = Vec::new();
+            let mut fan = shape.obs_dim;
+            for &h in shape.hidden.iter().chain(std::iter::once(&head_out)) {
+                v.push(Dense {
+                    w: off,
+                    b: off + h * fan,
+                    n_in: fan,
+                    n_out: h,
+                });
+                off += h * fan + h;
+                fan = h;
+            }
+            v
+        };
+        let actor = net(2 * shape.act_dim);
+        let critic = net(1);
+        Self {
+            actor,
+            critic,
+            obs: shape.obs_dim,
+            act: shape.act_dim,
+            len: off,
+            sigma_min,
+        }
+    }
+
+    /// Number of parameters the flat vector must hold.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether there are none (never, for a valid shape).
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    fn check(&self, p: &[f32], obs: &[f64], n: usize) -> Result<(), AgentError> {
+        if p.len() != self.len {
+            return Err(AgentError::Length {
+                what: "weight vector",
+                got: p.len(),
+                expected: self.len,
+            });
+        }
+        if n == 0 || obs.len() != n * self.obs {
+            return Err(AgentError::Shape(format!(
+                "observation batch has {} numbers, expected {n} × {} (n > 0)",
+                obs.len(),
+                self.obs
+            )));
+        }
+        Ok(())
+    }
+
+    fn forward(layers: &[Dense], p: &[f32], x: Vec<f32>, n: usize) -> Acts {
+        let mut acts = Vec::with_capacity(layers.len() + 1);
+        acts.push(x);
+        let last = layers.len() - 1;
+        for (k, l) in layers.iter().enumerate() {
+            let mut y = vec![0.0f32; n * l.n_out];
+            l.forward(p, &acts[k], n, &mut y, k < last);
+            acts.push(y);
+        }
+        Acts(acts)
+    }
+
+    fn backward(layers: &[Dense], p: &[f32], g: &mut [f32], acts: &Acts, top: Vec<f32>, n: usize) {
+        let mut d = top;
+        for k in (0..layers.len()).rev() {
+            let l = &layers[k];
+            if k == 0 {
+                l.backward(p, g, &acts.0[k], &d, n, None);
+            } else {
+                let mut dx = vec![0.0f32; n * l.n_in];
+                l.backward(p, g, &acts.0[k], &d, n, Some(&mut dx));
+                d = dx;
+            }
+        }
+    }
+
+    fn input(obs: &[f64]) -> Vec<f32> {
+        obs.iter().map(|&v| v as f32).collect()
+    }
+
+    /// `(μ, σ)` of `n` observations (`n × obs` row-major), each `n × act`:
+    /// the same function as [`crate::networks::Net::actor`].
+    pub fn actor(
+        &self,
+        p: &[f32],
+        obs: &[f64],
+        n: usize,
+    ) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
+        self.check(p, obs, n)?;
+        let acts = Self::forward(&self.actor, p, Self::input(obs), n);
+        let out = acts.0.last().map(Vec::as_slice).unwrap_or(&[]);
+        let a = self.act;
+        let mut mu = Vec::with_capacity(n * a);
+        let mut sigma = Vec::with_capacity(n * a);
+        for r in 0..n {
+            let row = &out[r * 2 * a..(r + 1) * 2 * a];
+            mu.extend(row[..a].iter().map(|&v| f64::from(v).tanh()));
+            sigma.extend(
+                row[a..]
+                    .iter()
+                    .map(|&v| softplus(f64::from(v)) + self.sigma_min),
+            );
+        }
+        Ok((mu, sigma))
+    }
+
+    /// The critic's `V` of `n` observations.
+    pub fn critic(&self, p: &[f32], obs: &[f64], n: usize) -> Result<Vec<f64>, AgentError> {
+        self.check(p, obs, n)?;
+        let acts = Self::forward(&self.critic, p, Self::input(obs), n);
+        Ok(acts
+            .0
+            .last()
+            .map(|v| v.iter().map(|&x| f64::from(x)).collect())
+            .unwrap_or_default())
+    }
+
+    /// The gradient of `policy·P − entropy·H + critic·C` (the function
+    /// [`crate::loss::gradient_f64`] takes through candle) at weights `p`,
+    /// written into `grad` (overwritten), with the loss terms.
+    pub fn gradient(
+        &self,
+        p: &[f32],
+        b: &Batch,
+        w: LossWeights,
+        grad: &mut [f32],
+    ) -> Result<LossParts, AgentError> {
+        let n = b.len();
+        self.check(p, &b.obs, n)?;
+        let a = self.act;
+        if b.actions.len() != n * a {
+            return Err(AgentError::Shape(format!(
+                "batch has {} action numbers, expected {n} × {a}",
+                b.actions.len()
+            )));
+        }
+        if grad.len() != self.len {
+            return Err(AgentError::Length {
+                what: "gradient buffer",
+                got: grad.len(),
+                expected: self.len,
+            });
+        }
+        // every parameter's entry is written once, by its layer's backward
+        let x = Self::input(&b.obs);
+        let actor = Self::forward(&self.actor, p, x.clone(), n);
+        let critic = Self::forward(&self.critic, p, x, n);
+        let out = actor.0.last().map(Vec::as_slice).unwrap_or(&[]);
+        let v = critic.0.last().map(Vec::as_slice).unwrap_or(&[]);
+        let mut d_out = vec![0.0f32; n * 2 * a];
+        let mut d_v = vec![0.0f32; n];
+        let (mut policy, mut entropy, mut crit, mut adv_sum) = (0.0, 0.0, 0.0, 0.0);
+        for r in 0..n {
+            let diff = b.returns[r] - f64::from(v[r]);
+            let adv = diff;
+            adv_sum += adv;
+            crit += diff * diff;
+            d_v[r] = (-2.0 * w.critic * diff) as f32;
+            let row = &out[r * 2 * a..(r + 1) * 2 * a];
+            let mut logp = 0.0;
+            for k in 0..a {
+                let (om, os) = (f64::from(row[k]), f64::from(row[a + k]));
+                let mu = om.tanh();
+                let sigma = softplus(os) + self.sigma_min;
+                let z = (b.actions[r * a + k] - mu) / sigma;
+                let ln_s = sigma.ln();
+                logp += -0.5 * z * z - ln_s - 0.5 * LN_2PI;
+                entropy += ln_s + 0.5 + 0.5 * LN_2PI;
+                // ∂L/∂μ and ∂L/∂σ, then through tanh and softplus
+                let d_mu = -w.policy * adv * z / sigma;
+                let d_sigma = -w.policy * adv * (z * z - 1.0) / sigma - w.entropy / sigma;
+                d_out[r * 2 * a + k] = (d_mu * (1.0 - mu * mu)) as f32;
+                d_out[r * 2 * a + a + k] = (d_sigma * sigmoid(os)) as f32;
+            }
+            policy += -logp * adv;
+        }
+        Self::backward(&self.actor, p, grad, &actor, d_out, n);
+        Self::backward(&self.critic, p, grad, &critic, d_v, n);
+        Ok(LossParts {
+            policy,
+            entropy,
+            critic: crit,
+            mean_advantage: adv_sum / n as f64,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::DType;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::loss;
+    use crate::networks::{Init, Net};
+
+    /// A random net (f32 weights) and the same weights in an f64 candle net.
+    fn nets(hidden: &[usize], obs: usize, act: usize, seed: u64) -> (Net, Net, Kernel) {
+        let shape = NetShape {
+            obs_dim: obs,
+            act_dim: act,
+            hidden: hidden.to_vec(),
+        };
+        let init = Init {
+            seed,
+            mu_scale: 1.0,
+            sigma_init: 0.3,
+            sigma_min: 0.01,
+        };
+        let f32net = Net::new(shape.clone(), init, DType::F32).unwrap();
+        // biases away from 0, so that ReLUs are not all on or all off
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+        let mut w = f32net.weights().unwrap();
+        for x in w.iter_mut() {
+            *x += rng.random_range(-0.05..0.05);
+        }
+        f32net.set_weights(&w).unwrap();
+        let f64net = Net::new(shape.clone(), init, DType::F64).unwrap();
+        f64net.set_weights(&w).unwrap();
+        (f32net, f64net, Kernel::new(&shape, 0.01))
+    }
+
+    fn batch(k: &Kernel, n: usize, rng: &mut ChaCha8Rng) -> Batch {
+        Batch {
+            obs: (0..n * k.obs)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect(),
+            actions: (0..n * k.act)
+                .map(|_| rng.random_range(-1.2..1.2))
+                .collect(),
+            returns: (0..n).map(|_| rng.random_range(-1.0..3.0)).collect(),
+        }
+    }
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol * (1.0 + b.abs())
+    }
+
+    #[test]
+    fn the_gradient_matches_candles_autograd_to_1e_5() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let cases: &[(&[usize], usize, usize, usize)] = &[
+            (&[300, 200], 3, 2, 10),
+            (&[300, 200], 3, 3, 1),
+            (&[300, 200], 2, 2, 37),
+            (&[7, 5], 3, 2, 4),
+            (&[16], 2, 3, 9),
+            (&[33, 17, 9], 3, 2, 50),
+        ];
+        for (case, &(hidden, obs, act, n)) in cases.iter().enumerate() {
+            let (f32net, f64net, k) = nets(hidden, obs, act, case as u64 + 11);
+            let p = f32net.weights().unwrap();
+            for _ in 0..3 {
+                let b = batch(&k, n, &mut rng);
+                let w = LossWeights {
+                    policy: rng.random_range(0.5..1.5),
+                    entropy: rng.random_range(0.0..0.1),
+                    critic: rng.random_range(0.1..1.0),
+                };
+                let (reference, parts) = loss::gradient_f64(&f64net, &b, w).unwrap();
+                let mut g = vec![f32::NAN; k.len()];
+                let mine = k.gradient(&p, &b, w, &mut g).unwrap();
+                assert_eq!(g.len(), reference.len());
+                let scale = reference.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                assert!(scale > 1e-3, "case {case}: a degenerate gradient");
+                for (i, (&x, &y)) in g.iter().zip(&reference).enumerate() {
+                    assert!(
+                        (f64::from(x) - y).abs() <= 1e-5 * scale.max(1.0),
+                        "case {case} {hidden:?} n {n}: parameter {i}: kernel {x}, candle {y} (max |g| {scale})"
+                    );
+                }
+                for (name, a, c) in [
+                    ("policy", mine.policy, parts.policy),
+                    ("entropy", mine.entropy, parts.entropy),
+                    ("critic", mine.critic, parts.critic),
+                    ("advantage", mine.mean_advantage, parts.mean_advantage),
+                ] {
+                    assert!(close(a, c, 1e-5), "case {case}: {name} {a} vs {c}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_gradient_matches_finite_differences_of_the_loss() {
+        // an f64 candle net as the function, the kernel's f32 gradient as
+        // its slope: central differences on a few parameters of each layer
+        let (f32net, f64net, k) = nets(&[12, 8], 3, 2, 5);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let b = batch(&k, 6, &mut rng);
+        let w = LossWeights {
+            policy: 1.0,
+            entropy: 0.05,
+            critic: 0.5,
+        };
+        let p = f32net.weights().unwrap();
+        let mut g = vec![0.0f32; k.len()];
+        k.gradient(&p, &b, w, &mut g).unwrap();
+        let base: Vec<f64> = p.iter().map(|&x| f64::from(x)).collect();
+        // the advantage is held fixed in the policy term: differentiate the
+        // loss with the advantages of the base weights
+        let total = |q: &[f64], adv: &[f64]| {
+            f64net.set_weights_f64(q).unwrap();
+            let x = f64net.batch(&b.obs, b.len()).unwrap();
+            let (mu, sigma) = f64net.actor(&x).unwrap();
+            let v = f64net.critic(&x).unwrap().to_vec1::<f64>().unwrap();
+            let mu = mu.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let sigma = sigma.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let mut l = 0.0;
+            for r in 0..b.len() {
+                let diff = b.returns[r] - v[r];
+                l += w.critic * diff * diff;
+                for a in 0..k.act {
+                    let i = r * k.act + a;
+                    let z = (b.actions[i] - mu[i]) / sigma[i];
+                    let logp = -0.5 * z * z - sigma[i].ln() - 0.5 * LN_2PI;
+                    l -= w.policy * logp * adv[r];
+                    l -= w.entropy * (sigma[i].ln() + 0.5 + 0.5 * LN_2PI);
+                }
+            }
+            l
+        };
+        f64net.set_weights_f64(&base).unwrap();
+        let x = f64net.batch(&b.obs, b.len()).unwrap();
+        let v0 = f64net.critic(&x).unwrap().to_vec1::<f64>().unwrap();
+        let adv: Vec<f64> = b.returns.iter().zip(&v0).map(|(r, v)| r - v).collect();
+        let h = 1e-6;
+        let mut checked = 0;
+        for i in (0..k.len()).step_by(7) {
+            let mut q = base.clone();
+            q[i] += h;
+            let up = total(&q, &adv);
+            q[i] -= 2.0 * h;
+            let down = total(&q, &adv);
+            let fd = (up - down) / (2.0 * h);
+            assert!(
+                (fd - f64::from(g[i])).abs() <= 1e-4 * (1.0 + fd.abs()),
+                "parameter {i}: finite difference {fd}, kernel {}",
+                g[i]
+            );
+            checked += 1;
+        }
+        assert!(checked > 40);
+    }
+
+    #[test]
+    fn acting_and_the_critic_match_candle() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for (seed, hidden) in [(1u64, vec![300, 200]), (2, vec![5]), (3, vec![40, 30, 20])] {
+            let (f32net, f64net, k) = nets(&hidden, 3, 2, seed);
+            let p = f32net.weights().unwrap();
+            let n = 5;
+            let b = batch(&k, n, &mut rng);
+            let (mu, sigma) = k.actor(&p, &b.obs, n).unwrap();
+            let v = k.critic(&p, &b.obs, n).unwrap();
+            let x = f64net.batch(&b.obs, n).unwrap();
+            let (cm, cs) = f64net.actor(&x).unwrap();
+            let cm = cm.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let cs = cs.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let cv = f64net.critic(&x).unwrap().to_vec1::<f64>().unwrap();
+            for (a, c) in mu
+                .iter()
+                .zip(&cm)
+                .chain(sigma.iter().zip(&cs))
+                .chain(v.iter().zip(&cv))
+            {
+                assert!(close(*a, *c, 1e-5), "{hidden:?}: kernel {a}, candle {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_shapes_are_errors() {
+        let (f32net, _, k) = nets(&[4], 3, 2, 1);
+        let p = f32net.weights().unwrap();
+        assert!(k.actor(&p[1..], &[0.0; 3], 1).is_err());
+        assert!(k.actor(&p, &[0.0; 4], 1).is_err());
+        assert!(k.actor(&p, &[], 0).is_err());
+        let b = Batch {
+            obs: vec![0.0; 3],
+            actions: vec![0.0; 3],
+            returns: vec![0.0],
+        };
+        let w = LossWeights {
+            policy: 1.0,
+            entropy: 0.0,
+            critic: 1.0,
+        };
+        let mut g = vec![0.0; k.len()];
+        assert!(
+            k.gradient(&p, &b, w, &mut g).is_err(),
+            "3 action numbers for act 2"
+        );
+        let mut short = vec![0.0; k.len() - 1];
+        let b = Batch {
+            actions: vec![0.0; 2],
+            ..b
+        };
+        assert!(k.gradient(&p, &b, w, &mut short).is_err());
+        assert!(k.gradient(&p, &b, w, &mut g).is_ok());
+    }
+}
