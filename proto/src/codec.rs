@@ -114,10 +114,34 @@ fn encode_binary<T: Serialize>(kind: u8, env: &Envelope, meta: &T, vec: &[f32]) 
     out.extend_from_slice(&(body.len() as u32).to_le_bytes());
     out.extend_from_slice(&body);
     out.extend_from_slice(&(vec.len() as u32).to_le_bytes());
-    for x in vec {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
+    put_f32s(&mut out, vec);
     out
+}
+
+/// Appends `v` as little-endian f32: one memcpy on a little-endian host.
+fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
+    if cfg!(target_endian = "little") {
+        out.extend_from_slice(bytemuck::cast_slice(v));
+    } else {
+        for x in v {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+}
+
+/// Little-endian f32s from `b` (a multiple of 4 bytes long, at any
+/// alignment): one copy on a little-endian host.
+fn get_f32s(b: &[u8]) -> Vec<f32> {
+    let mut v = vec![0.0f32; b.len() / 4];
+    if cfg!(target_endian = "little") {
+        let n = 4 * v.len();
+        bytemuck::cast_slice_mut::<f32, u8>(&mut v).copy_from_slice(&b[..n]);
+    } else {
+        for (x, c) in v.iter_mut().zip(b.as_chunks::<4>().0) {
+            *x = f32::from_le_bytes(*c);
+        }
+    }
+    v
 }
 
 struct Reader<'a> {
@@ -246,12 +270,12 @@ fn decode_binary<T: DeserializeOwned>(
     if used != f.body.len() {
         return Err(DecodeError::Malformed("trailing bytes in body".into()));
     }
-    let vec: Vec<f32> = f
-        .vector
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
-    if vec.iter().any(|x| !x.is_finite()) {
+    let vec = get_f32s(f.vector);
+    // blockwise without an early exit inside a block, so that it vectorizes
+    let finite = vec
+        .chunks(1024)
+        .all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()));
+    if !finite {
         return Err(DecodeError::NonFinite("vector"));
     }
     Ok((
@@ -294,6 +318,30 @@ pub fn encode_weights(env: &Envelope, w: &Weights) -> Vec<u8> {
 /// saving a copy of the vector.
 pub fn encode_weights_from(env: &Envelope, w: &Weights, weights: &[f32]) -> Vec<u8> {
     encode_binary(KIND_WEIGHTS, env, w, weights)
+}
+
+/// Decodes a weights message's header only (version, incarnation,
+/// episodes, acks; `weights` left empty), checking the frame and the
+/// vector's length but not decoding it: what a receiver reads to decide
+/// whether the message is worth decoding.
+pub fn decode_weights_header(
+    bytes: &[u8],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(Envelope, Weights), DecodeError> {
+    let f = frame(bytes, KIND_WEIGHTS, run, expected_len)?;
+    let (w, used): (Weights, usize) = bincode::serde::decode_from_slice(f.body, bincode_cfg())
+        .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
+    if used != f.body.len() {
+        return Err(DecodeError::Malformed("trailing bytes in body".into()));
+    }
+    Ok((
+        Envelope {
+            run: f.run,
+            sender: f.sender,
+        },
+        w,
+    ))
 }
 
 /// Decodes weights for `run`.

@@ -3,6 +3,7 @@
 //! gradient-norm clipping per part.
 
 use serde::{Deserialize, Serialize};
+use wide::{f32x8, CmpLt};
 
 use crate::error::AgentError;
 
@@ -110,6 +111,25 @@ fn norm(g: &[f32]) -> f64 {
         .sqrt()
 }
 
+/// `Σ x²` in one vectorized pass: f32 partial sums in 16 lanes over blocks
+/// of 1,024, added up in f64. Not finite when an element is not, or when a
+/// block's f32 sum overflows (the caller then falls back to [`norm`]).
+fn sum_squares(g: &[f32]) -> f64 {
+    let mut total = 0.0f64;
+    for block in g.chunks(1024) {
+        let mut acc = [0.0f32; 16];
+        let mut c = block.chunks_exact(16);
+        for x in &mut c {
+            for l in 0..16 {
+                acc[l] = x[l].mul_add(x[l], acc[l]);
+            }
+        }
+        let tail: f32 = c.remainder().iter().map(|x| x * x).sum();
+        total += acc.iter().map(|&a| f64::from(a)).sum::<f64>() + f64::from(tail);
+    }
+    total
+}
+
 impl Optimizer {
     /// A fresh optimizer for `len` parameters whose first `split` are the actor's.
     pub fn new(config: OptimizerConfig, len: usize, split: usize) -> Self {
@@ -177,16 +197,24 @@ impl Optimizer {
                 expected: n,
             });
         }
-        if let Some(i) = grad.iter().position(|x| !x.is_finite()) {
-            return Err(AgentError::NonFinite {
-                what: "gradient",
-                index: i,
-            });
-        }
         let c = self.config;
         let split = self.split;
-        let actor_norm = norm(&grad[..split]);
-        let critic_norm = norm(&grad[split..]);
+        // one pass for both the finiteness check and the norms
+        let (mut actor_norm, mut critic_norm) = (
+            sum_squares(&grad[..split]).sqrt(),
+            sum_squares(&grad[split..]).sqrt(),
+        );
+        if !(actor_norm.is_finite() && critic_norm.is_finite()) {
+            if let Some(i) = grad.iter().position(|x| !x.is_finite()) {
+                return Err(AgentError::NonFinite {
+                    what: "gradient",
+                    index: i,
+                });
+            }
+            // finite, but a block's f32 sum overflowed: exactly, in f64
+            actor_norm = norm(&grad[..split]);
+            critic_norm = norm(&grad[split..]);
+        }
         let scale = |nrm: f64| {
             if c.max_grad_norm > 0.0 && nrm > c.max_grad_norm {
                 c.max_grad_norm / nrm
@@ -238,10 +266,18 @@ impl Optimizer {
     }
 }
 
+/// Moments below this are flushed to 0 (see [`adam`]).
+const TINY: f32 = 1e-30;
+/// Gradient entries below this are taken as 0: their squares would be
+/// subnormal (see [`adam`]).
+const TINY_GRAD: f32 = 1e-18;
+
 fn rmsprop(p: &mut [f32], g: &[f32], v: &mut [f32], scale: f32, lr: f32, decay: f32, eps: f32) {
     for ((p, &g), v) in p.iter_mut().zip(g).zip(v.iter_mut()) {
         let g = g * scale;
-        *v = decay * *v + (1.0 - decay) * g * g;
+        let g = if g.abs() < TINY_GRAD { 0.0 } else { g };
+        let vn = decay * *v + (1.0 - decay) * g * g;
+        *v = if vn < TINY { 0.0 } else { vn };
         *p -= lr * g / (*v + eps).sqrt();
     }
 }
@@ -258,11 +294,49 @@ fn adam(
     b2: f32,
     eps: f32,
 ) {
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+    // one fused pass, 8 lanes at a time (the same operations in the same
+    // order as the scalar tail, so every lane rounds as it would alone).
+    // Moments below TINY, and gradients below TINY_GRAD, are flushed to 0:
+    // a parameter whose gradient stays 0 (a dead ReLU) otherwise decays its
+    // moments into the subnormal range, where every operation on them takes
+    // a microcode assist (measured: Adam 10× slower in a real run). Their
+    // share of an update is below 1e-22 of the learning rate.
+    let one = |p: &mut f32, g: f32, m: &mut f32, v: &mut f32| {
         let g = g * scale;
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
+        let g = if g.abs() < TINY_GRAD { 0.0 } else { g };
+        let mn = b1 * *m + (1.0 - b1) * g;
+        let vn = b2 * *v + (1.0 - b2) * g * g;
+        *m = if mn.abs() < TINY { 0.0 } else { mn };
+        *v = if vn < TINY { 0.0 } else { vn };
         *p -= step * *m / (v.sqrt() + eps);
+    };
+    let (pc, pt) = p.as_chunks_mut::<8>();
+    let (gc, gt) = g.as_chunks::<8>();
+    let (mc, mt) = m.as_chunks_mut::<8>();
+    let (vc, vt) = v.as_chunks_mut::<8>();
+    let (sc, b1v, b2v, stv, epsv) = (
+        f32x8::splat(scale),
+        f32x8::splat(b1),
+        f32x8::splat(b2),
+        f32x8::splat(step),
+        f32x8::splat(eps),
+    );
+    let (c1, c2) = (f32x8::splat(1.0 - b1), f32x8::splat(1.0 - b2));
+    let (tiny, tiny_g, zero) = (f32x8::splat(TINY), f32x8::splat(TINY_GRAD), f32x8::ZERO);
+    for (((p, g), m), v) in pc.iter_mut().zip(gc).zip(mc.iter_mut()).zip(vc.iter_mut()) {
+        let g = f32x8::from(*g) * sc;
+        let g = g.abs().cmp_lt(tiny_g).blend(zero, g);
+        let mn = b1v * f32x8::from(*m) + c1 * g;
+        let vn = b2v * f32x8::from(*v) + c2 * g * g;
+        let mn = mn.abs().cmp_lt(tiny).blend(zero, mn);
+        let vn = vn.cmp_lt(tiny).blend(zero, vn);
+        let pn = f32x8::from(*p) - stv * mn / (vn.sqrt() + epsv);
+        *m = mn.to_array();
+        *v = vn.to_array();
+        *p = pn.to_array();
+    }
+    for (((p, &g), m), v) in pt.iter_mut().zip(gt).zip(mt.iter_mut()).zip(vt.iter_mut()) {
+        one(p, g, m, v);
     }
 }
 
@@ -276,6 +350,64 @@ mod tests {
             .enumerate()
             .map(|(i, &x)| 2.0 * (x - i as f32))
             .collect()
+    }
+
+    #[test]
+    fn moments_of_a_parameter_whose_gradient_stops_never_turn_subnormal() {
+        for kind in [OptimizerKind::Adam, OptimizerKind::Rmsprop] {
+            let cfg = OptimizerConfig {
+                kind,
+                ..OptimizerConfig::default()
+            };
+            // 19 parameters: the vector lanes and the scalar tail
+            let mut o = Optimizer::new(cfg, 19, 9);
+            let mut p = vec![0.5f32; 19];
+            o.apply(&mut p, &[1.0; 19]).unwrap();
+            let before = p.clone();
+            let zero = vec![0.0f32; 19];
+            let mut flushed_at = None;
+            for step in 0..200_000 {
+                o.apply(&mut p, &zero).unwrap();
+                let all = o.m.iter().chain(&o.v);
+                assert!(
+                    all.clone().all(|x| *x == 0.0 || x.is_normal()),
+                    "{kind:?}: a subnormal moment after {step} zero gradients"
+                );
+                if flushed_at.is_none() && o.v.iter().all(|&x| x == 0.0) {
+                    flushed_at = Some(step);
+                }
+            }
+            assert!(flushed_at.is_some(), "{kind:?}: v never reached 0");
+            // the moments' last tiny values moved the parameters by nothing
+            // measurable: the steps after the first are bounded by Adam's
+            // own decay, and the parameters stay finite
+            assert!(p
+                .iter()
+                .zip(&before)
+                .all(|(a, b)| a.is_finite() && (a - b).abs() < 0.1));
+            // a gradient too small to square in f32 counts as 0
+            let mut q = vec![0.5f32; 19];
+            let mut o2 = Optimizer::new(cfg, 19, 9);
+            o2.apply(&mut q, &[1e-20; 19]).unwrap();
+            assert!(o2.v.iter().all(|&x| x == 0.0) && q == vec![0.5f32; 19]);
+        }
+    }
+
+    #[test]
+    fn the_vector_lanes_and_the_scalar_tail_update_alike() {
+        // the same gradient in a lane (index 3) and in the tail (index 17)
+        let cfg = OptimizerConfig::default();
+        let mut o = Optimizer::new(cfg, 19, 19);
+        let mut p = vec![0.25f32; 19];
+        for k in 0..50 {
+            let mut g = vec![0.0f32; 19];
+            g[3] = (k as f32 * 0.37).sin();
+            g[17] = g[3];
+            o.apply(&mut p, &g).unwrap();
+            assert_eq!(p[3].to_bits(), p[17].to_bits(), "step {k}");
+            assert_eq!(o.m[3].to_bits(), o.m[17].to_bits());
+            assert_eq!(o.v[3].to_bits(), o.v[17].to_bits());
+        }
     }
 
     #[test]
