@@ -113,6 +113,29 @@ impl Rollout {
     /// Runs up to `period()` steps with `policy` (sampling), stopping early
     /// at the end of an episode, and returns the segment's gradient.
     pub fn segment(&mut self, policy: &Policy) -> Result<Segment, AgentError> {
+        let c = self.collect(policy)?;
+        let (grad, loss) = policy.gradient_fast(&c.batch, self.weights())?;
+        Ok(Segment {
+            grad,
+            steps: c.batch.len(),
+            period: c.period,
+            loss,
+            episode: c.episode,
+        })
+    }
+
+    fn weights(&self) -> LossWeights {
+        LossWeights {
+            policy: 1.0,
+            entropy: self.cfg.entropy_beta,
+            critic: self.cfg.critic_weight,
+        }
+    }
+
+    /// Runs up to `period()` steps with `policy` (sampling), stopping early
+    /// at the end of an episode: the segment's batch (observations, raw
+    /// actions, n-step returns), without its gradient.
+    pub fn collect(&mut self, policy: &Policy) -> Result<Collected, AgentError> {
         if !self.in_episode {
             self.reset()?;
         }
@@ -162,7 +185,7 @@ impl Rollout {
             None
         } else {
             let o = policy.observe(self.walker.state(), self.last_step_time);
-            Some(policy.value(&o)?)
+            Some(policy.value_fast(&o)?)
         };
         let scaled: Vec<f64> = rewards.iter().map(|r| r * self.cfg.return_scale).collect();
         let returns = loss::n_step_returns(&scaled, bootstrap, self.cfg.gamma);
@@ -171,12 +194,6 @@ impl Rollout {
             actions,
             returns,
         };
-        let weights = LossWeights {
-            policy: 1.0,
-            entropy: self.cfg.entropy_beta,
-            critic: self.cfg.critic_weight,
-        };
-        let (grad, loss) = loss::gradient(&policy.net, &batch, weights)?;
         let episode = end.map(|end| {
             let completed = self.reward;
             let summary = EpisodeReport {
@@ -198,12 +215,120 @@ impl Rollout {
             self.in_episode = false;
             summary
         });
-        Ok(Segment {
-            grad,
-            steps: batch.len(),
+        Ok(Collected {
+            batch,
             period,
-            loss,
             episode,
         })
+    }
+}
+
+/// One walker's part of a joint segment, before the gradient.
+#[derive(Debug, Clone)]
+pub struct Collected {
+    /// Observations, raw actions and returns.
+    pub batch: Batch,
+    /// The segment length eq. (5) asked for.
+    pub period: usize,
+    /// The episode that ended with it, if one did.
+    pub episode: Option<EpisodeReport>,
+}
+
+/// Several walkers' segments as one gradient (a worker with several
+/// walkers): each walker runs its own eq. (5) segment on the same weights;
+/// the rows are joined and their loss summed, so the gradient is the sum
+/// of the walkers' segment gradients, sent as one message.
+#[derive(Debug, Clone)]
+pub struct JointSegment {
+    /// The flat gradient of the summed loss.
+    pub grad: Vec<f32>,
+    /// Steps over all walkers.
+    pub steps: usize,
+    /// The longest segment eq. (5) asked for.
+    pub period: usize,
+    /// Loss terms, summed.
+    pub loss: LossParts,
+    /// The episodes that ended (at most one per walker).
+    pub episodes: Vec<EpisodeReport>,
+}
+
+/// One segment of every walker in `rollouts` on `policy`, as one gradient.
+pub fn joint_segment(
+    rollouts: &mut [Rollout],
+    policy: &Policy,
+) -> Result<JointSegment, AgentError> {
+    let Some(first) = rollouts.first() else {
+        return Err(AgentError::Shape("no walkers".into()));
+    };
+    let weights = first.weights();
+    let mut all = Batch {
+        obs: Vec::new(),
+        actions: Vec::new(),
+        returns: Vec::new(),
+    };
+    let (mut period, mut episodes) = (0, Vec::new());
+    for r in rollouts.iter_mut() {
+        let c = r.collect(policy)?;
+        all.obs.extend_from_slice(&c.batch.obs);
+        all.actions.extend_from_slice(&c.batch.actions);
+        all.returns.extend_from_slice(&c.batch.returns);
+        period = period.max(c.period);
+        episodes.extend(c.episode);
+    }
+    let (grad, loss) = policy.gradient_fast(&all, weights)?;
+    Ok(JointSegment {
+        grad,
+        steps: all.len(),
+        period,
+        loss,
+        episodes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_joint_segment_is_the_sum_of_its_walkers_segments() {
+        let cfg = AgentConfig {
+            hidden: vec![16, 12],
+            ..AgentConfig::default()
+        };
+        let w = WalkerConfig::default();
+        let policy = Policy::new(&cfg, &w, 3).unwrap();
+        let mut walkers: Vec<Rollout> = (0..3)
+            .map(|k| Rollout::new(&cfg, &w, 100 + k).unwrap())
+            .collect();
+        for _ in 0..5 {
+            // the same walkers, each alone: the same draws, the same rows
+            let mut alone = walkers.clone();
+            let parts: Vec<Segment> = alone
+                .iter_mut()
+                .map(|r| r.segment(&policy).unwrap())
+                .collect();
+            let joint = joint_segment(&mut walkers, &policy).unwrap();
+            assert_eq!(joint.steps, parts.iter().map(|p| p.steps).sum::<usize>());
+            assert_eq!(joint.period, parts.iter().map(|p| p.period).max().unwrap());
+            assert_eq!(
+                joint.episodes.len(),
+                parts.iter().filter(|p| p.episode.is_some()).count()
+            );
+            let scale = joint
+                .grad
+                .iter()
+                .fold(0.0f32, |m, x| m.max(x.abs()))
+                .max(1.0);
+            for (i, g) in joint.grad.iter().enumerate() {
+                let sum: f32 = parts.iter().map(|p| p.grad[i]).sum();
+                assert!(
+                    (g - sum).abs() <= 1e-5 * scale,
+                    "parameter {i}: {g} vs {sum}"
+                );
+            }
+            let policy_sum: f64 = parts.iter().map(|p| p.loss.policy).sum();
+            assert!((joint.loss.policy - policy_sum).abs() <= 1e-9 * (1.0 + policy_sum.abs()));
+        }
+        assert!(joint_segment(&mut [], &policy).is_err());
     }
 }

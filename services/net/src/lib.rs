@@ -25,6 +25,10 @@ pub struct NetConfig {
     /// Let the param-server listen beyond loopback without authentication
     /// (`--insecure`): anyone who reaches the port can then join the run.
     pub insecure: bool,
+    /// Peers on one host move large messages (gradients, weights) through
+    /// zenoh's shared memory, a 16-MiB pool per session, and fall back to
+    /// the link between hosts (or when either side has it off).
+    pub shared_memory: bool,
 }
 
 impl Default for NetConfig {
@@ -35,6 +39,7 @@ impl Default for NetConfig {
             zenoh_config: None,
             require_auth: false,
             insecure: false,
+            shared_memory: true,
         }
     }
 }
@@ -94,6 +99,11 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         }
     }
     set(&mut c, "scouting/multicast/enabled", "false")?;
+    set(
+        &mut c,
+        "transport/shared_memory/enabled",
+        if net.shared_memory { "true" } else { "false" },
+    )?;
     // zenoh reassembles messages up to 1 GiB by default: nothing larger
     // than the protocol's limit is ever sent, so nothing larger is taken
     set(

@@ -33,10 +33,12 @@ pub struct Limits {
 
 impl Limits {
     /// The defaults for a run whose gradient messages are at most
-    /// `max_grad_bytes` long.
-    pub fn for_gradients_of(max_grad_bytes: usize) -> Self {
+    /// `max_grad_bytes` long and whose workers keep up to `policy_lag`
+    /// gradients in flight (a worker's queue holds 4 more than that, so one
+    /// that keeps to its bound is never shed).
+    pub fn for_gradients_of(max_grad_bytes: usize, policy_lag: usize) -> Self {
         Self {
-            grads_per_worker: 4,
+            grads_per_worker: policy_lag + 4,
             episodes_per_worker: 64,
             max_grad_bytes,
             max_episode_bytes: 64 << 10,
@@ -69,26 +71,54 @@ impl Shed {
     }
 }
 
+/// A message's bytes as the inbox holds them: a `Vec<u8>`, or (in the
+/// service) zenoh's buffer itself, so that a payload in shared memory is
+/// read in place rather than copied on zenoh's thread.
+pub trait Payload: Send {
+    /// Its length in bytes (what the limits count).
+    fn len(&self) -> usize;
+
+    /// Whether it is empty.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl Payload for Vec<u8> {
+    fn len(&self) -> usize {
+        Vec::len(self)
+    }
+}
+
 /// One inbound message.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Inbound {
+pub enum Inbound<P = Vec<u8>> {
     /// A gradient on `grad/<worker>`.
-    Grad(String, Vec<u8>),
+    Grad(String, P),
     /// An episode report on `episode/<worker>`.
-    Episode(String, Vec<u8>),
+    Episode(String, P),
     /// A worker's liveliness token appeared (`true`) or went.
     Member(String, bool),
 }
 
-#[derive(Debug, Default)]
-struct PeerQueue {
-    grads: VecDeque<Vec<u8>>,
-    episodes: VecDeque<Vec<u8>>,
+#[derive(Debug)]
+struct PeerQueue<P> {
+    grads: VecDeque<P>,
+    episodes: VecDeque<P>,
 }
 
-#[derive(Debug, Default)]
-struct State {
-    peers: HashMap<String, PeerQueue>,
+impl<P> Default for PeerQueue<P> {
+    fn default() -> Self {
+        Self {
+            grads: VecDeque::new(),
+            episodes: VecDeque::new(),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct State<P> {
+    peers: HashMap<String, PeerQueue<P>>,
     // ids with something queued, in service order
     order: VecDeque<String>,
     members: VecDeque<(String, bool)>,
@@ -97,15 +127,28 @@ struct State {
     closed: bool,
 }
 
+impl<P> Default for State<P> {
+    fn default() -> Self {
+        Self {
+            peers: HashMap::new(),
+            order: VecDeque::new(),
+            members: VecDeque::new(),
+            bytes: 0,
+            shed: Shed::default(),
+            closed: false,
+        }
+    }
+}
+
 /// A bounded, fair, multi-producer queue of [`Inbound`] messages.
 #[derive(Debug)]
-pub struct Inbox {
+pub struct Inbox<P = Vec<u8>> {
     limits: Limits,
-    state: Mutex<State>,
+    state: Mutex<State<P>>,
     ready: Condvar,
 }
 
-impl Inbox {
+impl<P: Payload> Inbox<P> {
     /// An empty inbox.
     pub fn new(limits: Limits) -> Self {
         Self {
@@ -115,7 +158,7 @@ impl Inbox {
         }
     }
 
-    fn lock(&self) -> MutexGuard<'_, State> {
+    fn lock(&self) -> MutexGuard<'_, State<P>> {
         // a panic while holding the lock leaves consistent state behind
         // (every update is a few field writes): keep serving
         self.state.lock().unwrap_or_else(|p| p.into_inner())
@@ -137,7 +180,7 @@ impl Inbox {
     }
 
     /// Queues a message; never blocks beyond the lock.
-    pub fn push(&self, m: Inbound) {
+    pub fn push(&self, m: Inbound<P>) {
         let mut s = self.lock();
         if s.closed {
             return;
@@ -210,7 +253,7 @@ impl Inbox {
     /// message per worker in turn (its episode reports before its
     /// gradients). Waits up to `timeout` for the first; empty on timeout or
     /// once [`Self::close`]d and drained.
-    pub fn pop_batch(&self, max: usize, timeout: Duration) -> Vec<Inbound> {
+    pub fn pop_batch(&self, max: usize, timeout: Duration) -> Vec<Inbound<P>> {
         let deadline = std::time::Instant::now() + timeout;
         let mut s = self.lock();
         while s.members.is_empty() && s.order.is_empty() && !s.closed {

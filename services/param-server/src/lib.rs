@@ -133,9 +133,10 @@ pub async fn run(
     };
 
     let n_weights = core.learner.weights.len();
-    let inbox = Arc::new(Inbox::new(Limits::for_gradients_of(proto::max_binary_len(
-        n_weights,
-    ))));
+    let inbox: Arc<Inbox<Wire>> = Arc::new(Inbox::new(Limits::for_gradients_of(
+        proto::max_binary_len(n_weights),
+        cfg.train.max_policy_lag as usize,
+    )));
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
     let current: Arc<Mutex<ZBytes>> =
@@ -151,7 +152,9 @@ pub async fn run(
                 inbox.shed_oversized();
                 return;
             }
-            let bytes = s.payload().to_bytes().into_owned();
+            // zenoh's buffer itself (in shared memory when the sender is
+            // on this host): read in place by the learner, never copied here
+            let bytes = Wire(s.payload().clone());
             inbox.push(if episode {
                 Inbound::Episode(id.to_string(), bytes)
             } else {
@@ -271,6 +274,17 @@ pub async fn run(
     result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
 }
 
+/// A payload as zenoh delivered it (one contiguous buffer, or fragments
+/// that `to_bytes` joins), held by the inbox until the learner reads it.
+#[derive(Debug, Clone)]
+pub struct Wire(pub ZBytes);
+
+impl inbox::Payload for Wire {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+}
+
 fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>) -> Summary {
     Summary {
         run: core.cfg.run.name.clone(),
@@ -363,7 +377,7 @@ impl Disk {
 #[allow(clippy::too_many_arguments)]
 fn compute_loop(
     core: &mut ServerState,
-    inbox: &Inbox,
+    inbox: &Inbox<Wire>,
     dir: &RunDir,
     me: &Envelope,
     current: &Mutex<ZBytes>,
@@ -409,7 +423,7 @@ fn compute_loop(
         for m in batch {
             match m {
                 Inbound::Grad(w, bytes) => {
-                    if let GradOutcome::Dropped(why) = core.on_gradient(&w, &bytes) {
+                    if let GradOutcome::Dropped(why) = core.on_gradient(&w, &bytes.0.to_bytes()) {
                         tracing::debug!("dropped a gradient from `{w}`: {why}");
                     }
                 }
@@ -417,7 +431,7 @@ fn compute_loop(
                     if finished {
                         continue;
                     }
-                    if let Some(line) = core.on_episode(&w, &bytes) {
+                    if let Some(line) = core.on_episode(&w, &bytes.0.to_bytes()) {
                         // kept in memory while the disk refuses it
                         if let Err(e) = metrics.push(&line) {
                             disk.failed("metrics.jsonl", &e);

@@ -57,6 +57,17 @@ pub struct TrainConfig {
     /// weights that include it before its next segment (A3C's per-segment
     /// synchronisation); 0: never wait, fully asynchronous.
     pub sync_timeout_ms: u64,
+    /// Bounded policy lag (as Sample Factory's `max_policy_lag`, counted
+    /// in this worker's gradients): a worker computes its next segment
+    /// while up to this many of its gradients are not yet in the weights it
+    /// holds, and waits (up to `sync_timeout_ms`) only at the bound. 1: the
+    /// paper's wait for every gradient's round trip. In `1..=8`.
+    pub max_policy_lag: u64,
+    /// Walkers each worker process runs: every segment, each walker runs
+    /// its own eq. (5) segment on the same weights and the worker sends
+    /// one gradient of their summed loss (more env steps per message). In
+    /// `1..=64`; 1: the paper's one walker per worker.
+    pub walkers_per_worker: usize,
     /// Seconds between checkpoints.
     pub checkpoint_every_s: f64,
     /// Checkpoints kept.
@@ -76,6 +87,8 @@ impl Default for TrainConfig {
             stop_when_solved: true,
             max_staleness: 0,
             sync_timeout_ms: 1000,
+            max_policy_lag: 4,
+            walkers_per_worker: 8,
             checkpoint_every_s: 2.0,
             keep_checkpoints: 3,
             progress_hz: 4.0,
@@ -267,6 +280,21 @@ impl RunConfig {
                 format!("must be in [0.01, 100], got {}", t.progress_hz),
             ));
         }
+        if !(1..=MAX_POLICY_LAG).contains(&t.max_policy_lag) {
+            return Err(bad(
+                "train.max_policy_lag",
+                format!(
+                    "must be in 1..={MAX_POLICY_LAG} (1: wait for every gradient's round trip), got {}",
+                    t.max_policy_lag
+                ),
+            ));
+        }
+        if !(1..=64).contains(&t.walkers_per_worker) {
+            return Err(bad(
+                "train.walkers_per_worker",
+                format!("must be in 1..=64, got {}", t.walkers_per_worker),
+            ));
+        }
         if t.sync_timeout_ms > 600_000 {
             return Err(bad(
                 "train.sync_timeout_ms",
@@ -291,6 +319,10 @@ impl RunConfig {
 /// The most steps a judgement may walk (a judgement runs on the server's
 /// learning thread).
 pub const MAX_JUDGE_STEPS: u64 = 1_000_000;
+
+/// The largest `train.max_policy_lag`: the server's inbox keeps this many
+/// gradients per worker, so a worker at its bound is never shed.
+pub const MAX_POLICY_LAG: u64 = 8;
 
 impl TrainConfig {
     /// Time between progress messages (`1 / progress_hz`); valid for a

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use agent::rollout::Rollout;
+use agent::rollout::{self, Rollout};
 use agent::Policy;
 use proto::{Envelope, EpisodeReport, Gradient};
 use runs::RunConfig;
@@ -152,7 +152,8 @@ pub struct WorkerState {
     me: Envelope,
     /// The policy acting on the walker.
     pub policy: Policy,
-    rollout: Rollout,
+    /// Its walkers (`train.walkers_per_worker`).
+    rollouts: Vec<Rollout>,
     /// The weights held, once any have loaded.
     pub held: Option<HeldWeights>,
     /// Counters.
@@ -166,8 +167,9 @@ pub struct WorkerState {
 pub struct Outgoing {
     /// The encoded gradient.
     pub gradient: Vec<u8>,
-    /// The encoded episode report, when an episode ended.
-    pub episode: Option<Vec<u8>>,
+    /// The encoded episode reports of the episodes that ended (at most
+    /// one per walker).
+    pub episodes: Vec<Vec<u8>>,
     /// The gradient's sequence number.
     pub seq: u64,
     /// The incarnation whose weights it was computed on.
@@ -186,7 +188,18 @@ impl WorkerState {
                 sender: id.to_string(),
             },
             policy: Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?,
-            rollout: Rollout::new(&cfg.agent, &cfg.walker, seed_of(cfg.run.seed, id))?,
+            rollouts: (0..cfg.train.walkers_per_worker.max(1))
+                .map(|k| {
+                    // walker 0 as a one-walker worker of this id; the others
+                    // seeded from `<id>/<k>`
+                    let seed = if k == 0 {
+                        seed_of(cfg.run.seed, id)
+                    } else {
+                        seed_of(cfg.run.seed, &format!("{id}/{k}"))
+                    };
+                    Rollout::new(&cfg.agent, &cfg.walker, seed)
+                })
+                .collect::<Result<_, _>>()?,
             held: None,
             summary: WorkerSummary::default(),
             seq: 0,
@@ -248,7 +261,7 @@ impl WorkerState {
                 return false;
             }
         }
-        if self.policy.net.set_weights(&w.weights).is_err() {
+        if self.policy.net.set_weights_vec(w.weights).is_err() {
             self.summary.weights_rejected += 1;
             return false;
         }
@@ -301,7 +314,7 @@ impl WorkerState {
         let Some(h) = self.held else {
             return Ok(None);
         };
-        let seg = self.rollout.segment(&self.policy)?;
+        let seg = rollout::joint_segment(&mut self.rollouts, &self.policy)?;
         self.seq += 1;
         let g = Gradient {
             base_version: h.version,
@@ -309,22 +322,29 @@ impl WorkerState {
             seq: self.seq,
             steps: seg.steps as u32,
             period: seg.period as u32,
-            episode_reward: self.rollout.episode_reward(),
+            episode_reward: self
+                .rollouts
+                .iter()
+                .map(Rollout::episode_reward)
+                .fold(0.0, f64::max),
             grad: seg.grad,
         };
         self.summary.gradients += 1;
-        let episode = seg.episode.map(|ep| {
-            self.summary.episodes += 1;
+        let mut episodes = Vec::with_capacity(seg.episodes.len());
+        for ep in seg.episodes {
+            // numbered per worker, over all its walkers
             let rep = EpisodeReport {
+                index: self.summary.episodes,
                 version: h.version,
                 dropped: self.summary.weights_rejected + dropped,
                 ..ep
             };
-            proto::encode_json(&self.me, &rep)
-        });
+            self.summary.episodes += 1;
+            episodes.push(proto::encode_json(&self.me, &rep));
+        }
         Ok(Some(Outgoing {
             gradient: proto::encode_gradient(&self.me, &g),
-            episode,
+            episodes,
             seq: self.seq,
             incarnation: h.incarnation,
             base_version: h.version,
@@ -334,8 +354,17 @@ impl WorkerState {
     /// Whether the weights held include the gradient `sent` (or come from
     /// another incarnation, so that waiting longer is pointless).
     pub fn synced(&self, sent: &Outgoing) -> bool {
-        self.held
-            .is_some_and(|h| h.incarnation != sent.incarnation || h.ack >= sent.seq)
+        self.within_lag(sent, 1)
+    }
+
+    /// Whether fewer than `lag` of this worker's gradients up to `sent` are
+    /// missing from the weights held (or those weights come from another
+    /// incarnation): then the next segment may start (the bounded policy
+    /// lag; `lag` 1 is [`WorkerState::synced`]).
+    pub fn within_lag(&self, sent: &Outgoing, lag: u64) -> bool {
+        self.held.is_some_and(|h| {
+            h.incarnation != sent.incarnation || sent.seq.saturating_sub(h.ack) < lag
+        })
     }
 }
 
@@ -473,13 +502,14 @@ mod tests {
         assert_eq!((g.base_version, g.incarnation, g.seq), (7, 42, 1));
         assert!(g.grad.iter().all(|x| x.is_finite()));
         assert!(!s.synced(&out));
+        assert!(s.within_lag(&out, 2), "one gradient in flight, lag 2");
         assert!(s.load(&weights(&s, 8, 42, 1, 0.01), &l, t));
         assert!(s.synced(&out));
         // episodes end sooner or later; their reports carry the version held
-        let mut reports = u64::from(out.episode.is_some());
+        let mut reports = out.episodes.len() as u64;
         for _ in 0..2000 {
             let o = s.segment(3).unwrap().unwrap();
-            if let Some(e) = o.episode {
+            for e in o.episodes {
                 let (_, rep): (_, EpisodeReport) = proto::decode_json(&e, "r").unwrap();
                 assert_eq!((rep.version, rep.dropped), (8, 3));
                 reports += 1;

@@ -228,6 +228,7 @@ fn compute_loop(
     let mut was_alive = false;
     let mut said_waiting = false;
     let sync = cfg.train.sync_timeout();
+    let lag = cfg.train.max_policy_lag;
     while !stop.load(Ordering::SeqCst) {
         let live = signals.live();
         let alive = !live.is_empty();
@@ -267,12 +268,15 @@ fn compute_loop(
         }
         let dropped =
             signals.bad_weights.load(Ordering::SeqCst) + signals.bad_control.load(Ordering::SeqCst);
-        let Some(out) = w.segment(dropped)? else {
+        let Some(mut out) = w.segment(dropped)? else {
             std::thread::sleep(Duration::from_millis(20));
             was_alive = false;
             continue;
         };
-        grad_pub.put(out.gradient.clone()).wait().zerr()?;
+        grad_pub
+            .put(std::mem::take(&mut out.gradient))
+            .wait()
+            .zerr()?;
         if w.summary.gradients.is_multiple_of(500) {
             tracing::info!(
                 "{} gradients sent, {} episodes, weights version {}",
@@ -281,11 +285,14 @@ fn compute_loop(
                 out.base_version
             );
         }
-        if let Some(ep) = &out.episode {
-            ep_pub.put(ep.clone()).wait().zerr()?;
+        for ep in std::mem::take(&mut out.episodes) {
+            ep_pub.put(ep).wait().zerr()?;
         }
-        // wait (bounded) for the weights that include this gradient
-        if !sync.is_zero() {
+        // the bounded policy lag: go on at once while fewer than
+        // `max_policy_lag` of this worker's gradients are missing from the
+        // weights held; at the bound, wait (up to the sync timeout) for the
+        // weights that include the oldest
+        if !sync.is_zero() && !w.within_lag(&out, lag) {
             let t0 = std::time::Instant::now();
             while !stop.load(Ordering::SeqCst) {
                 let left = sync.saturating_sub(t0.elapsed());
@@ -295,7 +302,7 @@ fn compute_loop(
                 if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
                     w.load(&bytes, &signals.live(), Instant::now());
                 }
-                if w.synced(&out) {
+                if w.within_lag(&out, lag) {
                     break;
                 }
             }
