@@ -1,31 +1,281 @@
 //! `biped bench-server`: how fast the parameter server takes gradients.
 //!
 //! Starts a param-server in this process on a loopback port and N synthetic
-//! workers (each its own zenoh client session) that publish valid,
-//! precomputed gradients as fast as the server takes them; reports gradients
-//! applied per second, and with one publisher that waits for each
-//! acknowledgement, the round trip encode → zenoh → decode → apply →
-//! weights back.
+//! workers (each its own zenoh client session) that publish valid
+//! gradients (encoded afresh for each put, as a worker does) as fast as the
+//! server takes them. Per worker count and transport (zenoh's shared
+//! memory, or TCP alone) it reports gradients applied per second, the
+//! staleness the server saw, the CPU its learning thread and the whole
+//! process used, the loopback bytes per applied gradient (a few hundred
+//! when the payloads go through shared memory), and, with one publisher
+//! that waits for each acknowledgement, the round trip encode → zenoh →
+//! decode → apply → weights back. Each line carries the physical
+//! references measured in the same run: a memcpy of the gradient's bytes
+//! and a plain loopback TCP echo of them (`limit_round_trip_ms`).
 
+use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use net::ZResultExt;
-use proto::{keys, Envelope, Gradient};
+use proto::{keys, Envelope, Gradient, Progress};
 use zenoh::qos::CongestionControl;
 
 /// Results of one measurement.
-#[derive(Debug, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct BenchResult {
     /// Synthetic workers.
     pub workers: usize,
+    /// `shm` (zenoh's shared memory between the sessions) or `tcp`.
+    pub transport: String,
     /// Gradients applied per second at the server.
     pub applied_per_s: f64,
-    /// Mean round trip of one gradient (ms), measured with one waiting publisher.
-    pub round_trip_ms: Option<f64>,
+    /// Median round trip of one gradient (ms), one waiting publisher.
+    pub round_trip_ms: f64,
+    /// A plain loopback TCP echo of the gradient's bytes (ms, median):
+    /// the round trip's physical reference.
+    pub limit_round_trip_ms: f64,
+    /// A memcpy of the gradient's bytes (ms, median).
+    pub memcpy_ms: f64,
+    /// Bytes of one gradient message.
+    pub message_bytes: usize,
+    /// Mean staleness (versions) in the server's last progress message.
+    pub staleness_mean: f64,
+    /// CPU of the server's learning thread (cores) while publishing.
+    pub server_compute_cpu: f64,
+    /// CPU of this whole process (cores): server, synthetic workers, zenoh.
+    pub process_cpu: f64,
+    /// Loopback bytes received per applied gradient (all directions).
+    pub lo_bytes_per_gradient: f64,
+    /// Gradients the server dropped or shed while publishing.
+    pub dropped: u64,
 }
 
-async fn incarnation(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, u64)> {
+/// Arguments of `biped bench-server`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchArgs {
+    /// Synthetic workers, e.g. --workers 1,2,4,8,16,32.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
+    pub workers: Vec<usize>,
+    /// Transports, side by side: shm (zenoh's shared memory) and tcp.
+    #[arg(long, value_delimiter = ',', default_value = "shm,tcp")]
+    pub transport: Vec<Transport>,
+    /// Seconds of publishing per measurement, in (0, 86400].
+    #[arg(long, value_parser = crate::args::seconds, default_value_t = 3.0)]
+    pub seconds: f64,
+    /// Loopback port to use (default: a free one).
+    #[arg(long)]
+    pub port: Option<u16>,
+    /// Print one JSON object per line instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A transport between same-host sessions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    /// zenoh's shared memory for large payloads (`net.shared_memory`).
+    Shm,
+    /// The TCP link alone.
+    Tcp,
+}
+
+impl Transport {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Shm => "shm",
+            Self::Tcp => "tcp",
+        }
+    }
+}
+
+/// Runs every (workers, transport) measurement and prints them.
+pub fn run(a: BenchArgs) -> Result<()> {
+    anyhow::ensure!(
+        a.workers.iter().all(|&w| (1..=256).contains(&w)),
+        "--workers: each count must be in 1..=256"
+    );
+    let n = agent::Policy::new(
+        &runs::RunConfig::default().agent,
+        &walker::WalkerConfig::default(),
+        0,
+    )?
+    .net
+    .len();
+    let bytes = sample_gradient(n).len();
+    let (memcpy_ms, echo_ms) = (memcpy_ms(bytes), tcp_echo_ms(bytes)?);
+    if !a.json {
+        println!(
+            "references: memcpy of {bytes} bytes {memcpy_ms:.3} ms, loopback TCP echo {echo_ms:.3} ms"
+        );
+        println!(
+            "{:>7} {:>9} {:>12} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12}",
+            "workers",
+            "transport",
+            "applied/s",
+            "rtt ms",
+            "rtt/echo",
+            "stale",
+            "srv cpu",
+            "proc cpu",
+            "lo B/grad"
+        );
+    }
+    for &w in &a.workers {
+        for &t in &a.transport {
+            let port = match a.port {
+                Some(p) => p,
+                None => free_port()?,
+            };
+            let mut r = measure(w, t, a.seconds, port)?;
+            r.memcpy_ms = memcpy_ms;
+            r.limit_round_trip_ms = echo_ms;
+            if a.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{:>7} {:>9} {:>12.0} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0}",
+                    r.workers,
+                    r.transport,
+                    r.applied_per_s,
+                    r.round_trip_ms,
+                    r.round_trip_ms / r.limit_round_trip_ms,
+                    r.staleness_mean,
+                    r.server_compute_cpu,
+                    r.process_cpu,
+                    r.lo_bytes_per_gradient
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+fn sample_gradient(n: usize) -> Vec<u8> {
+    let me = Envelope {
+        run: "bench".into(),
+        sender: "b0".into(),
+    };
+    proto::encode_gradient(
+        &me,
+        &Gradient {
+            base_version: 0,
+            incarnation: 0,
+            seq: 1,
+            steps: 10,
+            period: 10,
+            episode_reward: 0.0,
+            grad: vec![1e-6; n],
+        },
+    )
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Median time of copying `bytes` bytes into a buffer already allocated.
+pub fn memcpy_ms(bytes: usize) -> f64 {
+    let src = vec![7u8; bytes];
+    let mut dst = vec![0u8; bytes];
+    let samples = (0..200)
+        .map(|_| {
+            let t0 = Instant::now();
+            dst.copy_from_slice(std::hint::black_box(&src));
+            std::hint::black_box(&mut dst);
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    median(samples)
+}
+
+/// Median round trip of `bytes` bytes to a plain TCP echo thread on
+/// loopback and back.
+pub fn tcp_echo_ms(bytes: usize) -> Result<f64> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    let addr = listener.local_addr()?;
+    let echo = std::thread::spawn(move || -> std::io::Result<()> {
+        let (mut s, _) = listener.accept()?;
+        s.set_nodelay(true)?;
+        let mut buf = vec![0u8; bytes];
+        loop {
+            match s.read_exact(&mut buf) {
+                Ok(()) => s.write_all(&buf)?,
+                Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(()),
+                Err(e) => return Err(e),
+            }
+        }
+    });
+    let mut c = std::net::TcpStream::connect(addr)?;
+    c.set_nodelay(true)?;
+    let out = vec![1u8; bytes];
+    let mut back = vec![0u8; bytes];
+    let mut samples = Vec::new();
+    for i in 0..220 {
+        let t0 = Instant::now();
+        c.write_all(&out)?;
+        c.read_exact(&mut back)?;
+        if i >= 20 {
+            samples.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    drop(c);
+    echo.join()
+        .map_err(|_| anyhow::anyhow!("the echo thread panicked"))??;
+    Ok(median(samples))
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// CPU seconds (user + system) of this process, and of its threads whose
+/// name starts with `thread`, from /proc (0 where /proc is absent).
+fn cpu_seconds(thread: &str) -> (f64, f64) {
+    let ticks = 100.0; // USER_HZ on Linux
+    let parse = |stat: &str| -> f64 {
+        // fields after the parenthesised name: utime is the 12th, stime the 13th
+        let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let get = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+        (get(11) + get(12)) / ticks
+    };
+    let process = std::fs::read_to_string("/proc/self/stat")
+        .map(|s| parse(&s))
+        .unwrap_or(0.0);
+    let mut named = 0.0;
+    if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
+        for t in tasks.flatten() {
+            let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+            if comm.trim_end().starts_with(thread) {
+                named += std::fs::read_to_string(t.path().join("stat"))
+                    .map(|s| parse(&s))
+                    .unwrap_or(0.0);
+            }
+        }
+    }
+    (process, named)
+}
+
+/// Bytes received on the loopback interface so far (0 where unknown).
+fn loopback_bytes() -> u64 {
+    std::fs::read_to_string("/proc/net/dev")
+        .ok()
+        .and_then(|t| {
+            t.lines().find_map(|l| {
+                let (name, rest) = l.split_once(':')?;
+                (name.trim() == "lo")
+                    .then(|| rest.split_whitespace().next()?.parse().ok())
+                    .flatten()
+            })
+        })
+        .unwrap_or(0)
+}
+
+async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, u64)> {
     let t0 = Instant::now();
     loop {
         let replies = session
@@ -46,39 +296,25 @@ async fn incarnation(session: &zenoh::Session, run: &str, n: usize) -> Result<(u
     }
 }
 
-/// Arguments of `biped bench-server`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct BenchArgs {
-    /// Synthetic workers, e.g. --workers 1,2,4.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
-    pub workers: Vec<usize>,
-    /// Seconds of publishing per measurement, in (0, 86400].
-    #[arg(long, value_parser = crate::args::seconds, default_value_t = 3.0)]
-    pub seconds: f64,
-    /// Loopback port to use.
-    #[arg(long, default_value_t = 17999)]
-    pub port: u16,
-}
-
-/// One JSON line per worker count.
-pub fn run(a: BenchArgs) -> Result<()> {
-    for w in a.workers {
-        let r = measure(w, a.seconds, a.port)?;
-        println!("{}", serde_json::to_string(&r)?);
-    }
-    Ok(())
-}
-
-/// Measures with `workers` publishers for `seconds`.
-pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
+/// Measures with `workers` publishers over `transport` for `seconds`.
+pub fn measure(
+    workers: usize,
+    transport: Transport,
+    seconds: f64,
+    port: u16,
+) -> Result<BenchResult> {
     let mut cfg = runs::RunConfig::default();
     cfg.run.name = format!("bench{port}");
     cfg.net.listen = format!("tcp/127.0.0.1:{port}");
     cfg.net.connect = cfg.net.listen.clone();
+    cfg.net.shared_memory = transport == Transport::Shm;
     cfg.train.episodes = u64::MAX / 2;
     cfg.train.judge_every = 0;
     cfg.train.checkpoint_every_s = 3600.0;
-    let dir = tempfile_dir()?;
+    cfg.train.progress_hz = 10.0;
+    let dir = std::env::temp_dir().join(format!("biped-bench-{}-{port}", std::process::id()));
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot make the run directory {}", dir.display()))?;
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
     let rt = process::runtime()?;
     rt.block_on(async move {
@@ -94,7 +330,7 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
         for _ in 0..workers.max(1) {
             sessions.push(net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?);
         }
-        let (inc, v0) = incarnation(&sessions[0], &run, n).await?;
+        let (inc, v0) = current(&sessions[0], &run, n).await?;
         // round trip: one publisher waiting for each acknowledgement
         let rtt = {
             let s = &sessions[0];
@@ -108,9 +344,8 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                 run: run.clone(),
                 sender: "rtt".into(),
             };
-            let mut total = Duration::ZERO;
-            let k = 200u64;
-            for seq in 1..=k {
+            let mut samples = Vec::new();
+            for seq in 1..=220u64 {
                 let g = Gradient {
                     base_version: v0,
                     incarnation: inc,
@@ -127,20 +362,32 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                         .await
                         .context("no weights within 5 s")?
                         .zerr()?;
+                    // the version's acks are in the header: no need to
+                    // decode the vector to know whether it is ours
                     let (_, w) =
-                        proto::decode_weights(&sample.payload().to_bytes(), &run, Some(n))?;
+                        proto::decode_weights_header(&sample.payload().to_bytes(), &run, Some(n))?;
                     if w.acks.get("rtt").copied().unwrap_or(0) >= seq {
                         break;
                     }
                 }
-                total += t0.elapsed();
+                if seq > 20 {
+                    samples.push(t0.elapsed().as_secs_f64() * 1e3);
+                }
             }
-            total.as_secs_f64() * 1e3 / k as f64
+            median(samples)
         };
+        // the server's own view: the last progress message
+        let progress_sub = sessions[0]
+            .declare_subscriber(keys::progress(&run))
+            .await
+            .zerr()?;
         // throughput: every publisher as fast as it can
-        let (_, va) = incarnation(&sessions[0], &run, n).await?;
+        let (_, va) = current(&sessions[0], &run, n).await?;
+        let (cpu0, compute0) = cpu_seconds("param-server-co");
+        let lo0 = loopback_bytes();
         let t0 = Instant::now();
         let deadline = Duration::from_secs_f64(seconds);
+        let lag = cfg.train.max_policy_lag;
         let mut tasks = Vec::new();
         for (i, s) in sessions.iter().enumerate() {
             let s = s.clone();
@@ -156,6 +403,29 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                     run: run.clone(),
                     sender: id,
                 };
+                // as a worker: each gradient is computed on the newest
+                // weights' version (read from the header), and at most
+                // `lag` of this worker's gradients are in flight (not yet
+                // acknowledged in the weights)
+                let (seen_tx, mut seen) = tokio::sync::watch::channel((va, 0u64));
+                let (run2, id2) = (run.clone(), me.sender.clone());
+                let _sub = s
+                    .declare_subscriber(keys::weights(&run))
+                    .callback(move |sample| {
+                        if let Ok((_, w)) =
+                            proto::decode_weights_header(&sample.payload().to_bytes(), &run2, None)
+                        {
+                            let ack = w.acks.get(&id2).copied().unwrap_or(0);
+                            seen_tx.send_if_modified(|v| {
+                                let new = (v.0.max(w.version), v.1.max(ack));
+                                let changed = new != *v;
+                                *v = new;
+                                changed
+                            });
+                        }
+                    })
+                    .await
+                    .zerr()?;
                 let mut g = Gradient {
                     base_version: va,
                     incarnation: inc,
@@ -166,7 +436,16 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
                     grad: vec![1e-6; n],
                 };
                 while t0.elapsed() < deadline {
+                    let (version, ack) = *seen.borrow_and_update();
+                    if g.seq.saturating_sub(ack) >= lag {
+                        // at the bound: wait for weights (a missed broadcast
+                        // costs at most 50 ms, as a worker's refetch would)
+                        let _ =
+                            tokio::time::timeout(Duration::from_millis(50), seen.changed()).await;
+                        continue;
+                    }
                     g.seq += 1;
+                    g.base_version = version;
                     publ.put(proto::encode_gradient(&me, &g)).await.zerr()?;
                 }
                 anyhow::Ok(())
@@ -175,10 +454,16 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
         for t in tasks {
             t.await??;
         }
-        // let the server drain what is queued, then read its version
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        let (_, vb) = incarnation(&sessions[0], &run, n).await?;
+        let (_, vb) = current(&sessions[0], &run, n).await?;
         let elapsed = t0.elapsed().as_secs_f64();
+        let (cpu1, compute1) = cpu_seconds("param-server-co");
+        let lo = loopback_bytes().saturating_sub(lo0);
+        let mut last: Option<Progress> = None;
+        while let Ok(Some(s)) = progress_sub.try_recv() {
+            if let Ok((_, p)) = proto::decode_json::<Progress>(&s.payload().to_bytes(), &run) {
+                last = Some(p);
+            }
+        }
         let _ = stop_tx.send(true);
         let _ = server.await;
         for s in sessions {
@@ -186,16 +471,21 @@ pub fn measure(workers: usize, seconds: f64, port: u16) -> Result<BenchResult> {
         }
         let _ = server_session.close().await;
         let _ = std::fs::remove_dir_all(&dir);
+        let applied = vb.saturating_sub(va);
+        let dropped = last.as_ref().map_or(0, |p| p.rejected.total());
         Ok(BenchResult {
             workers,
-            applied_per_s: (vb - va) as f64 / elapsed,
-            round_trip_ms: Some(rtt),
+            transport: transport.name().into(),
+            applied_per_s: applied as f64 / elapsed,
+            round_trip_ms: rtt,
+            limit_round_trip_ms: f64::NAN,
+            memcpy_ms: f64::NAN,
+            message_bytes: sample_gradient(n).len(),
+            staleness_mean: last.as_ref().map_or(f64::NAN, |p| p.staleness_mean),
+            server_compute_cpu: (compute1 - compute0) / elapsed,
+            process_cpu: (cpu1 - cpu0) / elapsed,
+            lo_bytes_per_gradient: lo as f64 / applied.max(1) as f64,
+            dropped,
         })
     })
-}
-
-fn tempfile_dir() -> Result<std::path::PathBuf> {
-    let d = std::env::temp_dir().join(format!("biped-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&d)?;
-    Ok(d)
 }

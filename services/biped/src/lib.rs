@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 pub mod args;
 pub mod bench;
+pub mod bench_train;
 pub mod eval;
 pub mod experiments;
 pub mod flood;
@@ -53,8 +54,12 @@ pub enum Command {
     /// An animated SVG (a browser plays it) of the walker under a model.
     Render(render::RenderArgs),
     /// Measure the parameter server: gradients applied per second with N
-    /// synthetic workers, and one gradient's round trip.
+    /// synthetic workers over shared memory and TCP, one gradient's round
+    /// trip, beside a memcpy and a loopback TCP echo of the same bytes.
     BenchServer(bench::BenchArgs),
+    /// Measure the whole system: env steps/s of `train` with N worker
+    /// processes, or (--solve K) episodes and seconds to a solved model.
+    BenchTrain(bench_train::BenchTrainArgs),
     /// Health check (for containers): exit 0 when the run's server, or the
     /// worker of this host, is alive.
     Health(health::HealthArgs),
@@ -81,6 +86,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Experiments(a) => experiments::run(a),
         Command::Render(a) => render::run(a),
         Command::BenchServer(a) => bench::run(a),
+        Command::BenchTrain(a) => bench_train::run(a),
         Command::Health(a) => health::run(a),
         Command::Soak(a) => soak::run(a),
         Command::ParamServer(a) => param_server::cli::main_with(a),
