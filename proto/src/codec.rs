@@ -103,19 +103,32 @@ fn put_str(out: &mut Vec<u8>, s: &str) {
 }
 
 fn encode_binary<T: Serialize>(kind: u8, env: &Envelope, meta: &T, vec: &[f32]) -> Vec<u8> {
+    let mut out = Vec::new();
+    encode_binary_into(&mut out, kind, env, meta, vec);
+    out
+}
+
+/// As [`encode_binary`], into `out` (cleared first): a buffer the caller
+/// keeps saves an allocation per message.
+fn encode_binary_into<T: Serialize>(
+    out: &mut Vec<u8>,
+    kind: u8,
+    env: &Envelope,
+    meta: &T,
+    vec: &[f32],
+) {
     let body = bincode::serde::encode_to_vec(meta, bincode_cfg()).unwrap_or_default();
-    let mut out =
-        Vec::with_capacity(16 + env.run.len() + env.sender.len() + body.len() + 4 * vec.len());
+    out.clear();
+    out.reserve(16 + env.run.len() + env.sender.len() + body.len() + 4 * vec.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
     out.push(kind);
-    put_str(&mut out, &env.run);
-    put_str(&mut out, &env.sender);
+    put_str(out, &env.run);
+    put_str(out, &env.sender);
     out.extend_from_slice(&(body.len() as u32).to_le_bytes());
     out.extend_from_slice(&body);
     out.extend_from_slice(&(vec.len() as u32).to_le_bytes());
-    put_f32s(&mut out, vec);
-    out
+    put_f32s(out, vec);
 }
 
 /// Appends `v` as little-endian f32: one memcpy on a little-endian host.
@@ -129,19 +142,18 @@ fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
     }
 }
 
-/// Little-endian f32s from `b` (a multiple of 4 bytes long, at any
+/// Little-endian f32s from `b` into `v`, resized (`b` a multiple of 4 bytes long, at any
 /// alignment): one copy on a little-endian host.
-fn get_f32s(b: &[u8]) -> Vec<f32> {
-    let mut v = vec![0.0f32; b.len() / 4];
+fn get_f32s(b: &[u8], v: &mut Vec<f32>) {
+    v.resize(b.len() / 4, 0.0);
     if cfg!(target_endian = "little") {
         let n = 4 * v.len();
-        bytemuck::cast_slice_mut::<f32, u8>(&mut v).copy_from_slice(&b[..n]);
+        bytemuck::cast_slice_mut::<f32, u8>(v).copy_from_slice(&b[..n]);
     } else {
         for (x, c) in v.iter_mut().zip(b.as_chunks::<4>().0) {
             *x = f32::from_le_bytes(*c);
         }
     }
-    v
 }
 
 struct Reader<'a> {
@@ -264,13 +276,27 @@ fn decode_binary<T: DeserializeOwned>(
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(Envelope, T, Vec<f32>), DecodeError> {
+    let mut vec = Vec::new();
+    let (env, meta) = decode_binary_into(bytes, kind, run, expected_len, &mut vec)?;
+    Ok((env, meta, vec))
+}
+
+/// As [`decode_binary`], the vector written into `vec` (resized): a buffer
+/// the caller keeps saves an allocation per message.
+fn decode_binary_into<T: DeserializeOwned>(
+    bytes: &[u8],
+    kind: u8,
+    run: &str,
+    expected_len: Option<usize>,
+    vec: &mut Vec<f32>,
+) -> Result<(Envelope, T), DecodeError> {
     let f = frame(bytes, kind, run, expected_len)?;
     let (meta, used): (T, usize) = bincode::serde::decode_from_slice(f.body, bincode_cfg())
         .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
     if used != f.body.len() {
         return Err(DecodeError::Malformed("trailing bytes in body".into()));
     }
-    let vec = get_f32s(f.vector);
+    get_f32s(f.vector, vec);
     // blockwise without an early exit inside a block, so that it vectorizes
     let finite = vec
         .chunks(1024)
@@ -284,7 +310,6 @@ fn decode_binary<T: DeserializeOwned>(
             sender: f.sender,
         },
         meta,
-        vec,
     ))
 }
 
@@ -306,6 +331,23 @@ pub fn decode_gradient(
         return Err(DecodeError::NonFinite("episode_reward"));
     }
     g.grad = vec;
+    Ok((env, g))
+}
+
+/// Decodes a gradient as [`decode_gradient`] does, its vector written into
+/// `grad` (resized; the returned `Gradient::grad` is empty): the server
+/// keeps one buffer for every gradient it decodes.
+pub fn decode_gradient_into(
+    bytes: &[u8],
+    run: &str,
+    expected_len: Option<usize>,
+    grad: &mut Vec<f32>,
+) -> Result<(Envelope, Gradient), DecodeError> {
+    let (env, g): (Envelope, Gradient) =
+        decode_binary_into(bytes, KIND_GRADIENT, run, expected_len, grad)?;
+    if !g.episode_reward.is_finite() {
+        return Err(DecodeError::NonFinite("episode_reward"));
+    }
     Ok((env, g))
 }
 
@@ -342,6 +384,11 @@ pub fn decode_weights_header(
         },
         w,
     ))
+}
+
+/// [`encode_weights_from`] into `out` (cleared first).
+pub fn encode_weights_into(out: &mut Vec<u8>, env: &Envelope, w: &Weights, weights: &[f32]) {
+    encode_binary_into(out, KIND_WEIGHTS, env, w, weights)
 }
 
 /// Decodes weights for `run`.

@@ -137,10 +137,13 @@ pub async fn run(
         proto::max_binary_len(n_weights),
         cfg.train.max_policy_lag as usize,
     )));
+    // weights are written once into shared memory when same-host peers can
+    // map it (one copy for every subscriber; zenoh's implicit optimization
+    // would copy per subscriber), else they are a plain buffer
+    let shm = WeightsShm::new(&cfg.net, encode_weights(&me, &core).len());
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
-    let current: Arc<Mutex<ZBytes>> =
-        Arc::new(Mutex::new(ZBytes::from(encode_weights(&me, &core))));
+    let current: Arc<Mutex<ZBytes>> = Arc::new(Mutex::new(shm.wrap(&encode_weights(&me, &core))));
 
     // zenoh's callbacks only check the id and the size, copy, and queue:
     // nothing is parsed on zenoh's threads
@@ -250,6 +253,7 @@ pub async fn run(
                 &dir,
                 &me,
                 &current,
+                &shm,
                 &stop2,
                 resumed_from,
                 &latest_c,
@@ -272,6 +276,39 @@ pub async fn run(
     latest.close();
     let _ = tokio::task::spawn_blocking(move || broadcaster.join()).await;
     result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
+}
+
+/// A shared-memory pool for the weights (8 messages' worth: bounded), or
+/// none when `net.shared_memory` is off or the pool cannot be made.
+struct WeightsShm(Option<zenoh::shm::ShmProvider<zenoh::shm::PosixShmProviderBackend>>);
+
+impl WeightsShm {
+    fn new(net: &net::NetConfig, message_bytes: usize) -> Self {
+        if !net.shared_memory {
+            return Self(None);
+        }
+        let size = (8 * message_bytes).max(1 << 20);
+        match zenoh::shm::ShmProviderBuilder::default_backend(size).wait() {
+            Ok(p) => Self(Some(p)),
+            Err(e) => {
+                tracing::warn!("no shared memory for the weights ({e}): they go over the link");
+                Self(None)
+            }
+        }
+    }
+
+    /// `bytes` in a shared-memory buffer when one is free (old buffers are
+    /// reclaimed once no subscriber holds them), else in a plain one.
+    fn wrap(&self, bytes: &[u8]) -> ZBytes {
+        use zenoh::shm::GarbageCollect;
+        if let Some(p) = &self.0 {
+            if let Ok(mut buf) = p.alloc(bytes.len()).with_policy::<GarbageCollect>().wait() {
+                buf.copy_from_slice(bytes);
+                return ZBytes::from(buf);
+            }
+        }
+        ZBytes::from(bytes.to_vec())
+    }
 }
 
 /// A payload as zenoh delivered it (one contiguous buffer, or fragments
@@ -304,7 +341,15 @@ fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>
 }
 
 fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
-    proto::encode_weights_from(
+    let mut out = Vec::new();
+    encode_weights_into(&mut out, me, core);
+    out
+}
+
+/// The current weights message, into `out`.
+fn encode_weights_into(out: &mut Vec<u8>, me: &Envelope, core: &ServerState) {
+    proto::encode_weights_into(
+        out,
         me,
         &Weights {
             version: core.learner.version,
@@ -381,6 +426,7 @@ fn compute_loop(
     dir: &RunDir,
     me: &Envelope,
     current: &Mutex<ZBytes>,
+    shm: &WeightsShm,
     stop: &AtomicBool,
     resumed_from: Option<(u64, u64)>,
     weights: &Latest<ZBytes>,
@@ -403,6 +449,8 @@ fn compute_loop(
     let mut judge_pace = crate::core::Pace::new(0.2);
     let mut disk = Disk::default();
     let mut model_pending = false;
+    // the buffer every weights message is encoded into
+    let mut wbuf = Vec::new();
     // publish the starting weights at once, for workers already waiting
     // (`run` encoded them into `current` for the queryable)
     weights.offer(
@@ -445,6 +493,8 @@ fn compute_loop(
                 Inbound::Member(id, up) => core.on_member(&id, up),
             }
         }
+        // `train.apply = "sum"`: the round's gradients as one step
+        core.flush();
         // judging takes at most a fifth of this thread, whatever the rate
         // of episode reports: a judgement due meanwhile waits (several
         // become one), none is skipped; the last one is never put off
@@ -492,8 +542,8 @@ fn compute_loop(
             }
         }
         if core.dirty {
-            let w = encode_weights(me, core);
-            let w = ZBytes::from(w);
+            encode_weights_into(&mut wbuf, me, core);
+            let w = shm.wrap(&wbuf);
             *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
             weights.offer(w);
             core.dirty = false;
