@@ -83,6 +83,13 @@ pub struct ServerState {
     /// Rewards and judgements by the one judging rule (`agent::judge`).
     pub record: Record,
     staleness: VecDeque<u64>,
+    /// The buffer every gradient is decoded into.
+    scratch: Vec<f32>,
+    /// `train.apply = "sum"`: the sum of this round's gradients, and what
+    /// to count for each once it is applied (worker, period, steps,
+    /// staleness).
+    sum: Vec<f32>,
+    summed: Vec<(String, u32, u32, u64)>,
     rate: VecDeque<(Instant, u64, u64)>,
     steps_total: u64,
     /// Start of this incarnation.
@@ -153,6 +160,9 @@ impl ServerState {
             acks: BTreeMap::new(),
             recent_rewards: VecDeque::new(),
             staleness: VecDeque::new(),
+            scratch: Vec::new(),
+            sum: Vec::new(),
+            summed: Vec::new(),
             rate: VecDeque::new(),
             steps_total: 0,
             started: Instant::now(),
@@ -183,7 +193,20 @@ impl ServerState {
             return GradOutcome::Dropped("the key's worker id is not a valid id".into());
         }
         let n = self.learner.weights.len();
-        let g = match proto::decode_gradient(bytes, &self.cfg.run.name, Some(n)) {
+        let mut grad = std::mem::take(&mut self.scratch);
+        let outcome = self.gradient_in(worker, bytes, n, &mut grad);
+        self.scratch = grad;
+        outcome
+    }
+
+    fn gradient_in(
+        &mut self,
+        worker: &str,
+        bytes: &[u8],
+        n: usize,
+        grad: &mut Vec<f32>,
+    ) -> GradOutcome {
+        let g = match proto::decode_gradient_into(bytes, &self.cfg.run.name, Some(n), grad) {
             Ok((_, g)) => g,
             Err(e) => {
                 self.count(&e);
@@ -211,20 +234,61 @@ impl ServerState {
             self.rejected.stale += 1;
             return GradOutcome::Dropped(format!("staleness {staleness} over {bound}"));
         }
-        if let Err(e) = self.learner.apply(&g.grad) {
+        if self.cfg.train.apply == runs::ApplyMode::Sum {
+            // summed now, applied as one step by `flush` at the end of the
+            // round; counted once that step is taken
+            if self.sum.len() != grad.len() {
+                self.sum = vec![0.0; grad.len()];
+            }
+            for (s, g) in self.sum.iter_mut().zip(grad.iter()) {
+                *s += g;
+            }
+            self.summed
+                .push((worker.to_string(), g.period, g.steps, staleness));
+            return GradOutcome::Applied(staleness);
+        }
+        if let Err(e) = self.learner.apply(grad) {
             self.rejected.non_finite += 1;
             return GradOutcome::Dropped(e.to_string());
         }
         self.dirty = true;
-        bounded_insert(&mut self.periods, worker, g.period);
+        self.count_applied(worker, g.period, g.steps, staleness);
+        GradOutcome::Applied(staleness)
+    }
+
+    /// `train.apply = "sum"`: one optimizer step with the sum of the
+    /// gradients taken since the last flush (a no-op otherwise, or when
+    /// none were); a sum the optimizer refuses drops them all, counted.
+    pub fn flush(&mut self) {
+        if self.summed.is_empty() {
+            return;
+        }
+        let summed = std::mem::take(&mut self.summed);
+        let r = self.learner.apply(&self.sum);
+        self.sum.fill(0.0);
+        match r {
+            Ok(_) => {
+                self.dirty = true;
+                for (w, period, steps, staleness) in summed {
+                    self.count_applied(&w, period, steps, staleness);
+                }
+            }
+            Err(e) => {
+                self.rejected.non_finite += summed.len() as u64;
+                tracing::debug!("dropped a sum of {} gradients: {e}", summed.len());
+            }
+        }
+    }
+
+    fn count_applied(&mut self, worker: &str, period: u32, steps: u32, staleness: u64) {
+        bounded_insert(&mut self.periods, worker, period);
         let n = self.gradients.get(worker).copied().unwrap_or(0) + 1;
         bounded_insert(&mut self.gradients, worker, n);
-        self.steps_total += g.steps as u64;
+        self.steps_total += steps as u64;
         self.staleness.push_back(staleness);
         if self.staleness.len() > 100 {
             self.staleness.pop_front();
         }
-        GradOutcome::Applied(staleness)
     }
 
     /// Records the last gradient `seq` of `worker` for the weights' acks,
@@ -425,6 +489,47 @@ mod tests {
                 grad: vec![value; c.learner.weights.len()],
             },
         )
+    }
+
+    #[test]
+    fn apply_sum_takes_one_step_with_the_rounds_sum_and_counts_every_gradient() {
+        let mut each = core();
+        let mut sum = core();
+        sum.cfg.train.apply = runs::ApplyMode::Sum;
+        let mut once = core();
+        for (seq, v) in [(1, 0.1f32), (2, -0.3), (3, 0.05)] {
+            assert_eq!(
+                each.on_gradient("w", &grad(&each, seq, 0, 42, v)),
+                GradOutcome::Applied(seq - 1)
+            );
+            assert_eq!(
+                sum.on_gradient("w", &grad(&sum, seq, 0, 42, v)),
+                GradOutcome::Applied(0)
+            );
+        }
+        assert_eq!(each.learner.version, 3);
+        // nothing moves before the round ends
+        assert_eq!((sum.learner.version, sum.gradients.get("w")), (0, None));
+        sum.flush();
+        assert_eq!(sum.learner.version, 1);
+        assert_eq!((sum.gradients["w"], sum.steps()), (3, 9));
+        assert_eq!(sum.acks["w"], 3);
+        // the step is the optimizer's step on the sum
+        once.on_gradient("w", &grad(&once, 1, 0, 42, 0.1 - 0.3 + 0.05));
+        for (a, b) in sum.learner.weights.iter().zip(&once.learner.weights) {
+            assert!((a - b).abs() <= 1e-6, "{a} vs {b}");
+        }
+        assert_ne!(sum.learner.weights, each.learner.weights);
+        // a flush with nothing summed changes nothing
+        sum.flush();
+        assert_eq!(sum.learner.version, 1);
+        // a NaN is refused at decode, before it reaches the sum
+        assert!(matches!(
+            sum.on_gradient("w", &grad(&sum, 4, 1, 42, f32::NAN)),
+            GradOutcome::Dropped(_)
+        ));
+        sum.flush();
+        assert_eq!((sum.learner.version, sum.rejected.non_finite), (1, 1));
     }
 
     #[test]

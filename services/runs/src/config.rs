@@ -68,6 +68,10 @@ pub struct TrainConfig {
     /// one gradient of their summed loss (more env steps per message). In
     /// `1..=64`; 1: the paper's one walker per worker.
     pub walkers_per_worker: usize,
+    /// How the server applies gradients: `each` (A3C: one optimizer step
+    /// per gradient) or `sum` (one step with the sum of the gradients it
+    /// drained in one round: fewer, larger steps when many arrive at once).
+    pub apply: ApplyMode,
     /// Seconds between checkpoints.
     pub checkpoint_every_s: f64,
     /// Checkpoints kept.
@@ -89,11 +93,23 @@ impl Default for TrainConfig {
             sync_timeout_ms: 1000,
             max_policy_lag: 4,
             walkers_per_worker: 8,
+            apply: ApplyMode::Each,
             checkpoint_every_s: 2.0,
             keep_checkpoints: 3,
             progress_hz: 4.0,
         }
     }
+}
+
+/// `train.apply`: one optimizer step per gradient, or per round's sum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ApplyMode {
+    /// One step per gradient (A3C).
+    #[default]
+    Each,
+    /// One step with the sum of a round's gradients.
+    Sum,
 }
 
 /// A whole run's configuration: one TOML file.

@@ -11,7 +11,7 @@ pub mod config;
 pub mod dir;
 mod error;
 
-pub use config::{RunConfig, RunSection, TrainConfig};
+pub use config::{ApplyMode, RunConfig, RunSection, TrainConfig};
 pub use dir::{write_atomic, JudgedLine, MetricLine, RunDir, RunLock, Summary};
 pub use error::{ConfigError, RunError};
 
