@@ -166,6 +166,20 @@ impl Dense {
             let v = v + p[self.b + j];
             y[r * no + j] = if relu { v.max(0.0) } else { v };
         };
+        if ni < 8 {
+            // a narrow input (the observation): plain products, no lanes
+            for r in 0..n {
+                let x = xr(r);
+                for j in 0..no {
+                    let s = w(j)
+                        .iter()
+                        .zip(x)
+                        .fold(0.0f32, |s, (w, x)| w.mul_add(*x, s));
+                    put(r, j, s);
+                }
+            }
+            return;
+        }
         let mut r = 0;
         while r + 4 <= n {
             let rows = [xr(r), xr(r + 1), xr(r + 2), xr(r + 3)];
