@@ -28,6 +28,8 @@ pub struct BenchResult {
     pub workers: usize,
     /// `shm` (zenoh's shared memory between the sessions) or `tcp`.
     pub transport: String,
+    /// The server's `train.apply`.
+    pub apply: String,
     /// Gradients applied per second at the server.
     pub applied_per_s: f64,
     /// Median round trip of one gradient (ms), one waiting publisher.
@@ -69,6 +71,13 @@ pub struct BenchArgs {
     /// Print one JSON object per line instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// The server's train.apply: each (one step per gradient) or sum.
+    #[arg(long, default_value = "each")]
+    pub apply: String,
+    /// Also draw gradients applied/s against workers, per transport, as an
+    /// SVG at this path.
+    #[arg(long)]
+    pub svg: Option<std::path::PathBuf>,
 }
 
 /// A transport between same-host sessions.
@@ -95,6 +104,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
         a.workers.iter().all(|&w| (1..=256).contains(&w)),
         "--workers: each count must be in 1..=256"
     );
+    let apply = match a.apply.as_str() {
+        "each" => runs::ApplyMode::Each,
+        "sum" => runs::ApplyMode::Sum,
+        other => anyhow::bail!("--apply must be each or sum, got `{other}`"),
+    };
     let n = agent::Policy::new(
         &runs::RunConfig::default().agent,
         &walker::WalkerConfig::default(),
@@ -121,13 +135,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
             "lo B/grad"
         );
     }
+    let mut all: Vec<BenchResult> = Vec::new();
     for &w in &a.workers {
         for &t in &a.transport {
             let port = match a.port {
                 Some(p) => p,
                 None => free_port()?,
             };
-            let mut r = measure(w, t, a.seconds, port)?;
+            let mut r = measure(w, t, apply, a.seconds, port)?;
             r.memcpy_ms = memcpy_ms;
             r.limit_round_trip_ms = echo_ms;
             if a.json {
@@ -146,7 +161,33 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     r.lo_bytes_per_gradient
                 );
             }
+            all.push(r);
         }
+    }
+    if let Some(path) = &a.svg {
+        let series: Vec<(String, Vec<(f64, f64)>)> = a
+            .transport
+            .iter()
+            .map(|t| {
+                let pts = all
+                    .iter()
+                    .filter(|r| r.transport == t.name())
+                    .map(|r| (r.workers as f64, r.applied_per_s))
+                    .collect();
+                (format!("{} ({})", t.name(), a.apply), pts)
+            })
+            .collect();
+        let refs: Vec<lab::plot::Series> = series
+            .iter()
+            .map(|(n, p)| (n.as_str(), p.as_slice()))
+            .collect();
+        lab::plot::lines(
+            path,
+            "param-server: gradients applied per second",
+            "synthetic workers",
+            "gradients applied / s",
+            &refs,
+        )?;
     }
     Ok(())
 }
@@ -300,6 +341,7 @@ async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, 
 pub fn measure(
     workers: usize,
     transport: Transport,
+    apply: runs::ApplyMode,
     seconds: f64,
     port: u16,
 ) -> Result<BenchResult> {
@@ -312,6 +354,7 @@ pub fn measure(
     cfg.train.judge_every = 0;
     cfg.train.checkpoint_every_s = 3600.0;
     cfg.train.progress_hz = 10.0;
+    cfg.train.apply = apply;
     let dir = std::env::temp_dir().join(format!("biped-bench-{}-{port}", std::process::id()));
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot make the run directory {}", dir.display()))?;
@@ -458,12 +501,22 @@ pub fn measure(
         let elapsed = t0.elapsed().as_secs_f64();
         let (cpu1, compute1) = cpu_seconds("param-server-co");
         let lo = loopback_bytes().saturating_sub(lo0);
-        let mut last: Option<Progress> = None;
+        let mut seen: Vec<Progress> = Vec::new();
         while let Ok(Some(s)) = progress_sub.try_recv() {
             if let Ok((_, p)) = proto::decode_json::<Progress>(&s.payload().to_bytes(), &run) {
-                last = Some(p);
+                seen.push(p);
             }
         }
+        // gradients applied, from the server's own counts (in `sum` mode a
+        // version is a round, not a gradient)
+        let counted = |p: &Progress| p.gradients.values().sum::<u64>();
+        let rate = match (seen.first(), seen.last()) {
+            (Some(a), Some(b)) if b.elapsed_s > a.elapsed_s => {
+                Some(counted(b).saturating_sub(counted(a)) as f64 / (b.elapsed_s - a.elapsed_s))
+            }
+            _ => None,
+        };
+        let last = seen.last().cloned();
         let _ = stop_tx.send(true);
         let _ = server.await;
         for s in sessions {
@@ -476,7 +529,11 @@ pub fn measure(
         Ok(BenchResult {
             workers,
             transport: transport.name().into(),
-            applied_per_s: applied as f64 / elapsed,
+            apply: match apply {
+                runs::ApplyMode::Each => "each".into(),
+                runs::ApplyMode::Sum => "sum".into(),
+            },
+            applied_per_s: rate.unwrap_or(applied as f64 / elapsed),
             round_trip_ms: rtt,
             limit_round_trip_ms: f64::NAN,
             memcpy_ms: f64::NAN,

@@ -39,6 +39,9 @@ pub struct BenchTrainArgs {
     /// Print one JSON object per line.
     #[arg(long)]
     pub json: bool,
+    /// Also draw env steps/s against workers as an SVG at this path.
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
 }
 
 /// Throughput of one worker count.
@@ -73,6 +76,10 @@ pub struct Solve {
     pub seed: u64,
     /// The episode at which a judged policy first walked judge_steps.
     pub solved_at: Option<u64>,
+    /// The first episode whose reward reached the target (no judging in
+    /// it: the learning speed alone, where `solved_at` also waits for the
+    /// server's paced judge).
+    pub first_at_target: Option<u64>,
     /// Wall seconds from the start of the processes to the server's exit.
     pub wall_s: f64,
 }
@@ -95,9 +102,10 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                         println!("{}", serde_json::to_string(&s)?);
                     } else {
                         println!(
-                            "workers {w} seed {}: solved at episode {}, {:.1} s",
+                            "workers {w} seed {}: solved at episode {} (first at the target reward {}), {:.1} s",
                             s.seed,
                             s.solved_at.map_or("-".into(), |e| e.to_string()),
+                            s.first_at_target.map_or("-".into(), |e| e.to_string()),
                             s.wall_s
                         );
                     }
@@ -108,18 +116,25 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                     .filter_map(|s| s.solved_at.map(|e| e as f64))
                     .collect();
                 let walls: Vec<f64> = runs.iter().map(|s| s.wall_s).collect();
+                let first: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|s| s.first_at_target.map(|e| e as f64))
+                    .collect();
                 let summary = serde_json::json!({
                     "workers": w,
                     "runs": runs.len(),
                     "solved": eps.len(),
                     "median_episodes": median(eps),
+                    "median_first_at_target": median(first),
                     "median_wall_s": median(walls),
                 });
                 println!("{summary}");
             }
         } else {
+            let mut pts = Vec::new();
             for &w in &a.workers {
                 let t = throughput(&base, &tmp, w, a.seconds)?;
+                pts.push((w as f64, t.steps_per_s));
                 if a.json {
                     println!("{}", serde_json::to_string(&t)?);
                 } else {
@@ -128,6 +143,15 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                         t.steps_per_s, t.updates_per_s, t.staleness_mean, t.staleness_max, t.server_cpu, t.workers_cpu, t.dropped
                     );
                 }
+            }
+            if let Some(path) = &a.svg {
+                lab::plot::lines(
+                    path,
+                    "biped train: env steps per second",
+                    "worker processes",
+                    "env steps / s",
+                    &[("env steps/s", pts.as_slice())],
+                )?;
             }
         }
         anyhow::Ok(())
@@ -316,6 +340,7 @@ fn solve(base: &RunConfig, tmp: &std::path::Path, workers: usize, seed: u64) -> 
         workers,
         seed,
         solved_at: summary.solved_at,
+        first_at_target: summary.first_at_target,
         wall_s,
     })
 }
