@@ -59,6 +59,19 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
         ),
         ("[agent]\nhidden = [2900, 2900]\n", "agent.hidden"),
         ("[agent]\nhidden = [65536, 65536]\n", "agent.hidden"),
+        // the throughput keys
+        ("[train]\nmax_policy_lag = 0\n", "train.max_policy_lag"),
+        ("[train]\nmax_policy_lag = 9\n", "train.max_policy_lag"),
+        (
+            "[train]\nwalkers_per_worker = 0\n",
+            "train.walkers_per_worker",
+        ),
+        (
+            "[train]\nwalkers_per_worker = 65\n",
+            "train.walkers_per_worker",
+        ),
+        ("[train]\napply = \"mean\"\n", "train.apply"),
+        ("[net]\nshared_memory = \"yes\"\n", "net.shared_memory"),
     ] {
         let e = RunConfig::from_toml(text).unwrap_err().to_string();
         assert!(e.contains(key), "{text:?}: {e}");

@@ -192,6 +192,10 @@ fn every_key_of_the_default_config_is_fuzzed() {
         "theta_center",
         "nominal_step_time",
         "velocity_noise",
+        "max_policy_lag",
+        "walkers_per_worker",
+        "apply",
+        "shared_memory",
     ] {
         assert!(keys.iter().any(|x| x == k), "{k} is not fuzzed: {keys:?}");
     }
