@@ -140,7 +140,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         for &t in &a.transport {
             let port = match a.port {
                 Some(p) => p,
-                None => free_port()?,
+                None => cluster::free_port()?,
             };
             let mut r = measure(w, t, apply, a.seconds, port)?;
             r.memcpy_ms = memcpy_ms;
@@ -211,9 +211,10 @@ fn sample_gradient(n: usize) -> Vec<u8> {
     )
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median (the upper one of an even count); `None` when empty.
+pub(crate) fn median(mut v: Vec<f64>) -> Option<f64> {
     v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    v.get(v.len() / 2).copied()
 }
 
 /// Median time of copying `bytes` bytes into a buffer already allocated.
@@ -228,7 +229,7 @@ pub fn memcpy_ms(bytes: usize) -> f64 {
             t0.elapsed().as_secs_f64() * 1e3
         })
         .collect();
-    median(samples)
+    median(samples).unwrap_or(f64::NAN)
 }
 
 /// Median round trip of `bytes` bytes to a plain TCP echo thread on
@@ -264,41 +265,35 @@ pub fn tcp_echo_ms(bytes: usize) -> Result<f64> {
     drop(c);
     echo.join()
         .map_err(|_| anyhow::anyhow!("the echo thread panicked"))??;
-    Ok(median(samples))
-}
-
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
+    Ok(median(samples).unwrap_or(f64::NAN))
 }
 
 /// CPU seconds (user + system) of this process, and of its threads whose
 /// name starts with `thread`, from /proc (0 where /proc is absent).
 fn cpu_seconds(thread: &str) -> (f64, f64) {
-    let ticks = 100.0; // USER_HZ on Linux
-    let parse = |stat: &str| -> f64 {
-        // fields after the parenthesised name: utime is the 12th, stime the 13th
-        let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        let get = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-        (get(11) + get(12)) / ticks
-    };
-    let process = std::fs::read_to_string("/proc/self/stat")
-        .map(|s| parse(&s))
-        .unwrap_or(0.0);
+    let process = cpu_seconds_in(std::path::Path::new("/proc/self/stat"));
     let mut named = 0.0;
     if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
         for t in tasks.flatten() {
             let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
             if comm.trim_end().starts_with(thread) {
-                named += std::fs::read_to_string(t.path().join("stat"))
-                    .map(|s| parse(&s))
-                    .unwrap_or(0.0);
+                named += cpu_seconds_in(&t.path().join("stat"));
             }
         }
     }
     (process, named)
+}
+
+/// CPU seconds (user + system) in a /proc `stat` file of a process or a
+/// thread (0 where it cannot be read).
+pub(crate) fn cpu_seconds_in(stat: &std::path::Path) -> f64 {
+    let ticks = 100.0; // USER_HZ on Linux
+    let text = std::fs::read_to_string(stat).unwrap_or_default();
+    // fields after the parenthesised name: utime is the 12th, stime the 13th
+    let rest = text.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let get = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (get(11) + get(12)) / ticks
 }
 
 /// Bytes received on the loopback interface so far (0 where unknown).
@@ -417,7 +412,7 @@ pub fn measure(
                     samples.push(t0.elapsed().as_secs_f64() * 1e3);
                 }
             }
-            median(samples)
+            median(samples).unwrap_or(f64::NAN)
         };
         // the server's own view: the last progress message
         let progress_sub = sessions[0]

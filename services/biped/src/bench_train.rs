@@ -17,6 +17,8 @@ use anyhow::{Context, Result};
 use cluster::Supervisor;
 use net::ZResultExt;
 use proto::{keys, Progress};
+
+use crate::bench::median;
 use runs::{RunConfig, RunDir};
 
 /// Arguments of `biped bench-train`.
@@ -160,11 +162,6 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
     result
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied()
-}
-
 /// A run of `base` with `workers` workers on a free port in `tmp`.
 fn config(
     base: &RunConfig,
@@ -220,17 +217,7 @@ impl Cluster {
 
 /// CPU seconds (user + system) of process `pid` (0 where /proc is absent).
 fn cpu_of(pid: u32) -> f64 {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|s| {
-            let rest = s.rsplit_once(')')?.1.to_string();
-            let f: Vec<f64> = rest
-                .split_whitespace()
-                .map(|v| v.parse().unwrap_or(0.0))
-                .collect();
-            Some((f.get(11)? + f.get(12)?) / 100.0)
-        })
-        .unwrap_or(0.0)
+    crate::bench::cpu_seconds_in(std::path::Path::new(&format!("/proc/{pid}/stat")))
 }
 
 fn throughput(
