@@ -156,6 +156,13 @@ fn get_f32s(b: &[u8], v: &mut Vec<f32>) {
     }
 }
 
+/// Whether every entry is finite: blockwise, without an early exit inside a
+/// block, so that it vectorizes (a plain `any` scans one entry at a time).
+pub fn all_finite(v: &[f32]) -> bool {
+    v.chunks(1024)
+        .all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()))
+}
+
 struct Reader<'a> {
     b: &'a [u8],
 }
@@ -297,11 +304,7 @@ fn decode_binary_into<T: DeserializeOwned>(
         return Err(DecodeError::Malformed("trailing bytes in body".into()));
     }
     get_f32s(f.vector, vec);
-    // blockwise without an early exit inside a block, so that it vectorizes
-    let finite = vec
-        .chunks(1024)
-        .all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()));
-    if !finite {
+    if !all_finite(vec) {
         return Err(DecodeError::NonFinite("vector"));
     }
     Ok((

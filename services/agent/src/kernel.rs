@@ -6,18 +6,17 @@
 //! dominates at these sizes. candle stays the reference and the model
 //! format: the tests check both passes against candle's autograd to 1e-5.
 //!
-//! The loops are written to vectorize: dot products in 32 independent lanes
-//! (four 8-wide FMA chains), weight gradients and input deltas as `a·x + y`
-//! over contiguous rows, a weight row reused for every row of the batch.
+//! The loops are written to vectorize (`wide::f32x8`, FMA): the forward pass
+//! as blocks of dot products sharing their loads (4 batch rows × 2 outputs,
+//! or 1 row × 8 outputs when acting), the backward pass as two small
+//! register-blocked matrix products per layer (weight gradients and input
+//! deltas).
 
 use wide::f32x8;
 
 use crate::error::AgentError;
-use crate::loss::{Batch, LossParts, LossWeights};
+use crate::loss::{Batch, LossParts, LossWeights, LN_2PI};
 use crate::networks::NetShape;
-
-/// `ln(2π)`.
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
 /// One affine layer's place in the flat vector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

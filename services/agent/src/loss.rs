@@ -6,7 +6,7 @@ use crate::error::AgentError;
 use crate::networks::Net;
 
 /// `ln(2π)`.
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
+pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
 /// n-step discounted returns of a segment, computed backwards from
 /// `bootstrap` (the critic's value of the state after the segment, or `None`

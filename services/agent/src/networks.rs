@@ -344,7 +344,14 @@ impl Net {
             let flat64: Vec<f64> = flat.iter().map(|&x| x as f64).collect();
             return self.set_weights_f64(&flat64);
         }
-        self.check_flat(flat.len(), flat.iter().position(|x| !x.is_finite()))?;
+        // a vectorized scan first (a worker loads weights every round), the
+        // index only when there is one
+        let bad = if proto::all_finite(&flat) {
+            None
+        } else {
+            flat.iter().position(|x| !x.is_finite())
+        };
+        self.check_flat(flat.len(), bad)?;
         let mut off = 0;
         for v in &self.vars {
             let dims = v.as_tensor().dims().to_vec();

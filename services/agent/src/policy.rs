@@ -247,10 +247,7 @@ impl Policy {
             .kernel
             .gradient(&self.net.shared_weights()?, b, w, &mut g)?;
         // a vectorized scan first, the index only when there is one
-        let finite = g
-            .chunks(1024)
-            .all(|c| c.iter().fold(true, |ok, x| ok & x.is_finite()));
-        if !finite {
+        if !proto::all_finite(&g) {
             let i = g.iter().position(|x| !x.is_finite()).unwrap_or(0);
             return Err(AgentError::NonFinite {
                 what: "gradient",

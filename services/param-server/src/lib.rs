@@ -140,10 +140,11 @@ pub async fn run(
     // weights are written once into shared memory when same-host peers can
     // map it (one copy for every subscriber; zenoh's implicit optimization
     // would copy per subscriber), else they are a plain buffer
-    let shm = WeightsShm::new(&cfg.net, encode_weights(&me, &core).len());
+    let first = encode_weights(&me, &core);
+    let shm = WeightsShm::new(&cfg.net, first.len());
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
-    let current: Arc<Mutex<ZBytes>> = Arc::new(Mutex::new(shm.wrap(&encode_weights(&me, &core))));
+    let current: Arc<Mutex<ZBytes>> = Arc::new(Mutex::new(shm.wrap(&first)));
 
     // zenoh's callbacks only check the id and the size, copy, and queue:
     // nothing is parsed on zenoh's threads

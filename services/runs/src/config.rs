@@ -336,8 +336,8 @@ impl RunConfig {
 /// learning thread).
 pub const MAX_JUDGE_STEPS: u64 = 1_000_000;
 
-/// The largest `train.max_policy_lag`: the server's inbox keeps this many
-/// gradients per worker, so a worker at its bound is never shed.
+/// The largest `train.max_policy_lag` (the server's inbox keeps the run's
+/// lag + 4 gradients per worker, so a worker at its bound is never shed).
 pub const MAX_POLICY_LAG: u64 = 8;
 
 impl TrainConfig {
