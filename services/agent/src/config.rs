@@ -2,49 +2,16 @@
 //! the optimizer.
 
 use serde::{Deserialize, Serialize};
-use walker::Range;
+use walker::{ObsScaling, Range, Variant};
 
 use crate::error::AgentError;
 use crate::optim::OptimizerConfig;
 use crate::period::UpdatePeriod;
-use crate::variant::Variant;
 
 /// The most parameters the networks may have: a weights or gradient message
 /// carries them as f32 and must stay under `proto::MAX_MESSAGE_BYTES`
 /// (64 MiB), with room for its header.
 pub const MAX_PARAMS: usize = (proto::MAX_MESSAGE_BYTES - (1 << 20)) / 4;
-
-/// Observation scaling: each input is `(x − center) / scale`, so that the
-/// states a walking biped visits land in roughly `[−1, 1]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ObsScaling {
-    /// Center of `θ` at a step start (rad).
-    pub theta_center: f64,
-    /// Scale of `θ` (rad).
-    pub theta_scale: f64,
-    /// Center of `θ̇` at a step start (rad/s).
-    pub theta_dot_center: f64,
-    /// Scale of `θ̇` (rad/s).
-    pub theta_dot_scale: f64,
-    /// Center of the previous step time `T_s` (s).
-    pub step_time_center: f64,
-    /// Scale of `T_s` (s).
-    pub step_time_scale: f64,
-}
-
-impl Default for ObsScaling {
-    fn default() -> Self {
-        Self {
-            theta_center: -0.2,
-            theta_scale: 0.1,
-            theta_dot_center: 1.0,
-            theta_dot_scale: 0.5,
-            step_time_center: 0.7,
-            step_time_scale: 0.2,
-        }
-    }
-}
 
 /// Networks, losses, exploration and the optimizer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -19,12 +19,12 @@ pub mod period;
 pub mod policy;
 pub mod rollout;
 pub mod trainer;
-pub mod variant;
 
-pub use config::{AgentConfig, ObsScaling};
+pub use config::AgentConfig;
 pub use error::AgentError;
 pub use eval::{evaluate, EvalResult};
 pub use judge::{JudgeRule, Judgement, Record};
-pub use policy::{ActionRanges, Policy};
+pub use policy::Policy;
 pub use trainer::{train_in_process, EpisodeRecord, InProcess, Learner, TrainOutcome};
-pub use variant::Variant;
+/// The walker's decision-process interface, re-exported (`walker::mdp`).
+pub use walker::{ActionRanges, ObsScaling, Variant};

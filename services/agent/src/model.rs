@@ -9,12 +9,11 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
-use crate::config::ObsScaling;
 use crate::error::AgentError;
 use crate::networks::{Init, Net, NetShape};
-use crate::policy::{ActionRanges, Policy};
-use crate::variant::Variant;
+use crate::policy::Policy;
 use walker::WalkerConfig;
+use walker::{ActionRanges, ObsScaling, Variant};
 
 /// The format tag in every model file's metadata.
 pub const MODEL_FORMAT: &str = "biped-a3c/model/1";

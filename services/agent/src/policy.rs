@@ -3,42 +3,13 @@
 use candle_core::DType;
 use rand::Rng;
 use rand_distr::StandardNormal;
-use serde::{Deserialize, Serialize};
-use walker::{Action, Range, StepStart, WalkerConfig};
+use walker::{Action, ActionRanges, ObsScaling, StepStart, Variant, WalkerConfig};
 
-use crate::config::{AgentConfig, ObsScaling};
+use crate::config::AgentConfig;
 use crate::error::AgentError;
 use crate::kernel::Kernel;
 use crate::loss::{Batch, LossParts, LossWeights};
 use crate::networks::{Init, Net, NetShape};
-use crate::variant::Variant;
-
-/// Physical ranges of the actions; `[−1, 1]` maps linearly onto each.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ActionRanges {
-    /// `V_p` (m/s).
-    pub vp: Range,
-    /// `V_k` (rad/s).
-    pub vk: Range,
-    /// `Sa` (rad).
-    pub sa: Range,
-    /// The `Sa` an action carries when the variant has none: the servo's
-    /// `α`, the spring's 0 (model files from before the servo lack it: 0).
-    #[serde(default)]
-    pub sa_absent: f64,
-}
-
-impl ActionRanges {
-    /// The walker's ranges.
-    pub fn of(w: &WalkerConfig) -> Self {
-        Self {
-            vp: w.vp,
-            vk: w.vk,
-            sa: w.sa_range(),
-            sa_absent: w.sa_absent(),
-        }
-    }
-}
 
 /// Networks plus everything needed to run them on the walker.
 #[derive(Debug)]
@@ -152,30 +123,13 @@ impl Policy {
 
     /// The scaled observation of a step start, given the previous step time.
     pub fn observe(&self, s: StepStart, last_step_time: f64) -> Vec<f64> {
-        let o = &self.obs;
-        let mut v = vec![
-            (s.theta - o.theta_center) / o.theta_scale,
-            (s.theta_dot - o.theta_dot_center) / o.theta_dot_scale,
-        ];
-        if self.variant.uses_step_time() {
-            v.push((last_step_time - o.step_time_center) / o.step_time_scale);
-        }
-        v
+        self.obs.observe(self.variant, s, last_step_time)
     }
 
     /// Maps `[−1, 1]` units (clipped) to a physical action; `Sa` is the
     /// walker's `sa_absent` when the variant has none.
     pub fn to_action(&self, u: &[f64]) -> Action {
-        let r = &self.ranges;
-        Action {
-            vp: r.vp.from_unit(u[0]),
-            vk: r.vk.from_unit(u[1]),
-            sa: if self.variant.has_sa() {
-                r.sa.from_unit(u[2])
-            } else {
-                r.sa_absent
-            },
-        }
+        self.ranges.to_action(self.variant, u)
     }
 
     /// `(μ, σ)` for one observation, by the hand-written kernel over the

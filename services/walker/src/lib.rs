@@ -19,6 +19,7 @@
 pub mod dynamics;
 mod env;
 mod error;
+pub mod mdp;
 pub mod ode;
 mod params;
 pub mod pose;
@@ -26,5 +27,6 @@ pub mod servo;
 
 pub use env::{swing, Action, FallKind, StepOutcome, StepReport, StepStart, SwingEnd, Walker};
 pub use error::WalkerError;
+pub use mdp::{ActionRanges, ObsScaling, Variant};
 pub use params::{Hip, Range, WalkerConfig, SERVO_SA, SPRING_SA};
 pub use pose::{pose, servo_pose, Pose};
