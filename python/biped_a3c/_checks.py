@@ -1,0 +1,48 @@
+"""Argument checks shared by the single and the vector environment."""
+
+from __future__ import annotations
+
+import numpy as np
+
+RESET_OPTIONS = ("theta_dot0",)
+
+
+def as_actions(action, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a C-contiguous float64 array of ``shape``, or a
+    ``ValueError`` that says what was wrong (NaN and infinity are refused
+    by the simulator, naming the entry)."""
+    try:
+        a = np.ascontiguousarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(
+            f"the action must be numbers of shape {shape} in [-1, 1], got {action!r}"
+        ) from e
+    if a.shape != shape:
+        raise ValueError(f"the action must have shape {shape}, got shape {a.shape}")
+    return a
+
+
+def theta_dot0_of(options) -> float | None:
+    """The reset's ``options``: ``{"theta_dot0": θ̇₀ in rad/s}`` or nothing."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict, got {options!r}")
+    unknown = sorted(set(options) - set(RESET_OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"unknown reset option(s) {unknown}: the only option is 'theta_dot0'"
+        )
+    if "theta_dot0" not in options:
+        return None
+    try:
+        return float(options["theta_dot0"])
+    except (TypeError, ValueError) as e:
+        raise ValueError(
+            f"reset option theta_dot0 must be a number, got {options['theta_dot0']!r}"
+        ) from e
+
+
+def walker_seed(np_random: np.random.Generator) -> int:
+    """The Rust episode generator's seed, drawn from Gymnasium's generator."""
+    return int(np_random.integers(0, 2**63))
