@@ -31,6 +31,41 @@ fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
     assert_eq!(reported, ["w0", "w1", "w2"], "{s:?}");
     let e = c.eval_model(5500);
     assert_eq!(e["steps_walked"], 5500, "{e}");
+    // the TensorBoard curves hold every counted episode and the ticks
+    let scalars = runs::tensorboard::read_dir(c.dir().path()).unwrap();
+    let metrics = c.dir().read_metrics().unwrap();
+    let rewards: Vec<(i64, f32)> = scalars
+        .iter()
+        .filter(|(_, tag, _)| tag == "episode/reward")
+        .map(|(step, _, v)| (*step, *v))
+        .collect();
+    let expected: Vec<(i64, f32)> = metrics
+        .iter()
+        .map(|m| (m.episode as i64, m.reward as f32))
+        .collect();
+    assert_eq!(rewards, expected);
+    let tags: std::collections::BTreeSet<&str> =
+        scalars.iter().map(|(_, t, _)| t.as_str()).collect();
+    for tag in [
+        "episode/steps",
+        "train/updates_per_s",
+        "train/env_steps_per_s",
+        "train/staleness",
+        "judge/steps",
+        "judge/last_steps",
+        "policy/sigma_vp",
+        "policy/sigma_vk",
+        "loss/policy",
+        "loss/critic",
+        "loss/entropy",
+    ] {
+        assert!(tags.contains(tag), "no {tag} in {tags:?}");
+    }
+    // s4 has no Sa: no σ of it
+    assert!(!tags.contains("policy/sigma_sa"));
+    assert!(scalars
+        .iter()
+        .any(|(_, t, v)| t == "train/env_steps_per_s" && *v > 0.0));
     // the workers were told to stop and exit by themselves
     for i in 1..c.procs.len() {
         let stopped = c.procs[i].wait_or_kill(Duration::from_secs(20));
@@ -188,6 +223,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         steps: 10,
         period: 10,
         episode_reward: 0.0,
+        losses: Default::default(),
         grad,
     };
     let mut nan = vec![0.0f32; n];
@@ -609,6 +645,7 @@ fn roles(acl: bool) {
                 steps: 10,
                 period: 10,
                 episode_reward: 0.0,
+                losses: Default::default(),
                 grad: vec![1.0; n],
             };
             let env = proto::Envelope {

@@ -333,6 +333,9 @@ pub fn decode_gradient(
     if !g.episode_reward.is_finite() {
         return Err(DecodeError::NonFinite("episode_reward"));
     }
+    if !g.losses.is_finite() {
+        return Err(DecodeError::NonFinite("losses"));
+    }
     g.grad = vec;
     Ok((env, g))
 }
@@ -350,6 +353,9 @@ pub fn decode_gradient_into(
         decode_binary_into(bytes, KIND_GRADIENT, run, expected_len, grad)?;
     if !g.episode_reward.is_finite() {
         return Err(DecodeError::NonFinite("episode_reward"));
+    }
+    if !g.losses.is_finite() {
+        return Err(DecodeError::NonFinite("losses"));
     }
     Ok((env, g))
 }

@@ -19,4 +19,6 @@ pub use codec::{
     encode_weights_from, encode_weights_into, max_binary_len, DecodeError, Envelope, JsonMessage,
     MAGIC, MAX_ACKS, MAX_BODY_BYTES, MAX_JSON_BYTES, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
-pub use messages::{Control, EpisodeEnd, EpisodeReport, Gradient, Progress, Rejections, Weights};
+pub use messages::{
+    Control, EpisodeEnd, EpisodeReport, Gradient, Losses, Progress, Rejections, Weights,
+};

@@ -19,9 +19,30 @@ pub struct Gradient {
     pub period: u32,
     /// Reward so far in the worker's current episode (`C_v`).
     pub episode_reward: f64,
+    /// The segment's loss terms, per step (for the curves).
+    pub losses: Losses,
     /// The flat gradient (travels as raw bytes, not in the bincode body).
     #[serde(skip)]
     pub grad: Vec<f32>,
+}
+
+/// A segment's A3C loss terms, each a mean per step (the server shows the
+/// mean of recent gradients' in its progress and curves).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Losses {
+    /// `−log π(a|s)·(R − V)`, `V` held fixed.
+    pub policy: f32,
+    /// `(R − V)²`.
+    pub critic: f32,
+    /// The policy's entropy `H[π(·|s)]`.
+    pub entropy: f32,
+}
+
+impl Losses {
+    /// Whether every term is a finite number.
+    pub fn is_finite(&self) -> bool {
+        self.policy.is_finite() && self.critic.is_finite() && self.entropy.is_finite()
+    }
 }
 
 /// The current weights (binary).
@@ -172,6 +193,14 @@ pub struct Progress {
     /// reading) or failed.
     #[serde(default)]
     pub weights_stalled: u64,
+    /// Mean loss terms per step of the gradients applied since the last
+    /// progress message (none when none were).
+    #[serde(default)]
+    pub losses: Option<Losses>,
+    /// The policy's σ of each action (in `[−1, 1]` units) at the judge's
+    /// start state.
+    #[serde(default)]
+    pub sigma: Vec<f64>,
     /// Whether training has finished.
     pub done: bool,
 }

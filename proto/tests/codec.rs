@@ -18,6 +18,7 @@ fn grad(n: usize) -> Gradient {
         steps: 10,
         period: 10,
         episode_reward: 3.0,
+        losses: Default::default(),
         grad: (0..n).map(|i| i as f32 * 0.5 - 1.0).collect(),
     }
 }
@@ -92,6 +93,23 @@ fn bad_binary_messages_are_typed_errors() {
         decode_gradient(&encode_gradient(&env(), &inf), "run1", None),
         Err(DecodeError::NonFinite(_))
     ));
+    let mut nan_loss = grad(5);
+    nan_loss.losses.critic = f32::NAN;
+    let mut into = Vec::new();
+    assert_eq!(
+        proto::decode_gradient_into(&encode_gradient(&env(), &nan_loss), "run1", None, &mut into)
+            .map(|_| ()),
+        Err(DecodeError::NonFinite("losses"))
+    );
+    // the losses travel
+    let mut with_loss = grad(5);
+    with_loss.losses = proto::Losses {
+        policy: -0.5,
+        critic: 0.25,
+        entropy: 1.5,
+    };
+    let back = decode_gradient(&encode_gradient(&env(), &with_loss), "run1", None).unwrap();
+    assert_eq!(back.1.losses, with_loss.losses);
     // every truncation is refused
     for cut in 0..bytes.len() {
         assert!(

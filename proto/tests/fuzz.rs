@@ -60,6 +60,7 @@ fn valid_messages() -> Vec<Vec<u8>> {
         steps: 10,
         period: 10,
         episode_reward: 4.0,
+        losses: Default::default(),
         grad: (0..64).map(|i| i as f32 * 0.5).collect(),
     };
     let w = Weights {
@@ -159,6 +160,7 @@ fn big_gradient(n: usize) -> Vec<u8> {
         steps: 10,
         period: 10,
         episode_reward: 1.0,
+        losses: Default::default(),
         grad: vec![0.5; n],
     };
     encode_gradient(&envelope(), &g)

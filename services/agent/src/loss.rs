@@ -69,6 +69,22 @@ pub struct LossParts {
     pub mean_advantage: f64,
 }
 
+impl LossParts {
+    /// The terms as means over `steps` steps, as the wire carries them
+    /// (zeros for an empty batch).
+    pub fn per_step(&self, steps: usize) -> proto::Losses {
+        if steps == 0 {
+            return proto::Losses::default();
+        }
+        let n = steps as f64;
+        proto::Losses {
+            policy: (self.policy / n) as f32,
+            critic: (self.critic / n) as f32,
+            entropy: (self.entropy / n) as f32,
+        }
+    }
+}
+
 struct Graph {
     policy: Tensor,
     entropy: Tensor,

@@ -183,6 +183,18 @@ impl Policy {
         Ok(Choice { raw, action })
     }
 
+    /// σ of each action (`[−1, 1]` units) with flat `weights` at the
+    /// judge's start state (`θ = −α/2`, `θ̇ = theta_dot0`, `T_s` nominal):
+    /// one number per action for the curves, without loading the weights.
+    pub fn sigma_at(&self, weights: &[f32], theta_dot0: f64) -> Result<Vec<f64>, AgentError> {
+        let start = StepStart {
+            theta: -self.walker.alpha / 2.0,
+            theta_dot: theta_dot0,
+        };
+        let obs = self.observe(start, self.nominal_step_time);
+        Ok(self.kernel.actor(weights, &obs, 1)?.1)
+    }
+
     /// The critic's value of one observation, by the kernel.
     pub fn value_fast(&self, obs: &[f64]) -> Result<f64, AgentError> {
         Ok(self.kernel.critic(&self.net.shared_weights()?, obs, 1)?[0])

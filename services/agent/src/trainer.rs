@@ -16,6 +16,7 @@ use walker::WalkerConfig;
 use crate::config::AgentConfig;
 use crate::error::AgentError;
 use crate::judge::{JudgeRule, Judgement, Record};
+use crate::loss::LossParts;
 use crate::optim::{Optimizer, UpdateStats};
 use crate::policy::Policy;
 use crate::rollout::Rollout;
@@ -92,6 +93,15 @@ pub struct EpisodeRecord {
     pub version: u64,
     /// The worker's report (`version` and `dropped` are 0 in process).
     pub report: EpisodeReport,
+    /// Steps simulated so far, over all workers.
+    pub env_steps: u64,
+    /// Mean loss terms per step of the segments applied since the previous
+    /// record.
+    pub losses: proto::Losses,
+    /// σ of each action at the judge's start state, with the weights now.
+    pub sigma: Vec<f64>,
+    /// Steps walked at the last judgement before this episode, if any.
+    pub judged_steps: Option<u64>,
 }
 
 /// The outcome of a run.
@@ -122,6 +132,7 @@ enum ToLearner {
     Segment {
         grad: Vec<f32>,
         steps: usize,
+        loss: LossParts,
         episode: Option<EpisodeReport>,
     },
     Failed(AgentError),
@@ -172,6 +183,7 @@ pub fn train_in_process(
                         Ok(seg) => ToLearner::Segment {
                             grad: seg.grad,
                             steps: seg.steps,
+                            loss: seg.loss,
                             episode: seg.episode,
                         },
                         Err(e) => ToLearner::Failed(e),
@@ -188,6 +200,8 @@ pub fn train_in_process(
         }
         let mut counted = 0u64;
         let mut result = Ok(());
+        // loss sums and steps since the last record
+        let (mut loss_sum, mut loss_steps) = ([0.0f64; 3], 0usize);
         'outer: while counted < run.episodes {
             for i in 0..run.workers {
                 let msg = match from_workers[i].recv() {
@@ -201,9 +215,18 @@ pub fn train_in_process(
                     ToLearner::Segment {
                         grad,
                         steps: n,
+                        loss,
                         episode,
                     } => {
                         steps += n as u64;
+                        for (s, l) in
+                            loss_sum
+                                .iter_mut()
+                                .zip([loss.policy, loss.critic, loss.entropy])
+                        {
+                            *s += l;
+                        }
+                        loss_steps += n;
                         if let Err(e) = learner.apply(&grad) {
                             result = Err(e);
                             break 'outer;
@@ -211,11 +234,31 @@ pub fn train_in_process(
                         if let Some(report) = episode {
                             counted += 1;
                             record.on_episode(counted, report.reward);
+                            let losses = LossParts {
+                                policy: loss_sum[0],
+                                critic: loss_sum[1],
+                                entropy: loss_sum[2],
+                                mean_advantage: 0.0,
+                            }
+                            .per_step(loss_steps);
+                            (loss_sum, loss_steps) = ([0.0; 3], 0);
+                            let sigma =
+                                match policy.sigma_at(&learner.weights, run.judge.theta_dot0) {
+                                    Ok(s) => s,
+                                    Err(e) => {
+                                        result = Err(e);
+                                        break 'outer;
+                                    }
+                                };
                             let rec = EpisodeRecord {
                                 episode: counted,
                                 worker: i,
                                 version: learner.version,
                                 report,
+                                env_steps: steps,
+                                losses,
+                                sigma,
+                                judged_steps: record.judged_steps,
                             };
                             on_episode(&rec);
                             history.push(rec);

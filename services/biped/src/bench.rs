@@ -206,6 +206,7 @@ fn sample_gradient(n: usize) -> Vec<u8> {
             steps: 10,
             period: 10,
             episode_reward: 0.0,
+            losses: Default::default(),
             grad: vec![1e-6; n],
         },
     )
@@ -391,6 +392,7 @@ pub fn measure(
                     steps: 10,
                     period: 10,
                     episode_reward: 0.0,
+                    losses: Default::default(),
                     grad: vec![1e-6; n],
                 };
                 let t0 = Instant::now();
@@ -471,6 +473,7 @@ pub fn measure(
                     steps: 10,
                     period: 10,
                     episode_reward: 0.0,
+                    losses: Default::default(),
                     grad: vec![1e-6; n],
                 };
                 while t0.elapsed() < deadline {

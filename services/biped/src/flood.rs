@@ -68,6 +68,7 @@ pub fn spawn(
                     steps: 10,
                     period: 10,
                     episode_reward: 0.0,
+                    losses: Default::default(),
                     grad: vec![1e-9; n_params],
                 };
                 session

@@ -1,16 +1,93 @@
 //! In-process learning into a run directory: what `biped train
 //! --in-process` and every run of `biped experiments` do.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use agent::{EpisodeRecord, TrainOutcome};
 use anyhow::Result;
+use runs::tensorboard::{Curves, Tick};
 use runs::{JudgedLine, MetricLine, RunConfig, RunDir, Summary};
+
+/// The progress ticks of the curves: rates since the last tick, the mean
+/// losses of the episodes since it.
+#[derive(Debug)]
+struct Ticker {
+    every: Duration,
+    last: Instant,
+    last_version: u64,
+    last_steps: u64,
+    losses: [f64; 3],
+    n: u64,
+    rewards: std::collections::VecDeque<f64>,
+}
+
+impl Ticker {
+    fn new(every: Duration) -> Self {
+        Self {
+            every,
+            last: Instant::now(),
+            last_version: 0,
+            last_steps: 0,
+            losses: [0.0; 3],
+            n: 0,
+            rewards: Default::default(),
+        }
+    }
+
+    /// Takes an episode in; a tick when one is due.
+    fn on(&mut self, r: &EpisodeRecord) -> Option<Tick> {
+        for (s, l) in
+            self.losses
+                .iter_mut()
+                .zip([r.losses.policy, r.losses.critic, r.losses.entropy])
+        {
+            *s += l as f64;
+        }
+        self.n += 1;
+        self.rewards.push_back(r.report.reward);
+        if self.rewards.len() > 20 {
+            self.rewards.pop_front();
+        }
+        if self.last.elapsed() < self.every {
+            return None;
+        }
+        self.take(r)
+    }
+
+    /// A tick of the episodes taken in since the last one, `r` the latest
+    /// (none when there were none).
+    fn take(&mut self, r: &EpisodeRecord) -> Option<Tick> {
+        if self.n == 0 {
+            return None;
+        }
+        let secs = self.last.elapsed().as_secs_f64().max(1e-9);
+        let k = self.n.max(1) as f64;
+        let t = Tick {
+            updates_per_s: (r.version - self.last_version) as f64 / secs,
+            env_steps_per_s: (r.env_steps - self.last_steps) as f64 / secs,
+            // in process a gradient's staleness is not tracked
+            staleness_mean: None,
+            judged_steps: r.judged_steps,
+            sigma: r.sigma.clone(),
+            losses: Some(proto::Losses {
+                policy: (self.losses[0] / k) as f32,
+                critic: (self.losses[1] / k) as f32,
+                entropy: (self.losses[2] / k) as f32,
+            }),
+            mean_reward: self.rewards.iter().sum::<f64>() / self.rewards.len() as f64,
+        };
+        (self.last, self.last_version, self.last_steps) = (Instant::now(), r.version, r.env_steps);
+        (self.losses, self.n) = ([0.0; 3], 0);
+        Some(t)
+    }
+}
 
 /// Learns `cfg` in this process (threads and channels) into `dir`: writes
 /// `config.toml`, `metrics.jsonl` and `judged.jsonl` (the lines the
-/// param-server writes), the best judged `model.safetensors` and
-/// `summary.json`. `tick` sees every episode as it is counted.
+/// param-server writes), the best judged `model.safetensors`,
+/// `summary.json`, and TensorBoard curves (`events.out.tfevents.*`: every
+/// episode, a tick every `train.progress_every`, the judgements at the
+/// end). `tick` sees every episode as it is counted.
 pub fn learn(
     cfg: &RunConfig,
     dir: &RunDir,
@@ -19,15 +96,29 @@ pub fn learn(
     dir.write_config(cfg)?;
     let t0 = Instant::now();
     let mut metrics = Vec::new();
+    let mut curves = Curves::create(dir.path())?;
+    let mut ticker = Ticker::new(cfg.train.progress_every());
+    let mut curve_error = None;
     let out = agent::train_in_process(&cfg.agent, &cfg.walker, &cfg.in_process(), |r| {
         tick(r);
-        metrics.push(MetricLine::of(
+        let line = MetricLine::of(
             r.episode,
             &format!("w{}", r.worker),
             r.version,
             t0.elapsed().as_secs_f64(),
             &r.report,
-        ));
+        );
+        let mut write = || -> Result<(), runs::RunError> {
+            curves.episode(&line)?;
+            if let Some(t) = ticker.on(r) {
+                curves.tick(r.episode, &t)?;
+            }
+            Ok(())
+        };
+        if let Err(e) = write() {
+            curve_error.get_or_insert(e);
+        }
+        metrics.push(line);
     })?;
     let judged: Vec<JudgedLine> = out
         .judgements
@@ -40,6 +131,16 @@ pub fn learn(
         })
         .collect();
     dir.write_lines(&metrics, &judged)?;
+    if let Some(e) = curve_error {
+        return Err(e.into());
+    }
+    if let Some(t) = out.history.last().and_then(|r| ticker.take(r)) {
+        curves.tick(out.history.len() as u64, &t)?;
+    }
+    for j in &judged {
+        curves.judged(j)?;
+    }
+    curves.flush()?;
     dir.write_model(&agent::model::encode(&out.policy, &cfg.hash())?)?;
     dir.write_summary(&Summary {
         run: cfg.run.name.clone(),

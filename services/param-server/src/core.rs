@@ -89,7 +89,11 @@ pub struct ServerState {
     /// to count for each once it is applied (worker, period, steps,
     /// staleness).
     sum: Vec<f32>,
-    summed: Vec<(String, u32, u32, u64)>,
+    summed: Vec<(String, u32, u32, u64, proto::Losses)>,
+    /// Sums of the applied gradients' loss terms since the last progress,
+    /// and how many.
+    loss_sum: [f64; 3],
+    loss_n: u64,
     rate: VecDeque<(Instant, u64, u64)>,
     steps_total: u64,
     /// Start of this incarnation.
@@ -163,6 +167,8 @@ impl ServerState {
             scratch: Vec::new(),
             sum: Vec::new(),
             summed: Vec::new(),
+            loss_sum: [0.0; 3],
+            loss_n: 0,
             rate: VecDeque::new(),
             steps_total: 0,
             started: Instant::now(),
@@ -244,7 +250,7 @@ impl ServerState {
                 *s += g;
             }
             self.summed
-                .push((worker.to_string(), g.period, g.steps, staleness));
+                .push((worker.to_string(), g.period, g.steps, staleness, g.losses));
             return GradOutcome::Applied(staleness);
         }
         if let Err(e) = self.learner.apply(grad) {
@@ -252,7 +258,7 @@ impl ServerState {
             return GradOutcome::Dropped(e.to_string());
         }
         self.dirty = true;
-        self.count_applied(worker, g.period, g.steps, staleness);
+        self.count_applied(worker, g.period, g.steps, staleness, g.losses);
         GradOutcome::Applied(staleness)
     }
 
@@ -269,8 +275,8 @@ impl ServerState {
         match r {
             Ok(_) => {
                 self.dirty = true;
-                for (w, period, steps, staleness) in summed {
-                    self.count_applied(&w, period, steps, staleness);
+                for (w, period, steps, staleness, losses) in summed {
+                    self.count_applied(&w, period, steps, staleness, losses);
                 }
             }
             Err(e) => {
@@ -280,7 +286,22 @@ impl ServerState {
         }
     }
 
-    fn count_applied(&mut self, worker: &str, period: u32, steps: u32, staleness: u64) {
+    fn count_applied(
+        &mut self,
+        worker: &str,
+        period: u32,
+        steps: u32,
+        staleness: u64,
+        losses: proto::Losses,
+    ) {
+        for (s, l) in self
+            .loss_sum
+            .iter_mut()
+            .zip([losses.policy, losses.critic, losses.entropy])
+        {
+            *s += l as f64;
+        }
+        self.loss_n += 1;
         bounded_insert(&mut self.periods, worker, period);
         let n = self.gradients.get(worker).copied().unwrap_or(0) + 1;
         bounded_insert(&mut self.gradients, worker, n);
@@ -435,6 +456,21 @@ impl ServerState {
         };
         let n = self.recent_rewards.len().max(1) as f64;
         let stale_n = self.staleness.len().max(1) as f64;
+        let losses = (self.loss_n > 0).then(|| {
+            let k = self.loss_n as f64;
+            proto::Losses {
+                policy: (self.loss_sum[0] / k) as f32,
+                critic: (self.loss_sum[1] / k) as f32,
+                entropy: (self.loss_sum[2] / k) as f32,
+            }
+        });
+        (self.loss_sum, self.loss_n) = ([0.0; 3], 0);
+        // a shape the kernel refuses cannot happen (the learner's weights
+        // are the policy's); no σ rather than no progress if it did
+        let sigma = self
+            .policy
+            .sigma_at(&self.learner.weights, self.record.rule.theta_dot0)
+            .unwrap_or_default();
         Progress {
             episodes: self.episodes,
             total_episodes: self.cfg.train.episodes,
@@ -456,6 +492,8 @@ impl ServerState {
             rejected: self.rejections(),
             weights_superseded: self.broadcast.superseded,
             weights_stalled: self.broadcast.stalled,
+            losses,
+            sigma,
             done,
         }
     }
@@ -486,6 +524,7 @@ mod tests {
                 steps: 3,
                 period: 10,
                 episode_reward: 0.0,
+                losses: Default::default(),
                 grad: vec![value; c.learner.weights.len()],
             },
         )

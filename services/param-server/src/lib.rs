@@ -437,6 +437,15 @@ fn compute_loop(
     let t = core.cfg.train.clone();
     // one line per counted episode, one per judgement
     let (mut metrics, mut judged) = dir.appenders()?;
+    // the TensorBoard curves: a view of those lines and of the progress;
+    // a disk that refuses them costs the curves, not the run
+    let mut curves = match runs::tensorboard::Curves::create(dir.path()) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            tracing::warn!("no TensorBoard curves for this run: {e}");
+            None
+        }
+    };
     let started = Instant::now();
     let ck_dir = dir.checkpoints();
     let progress_every = t.progress_every();
@@ -485,6 +494,9 @@ fn compute_loop(
                         if let Err(e) = metrics.push(&line) {
                             disk.failed("metrics.jsonl", &e);
                         }
+                        if let Some(Err(e)) = curves.as_mut().map(|c| c.episode(&line)) {
+                            disk.failed("the TensorBoard event file", &e);
+                        }
                         judge_pending |= core.judge_due();
                         if core.finished() {
                             finished = true;
@@ -525,6 +537,9 @@ fn compute_loop(
             if let Err(e) = judged.push(&line) {
                 disk.failed("judged.jsonl", &e);
             }
+            if let Some(Err(e)) = curves.as_mut().map(|c| c.judged(&line)) {
+                disk.failed("the TensorBoard event file", &e);
+            }
             // every 100 episodes, and whenever it changes, at info
             if steps != last_judged || core.episodes.is_multiple_of(100) {
                 tracing::info!(
@@ -556,7 +571,11 @@ fn compute_loop(
             last_progress = Instant::now();
             core.shed = inbox.shed();
             core.broadcast = weights.stats();
-            publish_progress(proto::encode_json(me, &core.progress(false)))?;
+            let p = core.progress(false);
+            if let Some(Err(e)) = curves.as_mut().map(|c| c.tick(p.episodes, &(&p).into())) {
+                disk.failed("the TensorBoard event file", &e);
+            }
+            publish_progress(proto::encode_json(me, &p))?;
         }
         if disk.troubled() && disk.due() {
             let r = metrics
@@ -636,6 +655,12 @@ fn compute_loop(
     }
     if completed {
         publish_control(proto::encode_json(me, &Control::Stop))?;
+    }
+    if let Some(c) = curves.as_mut() {
+        let p = core.progress(completed);
+        if let Err(e) = c.tick(p.episodes, &(&p).into()) {
+            tracing::warn!("the last TensorBoard tick was not written: {e}");
+        }
     }
     // the last progress, a few times so that every watcher sees it
     for _ in 0..3 {

@@ -2,7 +2,7 @@
 //! section, loaded and validated here) and its directory (`runs/<name>`:
 //! the paths, the typed lines of `metrics.jsonl` and `judged.jsonl`,
 //! `summary.json`, the model file, read and written only through
-//! [`RunDir`]).
+//! [`RunDir`]), and its TensorBoard curves ([`tensorboard`]).
 //!
 //! The one library besides the services that touches files: the others
 //! (`proto`, `walker`, `agent`) encode to and decode from bytes.
@@ -10,6 +10,7 @@
 pub mod config;
 pub mod dir;
 mod error;
+pub mod tensorboard;
 
 pub use config::{ApplyMode, RunConfig, RunSection, TrainConfig};
 pub use dir::{write_atomic, JudgedLine, MetricLine, RunDir, RunLock, Summary};

@@ -327,6 +327,7 @@ impl WorkerState {
                 .iter()
                 .map(Rollout::episode_reward)
                 .fold(0.0, f64::max),
+            losses: seg.loss.per_step(seg.steps),
             grad: seg.grad,
         };
         self.summary.gradients += 1;

@@ -93,6 +93,33 @@ fn train_in_process_leaves_a_typed_run_directory_that_report_reads() {
     );
     assert_eq!(dir.read_config().unwrap().train.episodes, 30);
     assert!(dir.model_path().exists());
+    // the curves: every episode, the judgements, a tick at least at the end
+    let scalars = runs::tensorboard::read_dir(dir.path()).unwrap();
+    let of = |tag: &str| -> Vec<(i64, f32)> {
+        scalars
+            .iter()
+            .filter(|(_, t, _)| t == tag)
+            .map(|(s, _, v)| (*s, *v))
+            .collect()
+    };
+    let steps: Vec<(i64, f32)> = metrics
+        .iter()
+        .map(|m| (m.episode as i64, m.steps as f32))
+        .collect();
+    assert_eq!(of("episode/steps"), steps);
+    let judged_curve: Vec<(i64, f32)> = judged
+        .iter()
+        .map(|j| (j.episode as i64, j.steps as f32))
+        .collect();
+    assert_eq!(of("judge/steps"), judged_curve);
+    let sigma = of("policy/sigma_vp");
+    assert!(
+        !sigma.is_empty() && sigma.iter().all(|(_, s)| *s >= 0.01),
+        "{sigma:?}"
+    );
+    assert!(!of("loss/critic").is_empty() && !of("train/env_steps_per_s").is_empty());
+    // in process, staleness is not tracked, so not drawn
+    assert!(of("train/staleness").is_empty());
     biped::report::run(biped::report::ReportArgs {
         runs: vec![dir.path().to_path_buf()],
         json: true,
