@@ -265,8 +265,10 @@ impl Episode {
     }
 
     /// The robot at the current step start (both feet down), the camera on
-    /// the hip, as `height × width × 3` RGB bytes: stance leg blue, swing
-    /// leg orange, both red after a fall; ground ticks every 10 cm.
+    /// the hip, as `height × width × 3` RGB bytes: one leg blue, the other
+    /// orange (the blue one is the stance leg at the start and after every
+    /// even number of steps), both red after a fall; ground ticks every
+    /// 10 cm, which move back as the robot walks.
     fn draw(&self, width: u32, height: u32) -> PyResult<Vec<u8>> {
         if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
             return Err(bad(format!(
@@ -304,10 +306,14 @@ impl Episode {
                 .map_err(|e| failed(e.to_string()))?;
             }
             let fell = matches!(self.last, Last::Fell(..));
+            // each leg keeps its colour: they swap roles at every strike
+            let (blue, orange) = (RGBColor(31, 119, 180), RGBColor(255, 127, 14));
             let (stance, swing) = if fell {
                 (RGBColor(200, 30, 30), RGBColor(200, 30, 30))
+            } else if self.steps.is_multiple_of(2) {
+                (blue, orange)
             } else {
-                (RGBColor(31, 119, 180), RGBColor(255, 127, 14))
+                (orange, blue)
             };
             let w = (height / 60).max(2);
             root.draw(&PathElement::new(

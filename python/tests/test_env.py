@@ -224,8 +224,15 @@ def test_rgb_array_frames_draw_the_robot():
     blue = np.all(frame == (31, 119, 180), axis=-1)
     orange = np.all(frame == (255, 127, 14), axis=-1)
     assert blue.sum() > 50 and orange.sum() > 50
-    # the stance leg is in front: the stance foot is right of the swing foot
+    # the blue leg is the stance leg, in front (right) of the swing leg
     assert np.nonzero(blue)[1].mean() > np.nonzero(orange)[1].mean()
+    # after a step the legs have swapped roles and keep their colours
+    env.step(np.array([0.0, 1.0]))
+    after = env.render()
+    blue = np.all(after == (31, 119, 180), axis=-1)
+    orange = np.all(after == (255, 127, 14), axis=-1)
+    assert np.nonzero(blue)[1].mean() < np.nonzero(orange)[1].mean()
+    env.reset(seed=0, options={"theta_dot0": 1.25})
     env.step(np.array([-1.0, -1.0]))  # a fall turns the robot red
     red = np.all(env.render() == (200, 30, 30), axis=-1)
     assert red.sum() > 100
