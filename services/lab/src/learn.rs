@@ -82,6 +82,18 @@ impl Ticker {
     }
 }
 
+/// Runs `write` on the curves while they are writable; the first error
+/// is logged and ends them.
+fn write_curves(
+    curves: &mut Option<Curves>,
+    write: impl FnOnce(&mut Curves) -> Result<(), runs::RunError>,
+) {
+    if let Some(Err(e)) = curves.as_mut().map(write) {
+        tracing::warn!("the TensorBoard curves of this run stop here: {e}");
+        *curves = None;
+    }
+}
+
 /// Learns `cfg` in this process (threads and channels) into `dir`: writes
 /// `config.toml`, `metrics.jsonl` and `judged.jsonl` (the lines the
 /// param-server writes), the best judged `model.safetensors`,
@@ -96,9 +108,12 @@ pub fn learn(
     dir.write_config(cfg)?;
     let t0 = Instant::now();
     let mut metrics = Vec::new();
-    let mut curves = Curves::create(dir.path())?;
+    // the curves are a view of the lines: a disk that refuses them costs
+    // the curves (with a warning), not the run
+    let mut curves = Curves::create(dir.path())
+        .map_err(|e| tracing::warn!("no TensorBoard curves for this run: {e}"))
+        .ok();
     let mut ticker = Ticker::new(cfg.train.progress_every());
-    let mut curve_error = None;
     let out = agent::train_in_process(&cfg.agent, &cfg.walker, &cfg.in_process(), |r| {
         tick(r);
         let line = MetricLine::of(
@@ -108,16 +123,14 @@ pub fn learn(
             t0.elapsed().as_secs_f64(),
             &r.report,
         );
-        let mut write = || -> Result<(), runs::RunError> {
-            curves.episode(&line)?;
-            if let Some(t) = ticker.on(r) {
-                curves.tick(r.episode, &t)?;
+        let tick = ticker.on(r);
+        write_curves(&mut curves, |c| {
+            c.episode(&line)?;
+            match &tick {
+                Some(t) => c.tick(r.episode, t),
+                None => Ok(()),
             }
-            Ok(())
-        };
-        if let Err(e) = write() {
-            curve_error.get_or_insert(e);
-        }
+        });
         metrics.push(line);
     })?;
     let judged: Vec<JudgedLine> = out
@@ -131,16 +144,16 @@ pub fn learn(
         })
         .collect();
     dir.write_lines(&metrics, &judged)?;
-    if let Some(e) = curve_error {
-        return Err(e.into());
-    }
-    if let Some(t) = out.history.last().and_then(|r| ticker.take(r)) {
-        curves.tick(out.history.len() as u64, &t)?;
-    }
-    for j in &judged {
-        curves.judged(j)?;
-    }
-    curves.flush()?;
+    let last = out.history.last().and_then(|r| ticker.take(r));
+    write_curves(&mut curves, |c| {
+        if let Some(t) = &last {
+            c.tick(out.history.len() as u64, t)?;
+        }
+        for j in &judged {
+            c.judged(j)?;
+        }
+        c.flush()
+    });
     dir.write_model(&agent::model::encode(&out.policy, &cfg.hash())?)?;
     dir.write_summary(&Summary {
         run: cfg.run.name.clone(),
