@@ -46,3 +46,33 @@ def theta_dot0_of(options) -> float | None:
 def walker_seed(np_random: np.random.Generator) -> int:
     """The Rust episode generator's seed, drawn from Gymnasium's generator."""
     return int(np_random.integers(0, 2**63))
+
+
+def check_render_mode(render_mode, modes) -> None:
+    """``render_mode`` is ``None`` or one of ``modes``."""
+    if render_mode not in (None, *modes):
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+
+
+def native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot) -> tuple:
+    """The native walkers' constructor arguments, each converted, or a
+    ``ValueError`` naming the option (the ranges are checked in Rust)."""
+
+    def conv(name, f, v):
+        try:
+            return f(v)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{name} must be {f.__name__}, got {v!r}") from e
+
+    try:
+        lo, hi = reset_theta_dot
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"reset_theta_dot must be (lo, hi), got {reset_theta_dot!r}") from e
+    return (
+        conv("hip", str, hip),
+        conv("variant", str, variant),
+        conv("max_steps", int, max_steps),
+        conv("velocity_noise", float, velocity_noise),
+        conv("push_noise", float, push_noise),
+        (conv("reset_theta_dot", float, lo), conv("reset_theta_dot", float, hi)),
+    )

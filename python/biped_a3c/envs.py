@@ -25,7 +25,13 @@ import numpy as np
 from gymnasium import spaces
 
 from biped_a3c import _native
-from biped_a3c._checks import as_actions, theta_dot0_of, walker_seed
+from biped_a3c._checks import (
+    as_actions,
+    check_render_mode,
+    native_args,
+    theta_dot0_of,
+    walker_seed,
+)
 
 
 class BipedEnv(gym.Env):
@@ -62,18 +68,9 @@ class BipedEnv(gym.Env):
         width: int = 480,
         height: int = 320,
     ):
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(
-                f"render_mode must be None or 'rgb_array', got {render_mode!r}"
-            )
-        self._sim = _native.Walker(
-            hip,
-            variant,
-            int(max_steps),
-            float(velocity_noise),
-            float(push_noise),
-            (float(reset_theta_dot[0]), float(reset_theta_dot[1])),
-        )
+        check_render_mode(render_mode, self.metadata["render_modes"])
+        args = native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot)
+        self._sim = _native.Walker(*args)
         self.hip, self.variant = hip, variant
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)

@@ -16,7 +16,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from biped_a3c import _native
-from biped_a3c._checks import as_actions, theta_dot0_of, walker_seed
+from biped_a3c._checks import (
+    as_actions,
+    check_render_mode,
+    native_args,
+    theta_dot0_of,
+    walker_seed,
+)
 
 
 class BipedVectorEnv(VectorEnv):
@@ -41,20 +47,10 @@ class BipedVectorEnv(VectorEnv):
         width: int = 480,
         height: int = 320,
     ):
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(
-                f"render_mode must be None or 'rgb_array', got {render_mode!r}"
-            )
-        self._sim = _native.VecWalker(
-            int(num_envs),
-            hip,
-            variant,
-            int(max_steps),
-            float(velocity_noise),
-            float(push_noise),
-            (float(reset_theta_dot[0]), float(reset_theta_dot[1])),
-        )
-        probe = _native.Walker(hip, variant)
+        check_render_mode(render_mode, self.metadata["render_modes"])
+        args = native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot)
+        self._sim = _native.VecWalker(int(num_envs), *args)
+        probe = _native.Walker(*args[:2])
         self.num_envs = int(num_envs)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)

@@ -199,6 +199,8 @@ def test_stepping_outside_an_episode_is_an_error():
         ({"push_noise": float("nan")}, "push_noise"),
         ({"reset_theta_dot": (2.0, 1.0)}, "reset_theta_dot"),
         ({"render_mode": "human"}, "render_mode"),
+        ({"max_steps": "many"}, "max_steps must be int"),
+        ({"reset_theta_dot": 1.3}, r"reset_theta_dot must be \(lo, hi\)"),
     ],
 )
 def test_bad_options_are_refused_by_name(kwargs, message):
