@@ -328,14 +328,8 @@ pub fn decode_gradient(
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(Envelope, Gradient), DecodeError> {
-    let (env, mut g, vec): (Envelope, Gradient, Vec<f32>) =
-        decode_binary(bytes, KIND_GRADIENT, run, expected_len)?;
-    if !g.episode_reward.is_finite() {
-        return Err(DecodeError::NonFinite("episode_reward"));
-    }
-    if !g.losses.is_finite() {
-        return Err(DecodeError::NonFinite("losses"));
-    }
+    let mut vec = Vec::new();
+    let (env, mut g) = decode_gradient_into(bytes, run, expected_len, &mut vec)?;
     g.grad = vec;
     Ok((env, g))
 }
