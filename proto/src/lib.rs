@@ -20,5 +20,5 @@ pub use codec::{
     MAGIC, MAX_ACKS, MAX_BODY_BYTES, MAX_JSON_BYTES, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
 pub use messages::{
-    Control, EpisodeEnd, EpisodeReport, Gradient, Losses, Progress, Rejections, Weights,
+    Control, EpisodeEnd, EpisodeReport, Gradient, Losses, LossesMean, Progress, Rejections, Weights,
 };

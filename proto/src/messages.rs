@@ -45,6 +45,37 @@ impl Losses {
     }
 }
 
+/// The mean of several [`Losses`], term by term, taken as they come.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossesMean {
+    sum: [f64; 3],
+    n: u64,
+}
+
+impl LossesMean {
+    /// Takes `l` in.
+    pub fn add(&mut self, l: Losses) {
+        for (s, v) in self.sum.iter_mut().zip([l.policy, l.critic, l.entropy]) {
+            *s += f64::from(v);
+        }
+        self.n += 1;
+    }
+
+    /// The mean of what was taken in since the last `take` (none when
+    /// nothing was), and a fresh start.
+    pub fn take(&mut self) -> Option<Losses> {
+        let Self { sum, n } = std::mem::take(self);
+        (n > 0).then(|| {
+            let k = n as f64;
+            Losses {
+                policy: (sum[0] / k) as f32,
+                critic: (sum[1] / k) as f32,
+                entropy: (sum[2] / k) as f32,
+            }
+        })
+    }
+}
+
 /// The current weights (binary).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Weights {
@@ -211,4 +242,34 @@ pub struct Progress {
 pub enum Control {
     /// Training is over: workers stop.
     Stop,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn losses_mean_is_term_by_term_and_starts_afresh_at_each_take() {
+        let mut m = LossesMean::default();
+        assert_eq!(m.take(), None);
+        m.add(Losses {
+            policy: 1.0,
+            critic: 2.0,
+            entropy: -1.0,
+        });
+        m.add(Losses {
+            policy: 3.0,
+            critic: 0.0,
+            entropy: -2.0,
+        });
+        assert_eq!(
+            m.take(),
+            Some(Losses {
+                policy: 2.0,
+                critic: 1.0,
+                entropy: -1.5
+            })
+        );
+        assert_eq!(m.take(), None);
+    }
 }

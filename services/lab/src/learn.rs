@@ -16,8 +16,7 @@ struct Ticker {
     last: Instant,
     last_version: u64,
     last_steps: u64,
-    losses: [f64; 3],
-    n: u64,
+    losses: proto::LossesMean,
     rewards: std::collections::VecDeque<f64>,
 }
 
@@ -28,22 +27,14 @@ impl Ticker {
             last: Instant::now(),
             last_version: 0,
             last_steps: 0,
-            losses: [0.0; 3],
-            n: 0,
+            losses: proto::LossesMean::default(),
             rewards: Default::default(),
         }
     }
 
     /// Takes an episode in; a tick when one is due.
     fn on(&mut self, r: &EpisodeRecord) -> Option<Tick> {
-        for (s, l) in
-            self.losses
-                .iter_mut()
-                .zip([r.losses.policy, r.losses.critic, r.losses.entropy])
-        {
-            *s += l as f64;
-        }
-        self.n += 1;
+        self.losses.add(r.losses);
         self.rewards.push_back(r.report.reward);
         if self.rewards.len() > 20 {
             self.rewards.pop_front();
@@ -57,11 +48,8 @@ impl Ticker {
     /// A tick of the episodes taken in since the last one, `r` the latest
     /// (none when there were none).
     fn take(&mut self, r: &EpisodeRecord) -> Option<Tick> {
-        if self.n == 0 {
-            return None;
-        }
+        let losses = self.losses.take()?;
         let secs = self.last.elapsed().as_secs_f64().max(1e-9);
-        let k = self.n.max(1) as f64;
         let t = Tick {
             updates_per_s: (r.version - self.last_version) as f64 / secs,
             env_steps_per_s: (r.env_steps - self.last_steps) as f64 / secs,
@@ -69,15 +57,10 @@ impl Ticker {
             staleness_mean: None,
             judged_steps: r.judged_steps,
             sigma: r.sigma.clone(),
-            losses: Some(proto::Losses {
-                policy: (self.losses[0] / k) as f32,
-                critic: (self.losses[1] / k) as f32,
-                entropy: (self.losses[2] / k) as f32,
-            }),
+            losses: Some(losses),
             mean_reward: self.rewards.iter().sum::<f64>() / self.rewards.len() as f64,
         };
         (self.last, self.last_version, self.last_steps) = (Instant::now(), r.version, r.env_steps);
-        (self.losses, self.n) = ([0.0; 3], 0);
         Some(t)
     }
 }

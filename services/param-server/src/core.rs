@@ -90,10 +90,8 @@ pub struct ServerState {
     /// staleness).
     sum: Vec<f32>,
     summed: Vec<(String, u32, u32, u64, proto::Losses)>,
-    /// Sums of the applied gradients' loss terms since the last progress,
-    /// and how many.
-    loss_sum: [f64; 3],
-    loss_n: u64,
+    /// The applied gradients' loss terms since the last progress.
+    losses: proto::LossesMean,
     rate: VecDeque<(Instant, u64, u64)>,
     steps_total: u64,
     /// Start of this incarnation.
@@ -167,8 +165,7 @@ impl ServerState {
             scratch: Vec::new(),
             sum: Vec::new(),
             summed: Vec::new(),
-            loss_sum: [0.0; 3],
-            loss_n: 0,
+            losses: proto::LossesMean::default(),
             rate: VecDeque::new(),
             steps_total: 0,
             started: Instant::now(),
@@ -294,14 +291,7 @@ impl ServerState {
         staleness: u64,
         losses: proto::Losses,
     ) {
-        for (s, l) in self
-            .loss_sum
-            .iter_mut()
-            .zip([losses.policy, losses.critic, losses.entropy])
-        {
-            *s += l as f64;
-        }
-        self.loss_n += 1;
+        self.losses.add(losses);
         bounded_insert(&mut self.periods, worker, period);
         let n = self.gradients.get(worker).copied().unwrap_or(0) + 1;
         bounded_insert(&mut self.gradients, worker, n);
@@ -456,15 +446,6 @@ impl ServerState {
         };
         let n = self.recent_rewards.len().max(1) as f64;
         let stale_n = self.staleness.len().max(1) as f64;
-        let losses = (self.loss_n > 0).then(|| {
-            let k = self.loss_n as f64;
-            proto::Losses {
-                policy: (self.loss_sum[0] / k) as f32,
-                critic: (self.loss_sum[1] / k) as f32,
-                entropy: (self.loss_sum[2] / k) as f32,
-            }
-        });
-        (self.loss_sum, self.loss_n) = ([0.0; 3], 0);
         // a shape the kernel refuses cannot happen (the learner's weights
         // are the policy's); no σ rather than no progress if it did
         let sigma = self
@@ -492,7 +473,7 @@ impl ServerState {
             rejected: self.rejections(),
             weights_superseded: self.broadcast.superseded,
             weights_stalled: self.broadcast.stalled,
-            losses,
+            losses: self.losses.take(),
             sigma,
             done,
         }

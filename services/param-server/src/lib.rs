@@ -656,15 +656,17 @@ fn compute_loop(
     if completed {
         publish_control(proto::encode_json(me, &Control::Stop))?;
     }
-    if let Some(c) = curves.as_mut() {
-        let p = core.progress(completed);
-        if let Err(e) = c.tick(p.episodes, &(&p).into()) {
-            tracing::warn!("the last TensorBoard tick was not written: {e}");
-        }
+    let last = core.progress(completed);
+    if let Some(Err(e)) = curves
+        .as_mut()
+        .map(|c| c.tick(last.episodes, &(&last).into()))
+    {
+        tracing::warn!("the last TensorBoard tick was not written: {e}");
     }
     // the last progress, a few times so that every watcher sees it
+    let last = proto::encode_json(me, &last);
     for _ in 0..3 {
-        publish_progress(proto::encode_json(me, &core.progress(completed)))?;
+        publish_progress(last.clone())?;
         std::thread::sleep(Duration::from_millis(50));
     }
     Ok(completed)
