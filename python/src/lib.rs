@@ -204,6 +204,11 @@ impl Episode {
 
     fn step(&mut self, u: &[f64]) -> PyResult<Stepped> {
         self.check(u).map_err(bad)?;
+        self.step_checked(u)
+    }
+
+    /// [`Episode::step`] for an action [`Episode::check`] has passed.
+    fn step_checked(&mut self, u: &[f64]) -> PyResult<Stepped> {
         let action = self.opts.ranges.to_action(self.opts.variant, u);
         let out = self
             .sim
@@ -559,7 +564,7 @@ impl VecWalker {
             if e.done {
                 e.reset(None)?;
             } else {
-                let s = e.step(a)?;
+                let s = e.step_checked(a)?;
                 (rew[i], term[i], trunc[i]) = (s.reward, s.terminated, s.truncated);
             }
         }
