@@ -117,9 +117,28 @@ fn encode_binary_into<T: Serialize>(
     meta: &T,
     vec: &[f32],
 ) {
+    header_into(out, kind, env, meta, vec.len(), 4 * vec.len());
+    put_f32s(out, vec);
+}
+
+/// Everything of a binary message before its vector's bytes, into `out`
+/// (cleared first, with room for `room` more bytes after it).
+fn header_into<T: Serialize>(
+    out: &mut Vec<u8>,
+    kind: u8,
+    env: &Envelope,
+    meta: &T,
+    vec_len: usize,
+    room: usize,
+) {
     let body = bincode::serde::encode_to_vec(meta, bincode_cfg()).unwrap_or_default();
     out.clear();
-    out.reserve(16 + env.run.len() + env.sender.len() + body.len() + 4 * vec.len());
+    // exactly the message's length (one allocation, no regrowth copy):
+    // magic, version, kind, two length-prefixed strings, body length,
+    // body, vector length, vector
+    let run = env.run.len().min(255);
+    let sender = env.sender.len().min(255);
+    out.reserve_exact(MAGIC.len() + 2 + 1 + (1 + run) + (1 + sender) + 4 + body.len() + 4 + room);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
     out.push(kind);
@@ -127,8 +146,17 @@ fn encode_binary_into<T: Serialize>(
     put_str(out, &env.sender);
     out.extend_from_slice(&(body.len() as u32).to_le_bytes());
     out.extend_from_slice(&body);
-    out.extend_from_slice(&(vec.len() as u32).to_le_bytes());
-    put_f32s(out, vec);
+    out.extend_from_slice(&(vec_len as u32).to_le_bytes());
+}
+
+/// `v` as the little-endian bytes a message carries: borrowed on a
+/// little-endian host.
+pub fn f32_bytes(v: &[f32]) -> std::borrow::Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        std::borrow::Cow::Borrowed(bytemuck::cast_slice(v))
+    } else {
+        std::borrow::Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect())
+    }
 }
 
 /// Appends `v` as little-endian f32: one memcpy on a little-endian host.
@@ -319,6 +347,16 @@ fn decode_binary_into<T: DeserializeOwned>(
 /// Encodes a gradient.
 pub fn encode_gradient(env: &Envelope, g: &Gradient) -> Vec<u8> {
     encode_binary(KIND_GRADIENT, env, g, &g.grad)
+}
+
+/// The first part of [`encode_gradient`] of `g` with a vector of
+/// `grad_len` entries (`g.grad` is ignored): the message is these bytes
+/// followed by [`f32_bytes`] of the vector. A sender that writes both
+/// straight into its outgoing buffer copies the vector once.
+pub fn gradient_header(env: &Envelope, g: &Gradient, grad_len: usize) -> Vec<u8> {
+    let mut out = Vec::new();
+    header_into(&mut out, KIND_GRADIENT, env, g, grad_len, 0);
+    out
 }
 
 /// Decodes a gradient for `run`; with `expected_len`, a vector of another

@@ -30,6 +30,17 @@ fn binary_round_trips() {
     let (e, back) = decode_gradient(&bytes, "run1", Some(1000)).unwrap();
     assert_eq!(e, env());
     assert_eq!(back, g);
+    // sized exactly: one allocation, no regrowth (a short reserve used to
+    // copy the whole message a second time)
+    assert_eq!(bytes.capacity(), bytes.len());
+    // in two parts, the vector held apart: the same bytes
+    let meta = Gradient {
+        grad: Vec::new(),
+        ..g.clone()
+    };
+    let mut parts = gradient_header(&env(), &meta, g.grad.len());
+    parts.extend_from_slice(&f32_bytes(&g.grad));
+    assert_eq!(parts, bytes);
     let w = Weights {
         version: 3,
         incarnation: 5,
