@@ -135,13 +135,13 @@ pub async fn run(
     let n_weights = core.learner.weights.len();
     let inbox: Arc<Inbox<Wire>> = Arc::new(Inbox::new(Limits::for_gradients_of(
         proto::max_binary_len(n_weights),
-        cfg.train.max_policy_lag as usize,
+        cfg.train.gradients_in_flight(),
     )));
     // weights are written once into shared memory when same-host peers can
     // map it (one copy for every subscriber; zenoh's implicit optimization
     // would copy per subscriber), else they are a plain buffer
     let first = encode_weights(&me, &core);
-    let shm = WeightsShm::new(&cfg.net, first.len());
+    let shm = net::ShmPool::new(&cfg.net, first.len(), 8, "the weights");
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
     let current: Arc<Mutex<ZBytes>> = Arc::new(Mutex::new(shm.wrap(&first)));
@@ -279,39 +279,6 @@ pub async fn run(
     result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
 }
 
-/// A shared-memory pool for the weights (8 messages' worth: bounded), or
-/// none when `net.shared_memory` is off or the pool cannot be made.
-struct WeightsShm(Option<zenoh::shm::ShmProvider<zenoh::shm::PosixShmProviderBackend>>);
-
-impl WeightsShm {
-    fn new(net: &net::NetConfig, message_bytes: usize) -> Self {
-        if !net.shared_memory {
-            return Self(None);
-        }
-        let size = (8 * message_bytes).max(1 << 20);
-        match zenoh::shm::ShmProviderBuilder::default_backend(size).wait() {
-            Ok(p) => Self(Some(p)),
-            Err(e) => {
-                tracing::warn!("no shared memory for the weights ({e}): they go over the link");
-                Self(None)
-            }
-        }
-    }
-
-    /// `bytes` in a shared-memory buffer when one is free (old buffers are
-    /// reclaimed once no subscriber holds them), else in a plain one.
-    fn wrap(&self, bytes: &[u8]) -> ZBytes {
-        use zenoh::shm::GarbageCollect;
-        if let Some(p) = &self.0 {
-            if let Ok(mut buf) = p.alloc(bytes.len()).with_policy::<GarbageCollect>().wait() {
-                buf.copy_from_slice(bytes);
-                return ZBytes::from(buf);
-            }
-        }
-        ZBytes::from(bytes.to_vec())
-    }
-}
-
 /// A payload as zenoh delivered it (one contiguous buffer, or fragments
 /// that `to_bytes` joins), held by the inbox until the learner reads it.
 #[derive(Debug, Clone)]
@@ -427,7 +394,7 @@ fn compute_loop(
     dir: &RunDir,
     me: &Envelope,
     current: &Mutex<ZBytes>,
-    shm: &WeightsShm,
+    shm: &net::ShmPool,
     stop: &AtomicBool,
     resumed_from: Option<(u64, u64)>,
     weights: &Latest<ZBytes>,
