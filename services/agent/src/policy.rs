@@ -208,19 +208,32 @@ impl Policy {
         b: &Batch,
         w: LossWeights,
     ) -> Result<(Vec<f32>, LossParts), AgentError> {
-        let mut g = vec![0.0f32; self.kernel.len()];
-        let parts = self
-            .kernel
-            .gradient(&self.net.shared_weights()?, b, w, &mut g)?;
+        let mut g = Vec::new();
+        let parts = self.gradient_fast_into(b, w, &mut g)?;
+        Ok((g, parts))
+    }
+
+    /// [`Policy::gradient_fast`] into `g` (resized to the parameter count):
+    /// a buffer the caller keeps saves an allocation, and its page faults,
+    /// per gradient.
+    pub fn gradient_fast_into(
+        &self,
+        b: &Batch,
+        w: LossWeights,
+        g: &mut Vec<f32>,
+    ) -> Result<LossParts, AgentError> {
+        g.clear();
+        g.resize(self.kernel.len(), 0.0);
+        let parts = self.kernel.gradient(&self.net.shared_weights()?, b, w, g)?;
         // a vectorized scan first, the index only when there is one
-        if !proto::all_finite(&g) {
+        if !proto::all_finite(g) {
             let i = g.iter().position(|x| !x.is_finite()).unwrap_or(0);
             return Err(AgentError::NonFinite {
                 what: "gradient",
                 index: i,
             });
         }
-        Ok((g, parts))
+        Ok(parts)
     }
 
     /// The critic's value of one observation, through candle.

@@ -124,7 +124,8 @@ impl Rollout {
         })
     }
 
-    fn weights(&self) -> LossWeights {
+    /// The loss terms' weights of this rollout's config.
+    pub fn weights(&self) -> LossWeights {
         LossWeights {
             policy: 1.0,
             entropy: self.cfg.entropy_beta,
@@ -261,6 +262,37 @@ pub fn joint_segment(
         return Err(AgentError::Shape("no walkers".into()));
     };
     let weights = first.weights();
+    let joint = joint_collect(rollouts, policy)?;
+    let (grad, loss) = policy.gradient_fast(&joint.batch, weights)?;
+    Ok(JointSegment {
+        grad,
+        steps: joint.batch.len(),
+        period: joint.period,
+        loss,
+        episodes: joint.episodes,
+    })
+}
+
+/// Every walker's segment joined, before the gradient.
+#[derive(Debug, Clone)]
+pub struct JointCollected {
+    /// The walkers' rows, walker after walker.
+    pub batch: Batch,
+    /// The longest segment eq. (5) asked for.
+    pub period: usize,
+    /// The episodes that ended (at most one per walker).
+    pub episodes: Vec<EpisodeReport>,
+}
+
+/// One segment of every walker in `rollouts` on `policy`, joined (what
+/// [`joint_segment`] takes the gradient of).
+pub fn joint_collect(
+    rollouts: &mut [Rollout],
+    policy: &Policy,
+) -> Result<JointCollected, AgentError> {
+    if rollouts.is_empty() {
+        return Err(AgentError::Shape("no walkers".into()));
+    }
     let mut all = Batch {
         obs: Vec::new(),
         actions: Vec::new(),
@@ -275,12 +307,9 @@ pub fn joint_segment(
         period = period.max(c.period);
         episodes.extend(c.episode);
     }
-    let (grad, loss) = policy.gradient_fast(&all, weights)?;
-    Ok(JointSegment {
-        grad,
-        steps: all.len(),
+    Ok(JointCollected {
+        batch: all,
         period,
-        loss,
         episodes,
     })
 }

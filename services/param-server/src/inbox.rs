@@ -33,12 +33,13 @@ pub struct Limits {
 
 impl Limits {
     /// The defaults for a run whose gradient messages are at most
-    /// `max_grad_bytes` long and whose workers keep up to `policy_lag`
-    /// gradients in flight (a worker's queue holds 4 more than that, so one
-    /// that keeps to its bound is never shed).
-    pub fn for_gradients_of(max_grad_bytes: usize, policy_lag: usize) -> Self {
+    /// `max_grad_bytes` long and whose workers keep up to `in_flight`
+    /// gradients in flight (`TrainConfig::gradients_in_flight`; a worker's
+    /// queue holds 4 more than that, so one that keeps to its bound is never
+    /// shed).
+    pub fn for_gradients_of(max_grad_bytes: usize, in_flight: usize) -> Self {
         Self {
-            grads_per_worker: policy_lag + 4,
+            grads_per_worker: in_flight + 4,
             episodes_per_worker: 64,
             max_grad_bytes,
             max_episode_bytes: 64 << 10,

@@ -58,16 +58,21 @@ pub struct TrainConfig {
     /// synchronisation); 0: never wait, fully asynchronous.
     pub sync_timeout_ms: u64,
     /// Bounded policy lag (as Sample Factory's `max_policy_lag`, counted
-    /// in this worker's gradients): a worker computes its next segment
-    /// while up to this many of its gradients are not yet in the weights it
-    /// holds, and waits (up to `sync_timeout_ms`) only at the bound. 1: the
-    /// paper's wait for every gradient's round trip. In `1..=8`.
+    /// in this worker's rounds: one segment of each of its walkers): a
+    /// worker computes its next round while up to this many of its rounds
+    /// are not wholly in the weights it holds, and waits (up to
+    /// `sync_timeout_ms`) only at the bound. 1: the paper's wait for every
+    /// gradient's round trip. In `1..=8`.
     pub max_policy_lag: u64,
-    /// Walkers each worker process runs: every segment, each walker runs
-    /// its own eq. (5) segment on the same weights and the worker sends
-    /// one gradient of their summed loss (more env steps per message). In
-    /// `1..=64`; 1: the paper's one walker per worker.
+    /// Walkers each worker process runs: every round, each walker runs its
+    /// own eq. (5) segment on the same weights. In `1..=64`; 1: the paper's
+    /// one walker per worker.
     pub walkers_per_worker: usize,
+    /// What a round sends: `each` walker's segment gradient as its own
+    /// message (A3C's actor-learners, several to a process: one optimizer
+    /// step per segment, as the paper's), or one gradient of the walkers'
+    /// `sum`med loss (one message and one step per round).
+    pub walker_gradients: WalkerGradients,
     /// How the server applies gradients: `each` (A3C: one optimizer step
     /// per gradient) or `sum` (one step with the sum of the gradients it
     /// drained in one round: fewer, larger steps when many arrive at once).
@@ -93,11 +98,39 @@ impl Default for TrainConfig {
             sync_timeout_ms: 1000,
             max_policy_lag: 4,
             walkers_per_worker: 8,
+            walker_gradients: WalkerGradients::Each,
             apply: ApplyMode::Each,
             checkpoint_every_s: 2.0,
             keep_checkpoints: 3,
             progress_hz: 4.0,
         }
+    }
+}
+
+/// `train.walker_gradients`: a gradient per walker's segment, or one of
+/// the round's summed loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WalkerGradients {
+    /// One gradient per walker's segment.
+    #[default]
+    Each,
+    /// One gradient of the walkers' summed loss.
+    Sum,
+}
+
+impl TrainConfig {
+    /// Gradient messages one round of a worker sends.
+    pub fn gradients_per_round(&self) -> usize {
+        match self.walker_gradients {
+            WalkerGradients::Each => self.walkers_per_worker.max(1),
+            WalkerGradients::Sum => 1,
+        }
+    }
+
+    /// The most gradients a worker keeping to its policy lag has in flight.
+    pub fn gradients_in_flight(&self) -> usize {
+        self.max_policy_lag as usize * self.gradients_per_round()
     }
 }
 

@@ -12,7 +12,7 @@ pub mod dir;
 mod error;
 pub mod tensorboard;
 
-pub use config::{ApplyMode, RunConfig, RunSection, TrainConfig};
+pub use config::{ApplyMode, RunConfig, RunSection, TrainConfig, WalkerGradients};
 pub use dir::{write_atomic, JudgedLine, MetricLine, RunDir, RunLock, Summary};
 pub use error::{ConfigError, RunError};
 

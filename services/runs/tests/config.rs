@@ -71,6 +71,10 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
             "train.walkers_per_worker",
         ),
         ("[train]\napply = \"mean\"\n", "train.apply"),
+        (
+            "[train]\nwalker_gradients = \"joint\"\n",
+            "train.walker_gradients",
+        ),
         ("[net]\nshared_memory = \"yes\"\n", "net.shared_memory"),
     ] {
         let e = RunConfig::from_toml(text).unwrap_err().to_string();

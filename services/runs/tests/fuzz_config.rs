@@ -194,6 +194,7 @@ fn every_key_of_the_default_config_is_fuzzed() {
         "velocity_noise",
         "max_policy_lag",
         "walkers_per_worker",
+        "walker_gradients",
         "apply",
         "shared_memory",
     ] {

@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
+use agent::loss::LossParts;
 use agent::rollout::{self, Rollout};
 use agent::Policy;
 use proto::{Envelope, EpisodeReport, Gradient};
@@ -28,16 +29,27 @@ pub fn seed_of(run_seed: u64, id: &str) -> u64 {
 }
 
 /// The newest weights message, handed from the subscriber to the walker
-/// thread; a newer message replaces one not yet taken.
-#[derive(Debug, Default)]
-pub struct Mailbox {
-    bytes: Mutex<Option<Vec<u8>>>,
+/// thread; a newer message replaces one not yet taken. `T` is the payload
+/// as it arrived (zenoh's buffer in the worker: a message superseded before
+/// it is taken is never copied).
+#[derive(Debug)]
+pub struct Mailbox<T = Vec<u8>> {
+    bytes: Mutex<Option<T>>,
     arrived: Condvar,
 }
 
-impl Mailbox {
+impl<T> Default for Mailbox<T> {
+    fn default() -> Self {
+        Self {
+            bytes: Mutex::new(None),
+            arrived: Condvar::new(),
+        }
+    }
+}
+
+impl<T> Mailbox<T> {
     /// Leaves `b`, replacing what was there.
-    pub fn put(&self, b: Vec<u8>) {
+    pub fn put(&self, b: T) {
         if let Ok(mut g) = self.bytes.lock() {
             *g = Some(b);
             self.arrived.notify_all();
@@ -45,12 +57,12 @@ impl Mailbox {
     }
 
     /// Takes the message, if any.
-    pub fn take(&self) -> Option<Vec<u8>> {
+    pub fn take(&self) -> Option<T> {
         self.bytes.lock().ok().and_then(|mut g| g.take())
     }
 
     /// Waits up to `d` for a message, and takes it.
-    pub fn wait_take(&self, d: Duration) -> Option<Vec<u8>> {
+    pub fn wait_take(&self, d: Duration) -> Option<T> {
         let g = self.bytes.lock().ok()?;
         let (mut g, _) = self
             .arrived
@@ -160,17 +172,19 @@ pub struct WorkerState {
     pub summary: WorkerSummary,
     seq: u64,
     first: Option<FirstSeen>,
+    /// Gradients one round sends (`TrainConfig::gradients_per_round`).
+    per_round: u64,
+    /// The buffer each gradient is computed into.
+    grad: Vec<f32>,
 }
 
-/// The messages one segment produced.
+/// What a round leaves to send once its gradients are sent.
 #[derive(Debug, Clone)]
 pub struct Outgoing {
-    /// The encoded gradient.
-    pub gradient: Vec<u8>,
     /// The encoded episode reports of the episodes that ended (at most
     /// one per walker).
     pub episodes: Vec<Vec<u8>>,
-    /// The gradient's sequence number.
+    /// The last gradient's sequence number.
     pub seq: u64,
     /// The incarnation whose weights it was computed on.
     pub incarnation: u64,
@@ -204,6 +218,8 @@ impl WorkerState {
             summary: WorkerSummary::default(),
             seq: 0,
             first: None,
+            per_round: cfg.train.gradients_per_round() as u64,
+            grad: Vec::new(),
         })
     }
 
@@ -307,32 +323,76 @@ impl WorkerState {
         Ok(())
     }
 
-    /// Runs one segment on the weights held and encodes what to send
-    /// (`dropped`: messages refused so far, for the episode report);
-    /// `None` while no weights are held.
-    pub fn segment(&mut self, dropped: u64) -> Result<Option<Outgoing>, agent::AgentError> {
+    /// Runs one round (a segment of each walker) on the weights held,
+    /// handing each gradient message to `send` as soon as it is computed
+    /// (`train.walker_gradients = "each"`: one per walker, in walker order;
+    /// `"sum"`: one of their summed loss), as parts to be sent one after
+    /// the other (the header, then the vector's bytes, so that the vector
+    /// is copied once, into the outgoing buffer); returns what else to
+    /// send (`dropped`: messages refused so far, for the episode reports);
+    /// `None` while no weights are held. Each gradient is computed into a
+    /// buffer kept from round to round.
+    pub fn segment<E: From<agent::AgentError>>(
+        &mut self,
+        dropped: u64,
+        mut send: impl FnMut(&[&[u8]]) -> Result<(), E>,
+    ) -> Result<Option<Outgoing>, E> {
         let Some(h) = self.held else {
             return Ok(None);
         };
-        let seg = rollout::joint_segment(&mut self.rollouts, &self.policy)?;
-        self.seq += 1;
-        let g = Gradient {
-            base_version: h.version,
-            incarnation: h.incarnation,
-            seq: self.seq,
-            steps: seg.steps as u32,
-            period: seg.period as u32,
-            episode_reward: self
+        let mut ended = Vec::new();
+        let mut sent = 0u64;
+        let mut one = |me: &Envelope,
+                       seq: &mut u64,
+                       grad: &[f32],
+                       (steps, period, reward, loss): (usize, usize, f64, LossParts)|
+         -> Result<(), E> {
+            *seq += 1;
+            let g = Gradient {
+                base_version: h.version,
+                incarnation: h.incarnation,
+                seq: *seq,
+                steps: steps as u32,
+                period: period as u32,
+                episode_reward: reward,
+                losses: loss.per_step(steps),
+                grad: Vec::new(),
+            };
+            let header = proto::gradient_header(me, &g, grad.len());
+            sent += 1;
+            send(&[&header, &proto::f32_bytes(grad)])
+        };
+        if self.per_round > 1 {
+            // `walker_gradients = "each"`: each walker's segment its own
+            // gradient, in walker order (one walker: the joint segment
+            // below is its segment)
+            for r in self.rollouts.iter_mut() {
+                let c = r.collect(&self.policy)?;
+                let loss = self
+                    .policy
+                    .gradient_fast_into(&c.batch, r.weights(), &mut self.grad)?;
+                let what = (c.batch.len(), c.period, r.episode_reward(), loss);
+                one(&self.me, &mut self.seq, &self.grad, what)?;
+                ended.extend(c.episode);
+            }
+        } else {
+            let weights = self.rollouts[0].weights();
+            let joint = rollout::joint_collect(&mut self.rollouts, &self.policy)?;
+            let loss = self
+                .policy
+                .gradient_fast_into(&joint.batch, weights, &mut self.grad)?;
+            let reward = self
                 .rollouts
                 .iter()
                 .map(Rollout::episode_reward)
-                .fold(0.0, f64::max),
-            losses: seg.loss.per_step(seg.steps),
-            grad: seg.grad,
-        };
-        self.summary.gradients += 1;
-        let mut episodes = Vec::with_capacity(seg.episodes.len());
-        for ep in seg.episodes {
+                .fold(0.0, f64::max);
+            let what = (joint.batch.len(), joint.period, reward, loss);
+            one(&self.me, &mut self.seq, &self.grad, what)?;
+            ended = joint.episodes;
+        }
+        self.summary.gradients += sent;
+        let mut episodes = Vec::with_capacity(ended.len());
+        for ep in ended {
             // numbered per worker, over all its walkers
             let rep = EpisodeReport {
                 index: self.summary.episodes,
@@ -344,7 +404,6 @@ impl WorkerState {
             episodes.push(proto::encode_json(&self.me, &rep));
         }
         Ok(Some(Outgoing {
-            gradient: proto::encode_gradient(&self.me, &g),
             episodes,
             seq: self.seq,
             incarnation: h.incarnation,
@@ -358,13 +417,16 @@ impl WorkerState {
         self.within_lag(sent, 1)
     }
 
-    /// Whether fewer than `lag` of this worker's gradients up to `sent` are
-    /// missing from the weights held (or those weights come from another
-    /// incarnation): then the next segment may start (the bounded policy
-    /// lag; `lag` 1 is [`WorkerState::synced`]).
+    /// Whether fewer than `lag` of this worker's rounds up to the one that
+    /// sent `sent` are not wholly in the weights held (or those weights
+    /// come from another incarnation): then the next round may start (the
+    /// bounded policy lag; `lag` 1 is [`WorkerState::synced`]). A round
+    /// is `per_round` gradients, so this allows `(lag − 1) · per_round`
+    /// unacknowledged gradients after the round's last one is sent.
     pub fn within_lag(&self, sent: &Outgoing, lag: u64) -> bool {
+        let allowed = lag.max(1).saturating_sub(1).saturating_mul(self.per_round);
         self.held.is_some_and(|h| {
-            h.incarnation != sent.incarnation || sent.seq.saturating_sub(h.ack) < lag
+            h.incarnation != sent.incarnation || sent.seq.saturating_sub(h.ack) <= allowed
         })
     }
 }
@@ -374,6 +436,18 @@ mod tests {
     use std::collections::BTreeMap;
 
     use super::*;
+
+    /// One round, and the gradient messages it sent.
+    fn round(s: &mut WorkerState, dropped: u64) -> Option<(Outgoing, Vec<Vec<u8>>)> {
+        let mut sent = Vec::new();
+        let out = s
+            .segment::<agent::AgentError>(dropped, |parts| {
+                sent.push(parts.concat());
+                Ok(())
+            })
+            .unwrap()?;
+        Some((out, sent))
+    }
 
     fn cfg() -> RunConfig {
         let mut c = RunConfig::default();
@@ -419,7 +493,7 @@ mod tests {
     fn only_newer_weights_load_and_nothing_is_sent_before_any() {
         let mut s = WorkerState::new(&cfg(), "w0").unwrap();
         let (l, t) = (live(&[1, 2]), Instant::now());
-        assert!(s.segment(0).unwrap().is_none());
+        assert!(round(&mut s, 0).is_none());
         assert!(!s.load(&weights(&s, 5, 1, 0, 0.01), &l, t), "not fetched");
         assert_eq!(
             s.summary.weights_rejected, 0,
@@ -492,16 +566,72 @@ mod tests {
     }
 
     #[test]
-    fn a_segment_is_a_gradient_on_the_held_weights_and_sync_waits_for_its_ack() {
-        let mut s = WorkerState::new(&cfg(), "w0").unwrap();
+    fn each_walker_sends_its_own_segments_gradient_and_the_lag_counts_rounds() {
+        let mut c = cfg();
+        c.train.walkers_per_worker = 3;
+        assert_eq!(c.train.walker_gradients, runs::WalkerGradients::Each);
+        let mut s = WorkerState::new(&c, "w0").unwrap();
+        // the same walkers alone, seeded as the worker seeds them
+        let mut alone: Vec<Rollout> = (0..3)
+            .map(|k| {
+                let id = if k == 0 {
+                    "w0".to_string()
+                } else {
+                    format!("w0/{k}")
+                };
+                Rollout::new(&c.agent, &c.walker, seed_of(c.run.seed, &id)).unwrap()
+            })
+            .collect();
         let (l, t) = (live(&[42]), Instant::now());
         assert!(s.load_fetched(&weights(&s, 7, 42, 0, 0.01), &l, t));
-        let out = s.segment(0).unwrap().unwrap();
         let n = s.policy.net.len();
-        let (env, g) = proto::decode_gradient(&out.gradient, "r", Some(n)).unwrap();
+        for r in 0..4u64 {
+            let (out, sent) = round(&mut s, 0).unwrap();
+            assert_eq!((sent.len(), out.seq), (3, 3 * r + 3));
+            for (k, bytes) in sent.iter().enumerate() {
+                let (_, g) = proto::decode_gradient(bytes, "r", Some(n)).unwrap();
+                let mine = alone[k].segment(&s.policy).unwrap();
+                assert_eq!((g.seq, g.base_version), (3 * r + k as u64 + 1, 7));
+                assert_eq!(
+                    (g.steps as usize, g.period as usize),
+                    (mine.steps, mine.period)
+                );
+                assert_eq!(g.grad, mine.grad, "round {r}, walker {k}");
+            }
+        }
+        assert_eq!(s.summary.gradients, 12);
+        // lag 2 rounds: with gradients up to 12 sent, go on while at most
+        // the last round's 3 are unacknowledged
+        let out = Outgoing {
+            episodes: Vec::new(),
+            seq: 12,
+            incarnation: 42,
+            base_version: 7,
+        };
+        assert!(s.load(&weights(&s, 8, 42, 8, 0.01), &l, t));
+        assert!(!s.within_lag(&out, 2), "4 unacknowledged");
+        assert!(s.load(&weights(&s, 9, 42, 9, 0.01), &l, t));
+        assert!(s.within_lag(&out, 2) && !s.synced(&out));
+        assert!(s.load(&weights(&s, 10, 42, 12, 0.01), &l, t));
+        assert!(s.synced(&out));
+    }
+
+    #[test]
+    fn a_segment_is_a_gradient_on_the_held_weights_and_sync_waits_for_its_ack() {
+        let mut c = cfg();
+        c.train.walker_gradients = runs::WalkerGradients::Sum;
+        let mut s = WorkerState::new(&c, "w0").unwrap();
+        let (l, t) = (live(&[42]), Instant::now());
+        assert!(s.load_fetched(&weights(&s, 7, 42, 0, 0.01), &l, t));
+        let mut twin = s.rollouts.clone();
+        let (out, sent) = round(&mut s, 0).unwrap();
+        assert_eq!(sent.len(), 1, "one gradient of the summed loss");
+        let n = s.policy.net.len();
+        let (env, g) = proto::decode_gradient(&sent[0], "r", Some(n)).unwrap();
+        let joint = rollout::joint_segment(&mut twin, &s.policy).unwrap();
+        assert_eq!((g.grad, g.steps as usize), (joint.grad, joint.steps));
         assert_eq!(env.sender, "w0");
         assert_eq!((g.base_version, g.incarnation, g.seq), (7, 42, 1));
-        assert!(g.grad.iter().all(|x| x.is_finite()));
         assert!(!s.synced(&out));
         assert!(s.within_lag(&out, 2), "one gradient in flight, lag 2");
         assert!(s.load(&weights(&s, 8, 42, 1, 0.01), &l, t));
@@ -509,7 +639,7 @@ mod tests {
         // episodes end sooner or later; their reports carry the version held
         let mut reports = out.episodes.len() as u64;
         for _ in 0..2000 {
-            let o = s.segment(3).unwrap().unwrap();
+            let (o, _) = round(&mut s, 3).unwrap();
             for e in o.episodes {
                 let (_, rep): (_, EpisodeReport) = proto::decode_json(&e, "r").unwrap();
                 assert_eq!((rep.version, rep.dropped), (8, 3));

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
 use crate::core::{LiveServers, Mailbox, WorkerState};
+use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
@@ -63,7 +64,7 @@ pub async fn run(
         );
     }
     let run = cfg.run.name.clone();
-    let latest: Arc<Mailbox> = Arc::new(Mailbox::default());
+    let latest: Arc<Mailbox<ZBytes>> = Arc::new(Mailbox::default());
     let stop = Arc::new(AtomicBool::new(false));
     let told = Arc::new(AtomicBool::new(false));
     let signals = Arc::new(Signals::default());
@@ -73,12 +74,12 @@ pub async fn run(
     let _wsub = session
         .declare_subscriber(keys::weights(&run))
         .callback(move |s| {
-            let bytes = s.payload().to_bytes();
             // a message that is not even a weights frame of this run is
             // counted here and never reaches the slot (where a newer message
-            // could replace it unseen)
-            match proto::check_weights_frame(&bytes, &run1, None) {
-                Ok(()) => l2.put(bytes.into_owned()),
+            // could replace it unseen); one that is stays in zenoh's buffer
+            // (shared memory, same host) until the walker thread takes it
+            match proto::check_weights_frame(&s.payload().to_bytes(), &run1, None) {
+                Ok(()) => l2.put(s.payload().clone()),
                 Err(e) => {
                     let n = bad1.bad_weights.fetch_add(1, Ordering::SeqCst) + 1;
                     if n.is_power_of_two() {
@@ -216,7 +217,7 @@ impl Signals {
 fn compute_loop(
     session: &Session,
     opts: &WorkerOptions,
-    latest: &Mailbox,
+    latest: &Mailbox<ZBytes>,
     stop: &AtomicBool,
     signals: &Signals,
     grad_pub: &zenoh::pubsub::Publisher<'_>,
@@ -229,6 +230,14 @@ fn compute_loop(
     let mut said_waiting = false;
     let sync = cfg.train.sync_timeout();
     let lag = cfg.train.max_policy_lag;
+    // room for every gradient in flight and the one being written
+    let message = proto::max_binary_len(w.policy.net.len());
+    let pool = net::ShmPool::new(
+        &cfg.net,
+        message,
+        cfg.train.gradients_in_flight() + 2,
+        "this worker's gradients",
+    );
     while !stop.load(Ordering::SeqCst) {
         let live = signals.live();
         let alive = !live.is_empty();
@@ -264,19 +273,20 @@ fn compute_loop(
             }
         }
         if let Some(bytes) = latest.take() {
-            w.load(&bytes, &live, Instant::now());
+            w.load(&bytes.to_bytes(), &live, Instant::now());
         }
         let dropped =
             signals.bad_weights.load(Ordering::SeqCst) + signals.bad_control.load(Ordering::SeqCst);
-        let Some(mut out) = w.segment(dropped)? else {
+        // each gradient goes out as soon as it is computed, written once
+        // into this worker's shared memory (same-host server) or sent
+        // over the link
+        let send =
+            |parts: &[&[u8]]| -> Result<()> { grad_pub.put(pool.wrap_parts(parts)).wait().zerr() };
+        let Some(mut out) = w.segment::<anyhow::Error>(dropped, send)? else {
             std::thread::sleep(Duration::from_millis(20));
             was_alive = false;
             continue;
         };
-        grad_pub
-            .put(std::mem::take(&mut out.gradient))
-            .wait()
-            .zerr()?;
         if w.summary.gradients.is_multiple_of(500) {
             tracing::info!(
                 "{} gradients sent, {} episodes, weights version {}",
@@ -300,7 +310,7 @@ fn compute_loop(
                     break;
                 }
                 if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
-                    w.load(&bytes, &signals.live(), Instant::now());
+                    w.load(&bytes.to_bytes(), &signals.live(), Instant::now());
                 }
                 if w.within_lag(&out, lag) {
                     break;
