@@ -427,6 +427,15 @@ pub fn decode_weights_header(
     ))
 }
 
+/// The first part of [`encode_weights_from`] of `w` with a vector of
+/// `len` entries: the message is these bytes followed by [`f32_bytes`]
+/// of the vector (as [`gradient_header`]).
+pub fn weights_header(env: &Envelope, w: &Weights, len: usize) -> Vec<u8> {
+    let mut out = Vec::new();
+    header_into(&mut out, KIND_WEIGHTS, env, w, len, 0);
+    out
+}
+
 /// [`encode_weights_from`] into `out` (cleared first).
 pub fn encode_weights_into(out: &mut Vec<u8>, env: &Envelope, w: &Weights, weights: &[f32]) {
     encode_binary_into(out, KIND_WEIGHTS, env, w, weights)

@@ -55,6 +55,9 @@ fn binary_round_trips() {
         ..w.clone()
     };
     assert_eq!(encode_weights_from(&env(), &meta, &w.weights), bytes);
+    let mut parts = weights_header(&env(), &meta, w.weights.len());
+    parts.extend_from_slice(&f32_bytes(&w.weights));
+    assert_eq!(parts, bytes);
     // a weights message is not a gradient
     assert!(matches!(
         decode_gradient(&bytes, "run1", None),

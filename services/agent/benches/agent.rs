@@ -1,4 +1,5 @@
-//! Acting (batch 1) and the gradient of a 10-step segment, one thread, on
+//! Acting (batch 1, and 8 walkers in lockstep) and the gradient of a
+//! 10-step segment, one thread, on
 //! the paper's S4 networks (3 → 300 → 200 → heads): the hand-written kernel
 //! the workers use beside candle's graph (the reference), and one Adam step.
 //!
@@ -18,6 +19,19 @@ fn bench(c: &mut Criterion) {
     c.bench_function("act_batch1", |b| {
         b.iter(|| {
             p.act(std::hint::black_box(&obs), Some(&mut rng))
+                .expect("act")
+        })
+    });
+    // a worker's 8 walkers acting in lockstep: one call for 8 actions
+    // (time per action = this / 8)
+    let obs8: Vec<f64> = (0..8)
+        .flat_map(|k| [0.3 - 0.05 * k as f64, -0.2, 0.1])
+        .collect();
+    let mut rngs: Vec<ChaCha8Rng> = (0..8).map(ChaCha8Rng::seed_from_u64).collect();
+    c.bench_function("act_batch8_lockstep", |b| {
+        b.iter(|| {
+            let mut r: Vec<&mut ChaCha8Rng> = rngs.iter_mut().collect();
+            p.act_batch(std::hint::black_box(&obs8), &mut r)
                 .expect("act")
         })
     });

@@ -183,6 +183,47 @@ impl Policy {
         Ok(Choice { raw, action })
     }
 
+    /// [`Policy::act`] for `n = rngs.len()` observations (`obs`, `n × obs`
+    /// row-major) in one forward pass, row `r` sampled with `rngs[r]`: the
+    /// kernel computes every row as it computes a single one, so each
+    /// choice is bit for bit what `act` on that row with that generator
+    /// gives, while each weight is loaded once for 4 rows.
+    pub fn act_batch<R: Rng>(
+        &self,
+        obs: &[f64],
+        rngs: &mut [&mut R],
+    ) -> Result<Vec<Choice>, AgentError> {
+        let n = rngs.len();
+        let (mu, sigma) = self.kernel.actor(&self.net.shared_weights()?, obs, n)?;
+        let a = mu.len() / n.max(1);
+        let mut out = Vec::with_capacity(n);
+        for (r, rng) in rngs.iter_mut().enumerate() {
+            let raw: Vec<f64> = mu[r * a..(r + 1) * a]
+                .iter()
+                .zip(&sigma[r * a..(r + 1) * a])
+                .map(|(m, s)| {
+                    let z: f64 = rng.sample(StandardNormal);
+                    m + s * z
+                })
+                .collect();
+            if let Some(i) = raw.iter().position(|x| !x.is_finite()) {
+                return Err(AgentError::NonFinite {
+                    what: "action",
+                    index: r * a + i,
+                });
+            }
+            let action = self.to_action(&raw);
+            out.push(Choice { raw, action });
+        }
+        Ok(out)
+    }
+
+    /// The critic's values of `n` observations (`n × obs` row-major) in one
+    /// pass, each as [`Policy::value_fast`] gives it.
+    pub fn values_fast(&self, obs: &[f64], n: usize) -> Result<Vec<f64>, AgentError> {
+        self.kernel.critic(&self.net.shared_weights()?, obs, n)
+    }
+
     /// σ of each action (`[−1, 1]` units) with flat `weights` at the
     /// judge's start state (`θ = −α/2`, `θ̇ = theta_dot0`, `T_s` nominal):
     /// one number per action for the curves, without loading the weights.

@@ -8,7 +8,7 @@ use walker::{FallKind, StepOutcome, Walker, WalkerConfig};
 use crate::config::AgentConfig;
 use crate::error::AgentError;
 use crate::loss::{self, Batch, LossParts, LossWeights};
-use crate::policy::Policy;
+use crate::policy::{Choice, Policy};
 
 pub use proto::{EpisodeEnd, EpisodeReport};
 
@@ -137,65 +137,80 @@ impl Rollout {
     /// at the end of an episode: the segment's batch (observations, raw
     /// actions, n-step returns), without its gradient.
     pub fn collect(&mut self, policy: &Policy) -> Result<Collected, AgentError> {
+        let mut seg = self.begin()?;
+        while !seg.done() {
+            let o = self.observation(policy);
+            let choice = policy.act(&o, Some(&mut self.rng))?;
+            self.advance(&mut seg, &o, choice)?;
+        }
+        let bootstrap = if seg.fell() {
+            None
+        } else {
+            Some(policy.value_fast(&self.observation(policy))?)
+        };
+        Ok(self.finish(seg, bootstrap))
+    }
+
+    /// Starts a segment: resets the walker first when no episode runs.
+    fn begin(&mut self) -> Result<Open, AgentError> {
         if !self.in_episode {
             self.reset()?;
         }
         let period = self.period();
-        let obs_dim = self.cfg.variant.obs_dim();
-        let mut obs = Vec::with_capacity(period * obs_dim);
-        let mut actions = Vec::new();
-        let mut rewards = Vec::with_capacity(period);
-        let mut end = None;
-        while rewards.len() < period {
-            let o = policy.observe(self.walker.state(), self.last_step_time);
-            let choice = policy.act(&o, Some(&mut self.rng))?;
-            obs.extend_from_slice(&o);
-            actions.extend_from_slice(&choice.raw);
-            self.steps += 1;
-            match self.walker.step(choice.action)? {
-                StepOutcome::Walked(r) => {
-                    rewards.push(1.0);
-                    self.reward += 1.0;
-                    self.last_step_time = r.step_time;
-                    self.time_sum += r.step_time;
-                    self.distance += r.step_length;
-                    if self.reward >= self.cfg.target_reward {
-                        end = Some(EpisodeEnd::Target);
-                        break;
-                    }
-                }
-                StepOutcome::Fell { kind, .. } => {
-                    rewards.push(0.0);
-                    end = Some(end_of(kind));
-                    break;
+        Ok(Open {
+            period,
+            obs: Vec::with_capacity(period * self.cfg.variant.obs_dim()),
+            actions: Vec::new(),
+            rewards: Vec::with_capacity(period),
+            end: None,
+        })
+    }
+
+    /// The policy's observation of the walker now.
+    fn observation(&self, policy: &Policy) -> Vec<f64> {
+        policy.observe(self.walker.state(), self.last_step_time)
+    }
+
+    /// Takes one step of the segment with `choice`, drawn at observation `o`.
+    fn advance(&mut self, seg: &mut Open, o: &[f64], choice: Choice) -> Result<(), AgentError> {
+        seg.obs.extend_from_slice(o);
+        seg.actions.extend_from_slice(&choice.raw);
+        self.steps += 1;
+        match self.walker.step(choice.action)? {
+            StepOutcome::Walked(r) => {
+                seg.rewards.push(1.0);
+                self.reward += 1.0;
+                self.last_step_time = r.step_time;
+                self.time_sum += r.step_time;
+                self.distance += r.step_length;
+                if self.reward >= self.cfg.target_reward {
+                    seg.end = Some(EpisodeEnd::Target);
                 }
             }
+            StepOutcome::Fell { kind, .. } => {
+                seg.rewards.push(0.0);
+                seg.end = Some(end_of(kind));
+            }
         }
-        // bootstrap from V unless the segment ended in a fall
-        let fell = matches!(
-            end,
-            Some(
-                EpisodeEnd::Backward
-                    | EpisodeEnd::Forward
-                    | EpisodeEnd::Stumble
-                    | EpisodeEnd::Liftoff
-                    | EpisodeEnd::Timeout
-            )
-        );
-        let bootstrap = if fell {
-            None
-        } else {
-            let o = policy.observe(self.walker.state(), self.last_step_time);
-            Some(policy.value_fast(&o)?)
-        };
-        let scaled: Vec<f64> = rewards.iter().map(|r| r * self.cfg.return_scale).collect();
+        Ok(())
+    }
+
+    /// Ends the segment: returns with V's `bootstrap` (none after a fall),
+    /// and the episode's report when it ended.
+    fn finish(&mut self, seg: Open, bootstrap: Option<f64>) -> Collected {
+        let scaled: Vec<f64> = seg
+            .rewards
+            .iter()
+            .map(|r| r * self.cfg.return_scale)
+            .collect();
         let returns = loss::n_step_returns(&scaled, bootstrap, self.cfg.gamma);
         let batch = Batch {
-            obs,
-            actions,
+            obs: seg.obs,
+            actions: seg.actions,
             returns,
         };
-        let episode = end.map(|end| {
+        let period = seg.period;
+        let episode = seg.end.map(|end| {
             let completed = self.reward;
             let summary = EpisodeReport {
                 index: self.episode,
@@ -216,12 +231,101 @@ impl Rollout {
             self.in_episode = false;
             summary
         });
-        Ok(Collected {
+        Collected {
             batch,
             period,
             episode,
-        })
+        }
     }
+}
+
+/// A segment under way.
+#[derive(Debug)]
+struct Open {
+    period: usize,
+    obs: Vec<f64>,
+    actions: Vec<f64>,
+    rewards: Vec<f64>,
+    end: Option<EpisodeEnd>,
+}
+
+impl Open {
+    fn done(&self) -> bool {
+        self.end.is_some() || self.rewards.len() >= self.period
+    }
+
+    /// Whether it ended in a fall (no bootstrap from V).
+    fn fell(&self) -> bool {
+        matches!(
+            self.end,
+            Some(
+                EpisodeEnd::Backward
+                    | EpisodeEnd::Forward
+                    | EpisodeEnd::Stumble
+                    | EpisodeEnd::Liftoff
+                    | EpisodeEnd::Timeout
+            )
+        )
+    }
+}
+
+/// One segment of each walker in `rollouts`, stepped in lockstep: at each
+/// step the walkers whose segment goes on act through one batched forward
+/// pass (`Policy::act_batch`), and the bootstrap values come from one
+/// batched critic pass. Each walker draws from its own generator in its own
+/// order and the kernel computes a row of a batch as it computes it alone,
+/// so the segments are exactly those of [`Rollout::collect`] on each walker
+/// in turn; they cost fewer weight loads.
+pub fn collect_lockstep(
+    rollouts: &mut [Rollout],
+    policy: &Policy,
+) -> Result<Vec<Collected>, AgentError> {
+    let mut open = rollouts
+        .iter_mut()
+        .map(Rollout::begin)
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut obs = Vec::new();
+    loop {
+        let active: Vec<usize> = (0..open.len()).filter(|&i| !open[i].done()).collect();
+        if active.is_empty() {
+            break;
+        }
+        obs.clear();
+        for &i in &active {
+            obs.extend(rollouts[i].observation(policy));
+        }
+        let choices = {
+            let mut rngs: Vec<&mut ChaCha8Rng> = rollouts
+                .iter_mut()
+                .enumerate()
+                .filter(|(i, _)| !open[*i].done())
+                .map(|(_, r)| &mut r.rng)
+                .collect();
+            policy.act_batch(&obs, &mut rngs)?
+        };
+        let d = obs.len() / active.len();
+        for ((k, &i), choice) in active.iter().enumerate().zip(choices) {
+            rollouts[i].advance(&mut open[i], &obs[k * d..(k + 1) * d], choice)?;
+        }
+    }
+    // the bootstrap values of the segments that did not end in a fall
+    let go_on: Vec<usize> = (0..open.len()).filter(|&i| !open[i].fell()).collect();
+    let mut values = vec![None; open.len()];
+    if !go_on.is_empty() {
+        obs.clear();
+        for &i in &go_on {
+            obs.extend(rollouts[i].observation(policy));
+        }
+        for (&i, v) in go_on.iter().zip(policy.values_fast(&obs, go_on.len())?) {
+            values[i] = Some(v);
+        }
+    }
+    Ok(rollouts
+        .iter_mut()
+        .zip(open)
+        .zip(values)
+        .map(|((r, seg), v)| r.finish(seg, v))
+        .collect())
 }
 
 /// One walker's part of a joint segment, before the gradient.
@@ -284,8 +388,9 @@ pub struct JointCollected {
     pub episodes: Vec<EpisodeReport>,
 }
 
-/// One segment of every walker in `rollouts` on `policy`, joined (what
-/// [`joint_segment`] takes the gradient of).
+/// One segment of every walker in `rollouts` on `policy` (in lockstep,
+/// [`collect_lockstep`]), joined: what [`joint_segment`] takes the gradient
+/// of.
 pub fn joint_collect(
     rollouts: &mut [Rollout],
     policy: &Policy,
@@ -299,8 +404,7 @@ pub fn joint_collect(
         returns: Vec::new(),
     };
     let (mut period, mut episodes) = (0, Vec::new());
-    for r in rollouts.iter_mut() {
-        let c = r.collect(policy)?;
+    for c in collect_lockstep(rollouts, policy)? {
         all.obs.extend_from_slice(&c.batch.obs);
         all.actions.extend_from_slice(&c.batch.actions);
         all.returns.extend_from_slice(&c.batch.returns);
@@ -317,6 +421,50 @@ pub fn joint_collect(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lockstep_segments_are_exactly_each_walkers_own() {
+        // odd widths and 7 walkers: the kernel's 4-row blocks, its single
+        // rows, and its 2-output tail all take part
+        // and segments of 2 steps, so that some are cut before a fall
+        let mut cfg = AgentConfig {
+            hidden: vec![20, 9],
+            ..AgentConfig::default()
+        };
+        cfg.period.base = 2;
+        let w = WalkerConfig::default();
+        let policy = Policy::new(&cfg, &w, 5).unwrap();
+        let mut walkers: Vec<Rollout> = (0..7)
+            .map(|k| Rollout::new(&cfg, &w, 40 + k).unwrap())
+            .collect();
+        let mut alone = walkers.clone();
+        let (mut ended, mut fell, mut bootstrapped) = (0, 0, 0);
+        for round in 0..60 {
+            let together = collect_lockstep(&mut walkers, &policy).unwrap();
+            for (k, (r, t)) in alone.iter_mut().zip(&together).enumerate() {
+                let own = r.collect(&policy).unwrap();
+                assert_eq!(own.batch.obs, t.batch.obs, "round {round}, walker {k}");
+                assert_eq!(own.batch.actions, t.batch.actions);
+                assert_eq!(own.batch.returns, t.batch.returns);
+                assert_eq!(own.period, t.period);
+                assert_eq!(own.episode, t.episode);
+                if let Some(e) = &t.episode {
+                    ended += 1;
+                    fell += usize::from(e.end != EpisodeEnd::Target);
+                }
+                // a segment cut by its period bootstraps from V: its last
+                // return is not its last reward
+                bootstrapped += usize::from(t.episode.is_none());
+            }
+        }
+        // the walkers were not all in one state: episodes ended (falls
+        // among them) while other segments went on and bootstrapped
+        assert!(
+            ended > 10 && fell > 0 && bootstrapped > 10,
+            "{ended} {fell} {bootstrapped}"
+        );
+        assert!(collect_lockstep(&mut [], &policy).unwrap().is_empty());
+    }
 
     #[test]
     fn a_joint_segment_is_the_sum_of_its_walkers_segments() {

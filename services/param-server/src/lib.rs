@@ -314,20 +314,29 @@ fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
     out
 }
 
+/// The current weights message's header (its vector is the learner's
+/// weights).
+fn weights_meta(core: &ServerState) -> Weights {
+    Weights {
+        version: core.learner.version,
+        incarnation: core.incarnation,
+        episodes: core.episodes,
+        acks: core.acks.clone(),
+        weights: Vec::new(),
+    }
+}
+
 /// The current weights message, into `out`.
 fn encode_weights_into(out: &mut Vec<u8>, me: &Envelope, core: &ServerState) {
-    proto::encode_weights_into(
-        out,
-        me,
-        &Weights {
-            version: core.learner.version,
-            incarnation: core.incarnation,
-            episodes: core.episodes,
-            acks: core.acks.clone(),
-            weights: Vec::new(),
-        },
-        &core.learner.weights,
-    )
+    proto::encode_weights_into(out, me, &weights_meta(core), &core.learner.weights)
+}
+
+/// The current weights message written once, straight into `shm` (or a
+/// plain buffer): the header, then the vector's bytes.
+fn weights_message(me: &Envelope, core: &ServerState, shm: &net::ShmPool) -> ZBytes {
+    let w = &core.learner.weights;
+    let header = proto::weights_header(me, &weights_meta(core), w.len());
+    shm.wrap_parts(&[&header, &proto::f32_bytes(w)])
 }
 
 /// `model.safetensors`: the best judged weights, else the current ones,
@@ -426,8 +435,6 @@ fn compute_loop(
     let mut judge_pace = crate::core::Pace::new(0.2);
     let mut disk = Disk::default();
     let mut model_pending = false;
-    // the buffer every weights message is encoded into
-    let mut wbuf = Vec::new();
     // publish the starting weights at once, for workers already waiting
     // (`run` encoded them into `current` for the queryable)
     weights.offer(
@@ -525,8 +532,7 @@ fn compute_loop(
             }
         }
         if core.dirty {
-            encode_weights_into(&mut wbuf, me, core);
-            let w = shm.wrap(&wbuf);
+            let w = weights_message(me, core, shm);
             *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
             weights.offer(w);
             core.dirty = false;

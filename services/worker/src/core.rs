@@ -366,8 +366,8 @@ impl WorkerState {
             // `walker_gradients = "each"`: each walker's segment its own
             // gradient, in walker order (one walker: the joint segment
             // below is its segment)
-            for r in self.rollouts.iter_mut() {
-                let c = r.collect(&self.policy)?;
+            let segments = rollout::collect_lockstep(&mut self.rollouts, &self.policy)?;
+            for (r, c) in self.rollouts.iter().zip(segments) {
                 let loss = self
                     .policy
                     .gradient_fast_into(&c.batch, r.weights(), &mut self.grad)?;
