@@ -192,6 +192,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// A gradient message as a worker sends it: written once into the
+/// sender's shared-memory pool (or a plain buffer without one).
+fn message(pool: &net::ShmPool, me: &Envelope, g: &Gradient) -> zenoh::bytes::ZBytes {
+    let header = proto::gradient_header(me, g, g.grad.len());
+    pool.wrap_parts(&[&header, &proto::f32_bytes(&g.grad)])
+}
+
 fn sample_gradient(n: usize) -> Vec<u8> {
     let me = Envelope {
         run: "bench".into(),
@@ -370,6 +377,7 @@ pub fn measure(
             sessions.push(net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?);
         }
         let (inc, v0) = current(&sessions[0], &run, n).await?;
+        let msg_len = proto::max_binary_len(n);
         // round trip: one publisher waiting for each acknowledgement
         let rtt = {
             let s = &sessions[0];
@@ -383,6 +391,7 @@ pub fn measure(
                 run: run.clone(),
                 sender: "rtt".into(),
             };
+            let rtt_pool = net::ShmPool::new(&cfg.net, msg_len, 4, "the bench's gradients");
             let mut samples = Vec::new();
             for seq in 1..=220u64 {
                 let g = Gradient {
@@ -396,7 +405,7 @@ pub fn measure(
                     grad: vec![1e-6; n],
                 };
                 let t0 = Instant::now();
-                publ.put(proto::encode_gradient(&me, &g)).await.zerr()?;
+                publ.put(message(&rtt_pool, &me, &g)).await.zerr()?;
                 loop {
                     let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
                         .await
@@ -432,6 +441,7 @@ pub fn measure(
         for (i, s) in sessions.iter().enumerate() {
             let s = s.clone();
             let run = run.clone();
+            let net_cfg = cfg.net.clone();
             tasks.push(tokio::spawn(async move {
                 let id = format!("b{i}");
                 let publ = s
@@ -443,6 +453,8 @@ pub fn measure(
                     run: run.clone(),
                     sender: id,
                 };
+                let pool =
+                    net::ShmPool::new(&net_cfg, msg_len, lag as usize + 2, "the bench's gradients");
                 // as a worker: each gradient is computed on the newest
                 // weights' version (read from the header), and at most
                 // `lag` of this worker's gradients are in flight (not yet
@@ -487,7 +499,7 @@ pub fn measure(
                     }
                     g.seq += 1;
                     g.base_version = version;
-                    publ.put(proto::encode_gradient(&me, &g)).await.zerr()?;
+                    publ.put(message(&pool, &me, &g)).await.zerr()?;
                 }
                 anyhow::Ok(())
             }));
