@@ -369,8 +369,9 @@ impl RunConfig {
 /// learning thread).
 pub const MAX_JUDGE_STEPS: u64 = 1_000_000;
 
-/// The largest `train.max_policy_lag` (the server's inbox keeps the run's
-/// lag + 4 gradients per worker, so a worker at its bound is never shed).
+/// The largest `train.max_policy_lag` (the server's inbox keeps
+/// [`TrainConfig::gradients_in_flight`] + 4 gradients per worker, so a
+/// worker at its bound is never shed).
 pub const MAX_POLICY_LAG: u64 = 8;
 
 impl TrainConfig {

@@ -299,7 +299,7 @@ fn compute_loop(
             ep_pub.put(ep).wait().zerr()?;
         }
         // the bounded policy lag: go on at once while fewer than
-        // `max_policy_lag` of this worker's gradients are missing from the
+        // `max_policy_lag` of this worker's rounds are not wholly in the
         // weights held; at the bound, wait (up to the sync timeout) for the
         // weights that include the oldest
         if !sync.is_zero() && !w.within_lag(&out, lag) {
