@@ -16,8 +16,11 @@ fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
     let _g = lock();
     // not stop_when_solved: the servo robot can be solved in 20 episodes,
     // before a worker that connects a second late has joined; 300 episodes
-    // give every worker time to take part and to be told to stop
-    let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
+    // were too few once every worker's 8 walkers each send a gradient per
+    // segment (a CI run counted 300 in 0.26 s, before w0 connected): 2,000
+    // (most of them walking to the target) give every worker time to take
+    // part and to be told to stop
+    let mut c = Cluster::new("episodes = 2000\nstop_when_solved = false");
     c.server();
     for i in 0..3 {
         c.worker(&format!("w{i}"));
