@@ -162,21 +162,34 @@ impl Policy {
     /// is `None` (the deterministic mode of evaluation).
     pub fn act<R: Rng>(&self, obs: &[f64], rng: Option<&mut R>) -> Result<Choice, AgentError> {
         let (mu, sigma) = self.distribution_fast(obs)?;
+        self.choose(&mu, &sigma, rng, 0)
+    }
+
+    /// The choice from one row's `(μ, σ)`: a sample drawn with `rng`, or
+    /// `μ` without one; a non-finite action is an error at `first` + its
+    /// index (the row's place in a batch).
+    fn choose<R: Rng>(
+        &self,
+        mu: &[f64],
+        sigma: &[f64],
+        rng: Option<&mut R>,
+        first: usize,
+    ) -> Result<Choice, AgentError> {
         let raw: Vec<f64> = match rng {
             Some(rng) => mu
                 .iter()
-                .zip(&sigma)
+                .zip(sigma)
                 .map(|(m, s)| {
                     let z: f64 = rng.sample(StandardNormal);
                     m + s * z
                 })
                 .collect(),
-            None => mu,
+            None => mu.to_vec(),
         };
         if let Some(i) = raw.iter().position(|x| !x.is_finite()) {
             return Err(AgentError::NonFinite {
                 what: "action",
-                index: i,
+                index: first + i,
             });
         }
         let action = self.to_action(&raw);
@@ -196,26 +209,13 @@ impl Policy {
         let n = rngs.len();
         let (mu, sigma) = self.kernel.actor(&self.net.shared_weights()?, obs, n)?;
         let a = mu.len() / n.max(1);
-        let mut out = Vec::with_capacity(n);
-        for (r, rng) in rngs.iter_mut().enumerate() {
-            let raw: Vec<f64> = mu[r * a..(r + 1) * a]
-                .iter()
-                .zip(&sigma[r * a..(r + 1) * a])
-                .map(|(m, s)| {
-                    let z: f64 = rng.sample(StandardNormal);
-                    m + s * z
-                })
-                .collect();
-            if let Some(i) = raw.iter().position(|x| !x.is_finite()) {
-                return Err(AgentError::NonFinite {
-                    what: "action",
-                    index: r * a + i,
-                });
-            }
-            let action = self.to_action(&raw);
-            out.push(Choice { raw, action });
-        }
-        Ok(out)
+        rngs.iter_mut()
+            .enumerate()
+            .map(|(r, rng)| {
+                let row = r * a..(r + 1) * a;
+                self.choose(&mu[row.clone()], &sigma[row], Some(&mut **rng), r * a)
+            })
+            .collect()
     }
 
     /// The critic's values of `n` observations (`n × obs` row-major) in one
@@ -238,7 +238,7 @@ impl Policy {
 
     /// The critic's value of one observation, by the kernel.
     pub fn value_fast(&self, obs: &[f64]) -> Result<f64, AgentError> {
-        Ok(self.kernel.critic(&self.net.shared_weights()?, obs, 1)?[0])
+        Ok(self.values_fast(obs, 1)?[0])
     }
 
     /// The A3C gradient of a batch by the kernel (the function
