@@ -278,11 +278,6 @@ impl ShmPool {
         }
     }
 
-    /// Whether payloads go through shared memory.
-    pub fn is_shared(&self) -> bool {
-        self.0.is_some()
-    }
-
     /// `bytes` in a shared-memory buffer when one is free (old buffers are
     /// reclaimed once no peer holds them), else in a plain one.
     pub fn wrap(&self, bytes: &[u8]) -> zenoh::bytes::ZBytes {
