@@ -114,7 +114,7 @@ impl Rollout {
     /// at the end of an episode, and returns the segment's gradient.
     pub fn segment(&mut self, policy: &Policy) -> Result<Segment, AgentError> {
         let c = self.collect(policy)?;
-        let (grad, loss) = policy.gradient_fast(&c.batch, self.weights())?;
+        let (grad, loss) = policy.gradient_fast(&c.batch, self.loss_weights())?;
         Ok(Segment {
             grad,
             steps: c.batch.len(),
@@ -125,7 +125,7 @@ impl Rollout {
     }
 
     /// The loss terms' weights of this rollout's config.
-    pub fn weights(&self) -> LossWeights {
+    pub fn loss_weights(&self) -> LossWeights {
         LossWeights {
             policy: 1.0,
             entropy: self.cfg.entropy_beta,
@@ -339,44 +339,6 @@ pub struct Collected {
     pub episode: Option<EpisodeReport>,
 }
 
-/// Several walkers' segments as one gradient (a worker with several
-/// walkers): each walker runs its own eq. (5) segment on the same weights;
-/// the rows are joined and their loss summed, so the gradient is the sum
-/// of the walkers' segment gradients, sent as one message.
-#[derive(Debug, Clone)]
-pub struct JointSegment {
-    /// The flat gradient of the summed loss.
-    pub grad: Vec<f32>,
-    /// Steps over all walkers.
-    pub steps: usize,
-    /// The longest segment eq. (5) asked for.
-    pub period: usize,
-    /// Loss terms, summed.
-    pub loss: LossParts,
-    /// The episodes that ended (at most one per walker).
-    pub episodes: Vec<EpisodeReport>,
-}
-
-/// One segment of every walker in `rollouts` on `policy`, as one gradient.
-pub fn joint_segment(
-    rollouts: &mut [Rollout],
-    policy: &Policy,
-) -> Result<JointSegment, AgentError> {
-    let Some(first) = rollouts.first() else {
-        return Err(AgentError::Shape("no walkers".into()));
-    };
-    let weights = first.weights();
-    let joint = joint_collect(rollouts, policy)?;
-    let (grad, loss) = policy.gradient_fast(&joint.batch, weights)?;
-    Ok(JointSegment {
-        grad,
-        steps: joint.batch.len(),
-        period: joint.period,
-        loss,
-        episodes: joint.episodes,
-    })
-}
-
 /// Every walker's segment joined, before the gradient.
 #[derive(Debug, Clone)]
 pub struct JointCollected {
@@ -389,8 +351,9 @@ pub struct JointCollected {
 }
 
 /// One segment of every walker in `rollouts` on `policy` (in lockstep,
-/// [`collect_lockstep`]), joined: what [`joint_segment`] takes the gradient
-/// of.
+/// [`collect_lockstep`]), joined: the rows of one gradient of their summed
+/// loss, which is the sum of the walkers' segment gradients (a worker with
+/// `train.walker_gradients = "sum"`).
 pub fn joint_collect(
     rollouts: &mut [Rollout],
     policy: &Policy,
@@ -467,7 +430,7 @@ mod tests {
     }
 
     #[test]
-    fn a_joint_segment_is_the_sum_of_its_walkers_segments() {
+    fn the_joint_gradient_is_the_sum_of_its_walkers_segments() {
         let cfg = AgentConfig {
             hidden: vec![16, 12],
             ..AgentConfig::default()
@@ -484,19 +447,20 @@ mod tests {
                 .iter_mut()
                 .map(|r| r.segment(&policy).unwrap())
                 .collect();
-            let joint = joint_segment(&mut walkers, &policy).unwrap();
-            assert_eq!(joint.steps, parts.iter().map(|p| p.steps).sum::<usize>());
+            let weights = walkers[0].loss_weights();
+            let joint = joint_collect(&mut walkers, &policy).unwrap();
+            let (grad, loss) = policy.gradient_fast(&joint.batch, weights).unwrap();
+            assert_eq!(
+                joint.batch.len(),
+                parts.iter().map(|p| p.steps).sum::<usize>()
+            );
             assert_eq!(joint.period, parts.iter().map(|p| p.period).max().unwrap());
             assert_eq!(
                 joint.episodes.len(),
                 parts.iter().filter(|p| p.episode.is_some()).count()
             );
-            let scale = joint
-                .grad
-                .iter()
-                .fold(0.0f32, |m, x| m.max(x.abs()))
-                .max(1.0);
-            for (i, g) in joint.grad.iter().enumerate() {
+            let scale = grad.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1.0);
+            for (i, g) in grad.iter().enumerate() {
                 let sum: f32 = parts.iter().map(|p| p.grad[i]).sum();
                 assert!(
                     (g - sum).abs() <= 1e-5 * scale,
@@ -504,8 +468,8 @@ mod tests {
                 );
             }
             let policy_sum: f64 = parts.iter().map(|p| p.loss.policy).sum();
-            assert!((joint.loss.policy - policy_sum).abs() <= 1e-9 * (1.0 + policy_sum.abs()));
+            assert!((loss.policy - policy_sum).abs() <= 1e-9 * (1.0 + policy_sum.abs()));
         }
-        assert!(joint_segment(&mut [], &policy).is_err());
+        assert!(joint_collect(&mut [], &policy).is_err());
     }
 }

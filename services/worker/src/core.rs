@@ -341,7 +341,7 @@ impl WorkerState {
             return Ok(None);
         };
         let mut ended = Vec::new();
-        let mut sent = 0u64;
+        let first_seq = self.seq;
         let mut one = |me: &Envelope,
                        seq: &mut u64,
                        grad: &[f32],
@@ -359,7 +359,6 @@ impl WorkerState {
                 grad: Vec::new(),
             };
             let header = proto::gradient_header(me, &g, grad.len());
-            sent += 1;
             send(&[&header, &proto::f32_bytes(grad)])
         };
         if self.per_round > 1 {
@@ -368,19 +367,19 @@ impl WorkerState {
             // below is its segment)
             let segments = rollout::collect_lockstep(&mut self.rollouts, &self.policy)?;
             for (r, c) in self.rollouts.iter().zip(segments) {
-                let loss = self
-                    .policy
-                    .gradient_fast_into(&c.batch, r.weights(), &mut self.grad)?;
+                let loss =
+                    self.policy
+                        .gradient_fast_into(&c.batch, r.loss_weights(), &mut self.grad)?;
                 let what = (c.batch.len(), c.period, r.episode_reward(), loss);
                 one(&self.me, &mut self.seq, &self.grad, what)?;
                 ended.extend(c.episode);
             }
         } else {
-            let weights = self.rollouts[0].weights();
+            let terms = self.rollouts[0].loss_weights();
             let joint = rollout::joint_collect(&mut self.rollouts, &self.policy)?;
             let loss = self
                 .policy
-                .gradient_fast_into(&joint.batch, weights, &mut self.grad)?;
+                .gradient_fast_into(&joint.batch, terms, &mut self.grad)?;
             let reward = self
                 .rollouts
                 .iter()
@@ -390,7 +389,7 @@ impl WorkerState {
             one(&self.me, &mut self.seq, &self.grad, what)?;
             ended = joint.episodes;
         }
-        self.summary.gradients += sent;
+        self.summary.gradients += self.seq - first_seq;
         let mut episodes = Vec::with_capacity(ended.len());
         for ep in ended {
             // numbered per worker, over all its walkers
@@ -628,8 +627,10 @@ mod tests {
         assert_eq!(sent.len(), 1, "one gradient of the summed loss");
         let n = s.policy.net.len();
         let (env, g) = proto::decode_gradient(&sent[0], "r", Some(n)).unwrap();
-        let joint = rollout::joint_segment(&mut twin, &s.policy).unwrap();
-        assert_eq!((g.grad, g.steps as usize), (joint.grad, joint.steps));
+        let terms = twin[0].loss_weights();
+        let joint = rollout::joint_collect(&mut twin, &s.policy).unwrap();
+        let (grad, _) = s.policy.gradient_fast(&joint.batch, terms).unwrap();
+        assert_eq!((g.grad, g.steps as usize), (grad, joint.batch.len()));
         assert_eq!(env.sender, "w0");
         assert_eq!((g.base_version, g.incarnation, g.seq), (7, 42, 1));
         assert!(!s.synced(&out));
