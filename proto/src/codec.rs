@@ -104,21 +104,9 @@ fn put_str(out: &mut Vec<u8>, s: &str) {
 
 fn encode_binary<T: Serialize>(kind: u8, env: &Envelope, meta: &T, vec: &[f32]) -> Vec<u8> {
     let mut out = Vec::new();
-    encode_binary_into(&mut out, kind, env, meta, vec);
+    header_into(&mut out, kind, env, meta, vec.len(), 4 * vec.len());
+    put_f32s(&mut out, vec);
     out
-}
-
-/// As [`encode_binary`], into `out` (cleared first): a buffer the caller
-/// keeps saves an allocation per message.
-fn encode_binary_into<T: Serialize>(
-    out: &mut Vec<u8>,
-    kind: u8,
-    env: &Envelope,
-    meta: &T,
-    vec: &[f32],
-) {
-    header_into(out, kind, env, meta, vec.len(), 4 * vec.len());
-    put_f32s(out, vec);
 }
 
 /// Everything of a binary message before its vector's bytes, into `out`
@@ -434,11 +422,6 @@ pub fn weights_header(env: &Envelope, w: &Weights, len: usize) -> Vec<u8> {
     let mut out = Vec::new();
     header_into(&mut out, KIND_WEIGHTS, env, w, len, 0);
     out
-}
-
-/// [`encode_weights_from`] into `out` (cleared first).
-pub fn encode_weights_into(out: &mut Vec<u8>, env: &Envelope, w: &Weights, weights: &[f32]) {
-    encode_binary_into(out, KIND_WEIGHTS, env, w, weights)
 }
 
 /// Decodes weights for `run`.

@@ -16,9 +16,9 @@ mod messages;
 pub use codec::{
     all_finite, check_weights_frame, decode_gradient, decode_gradient_into, decode_json,
     decode_weights, decode_weights_header, encode_gradient, encode_json, encode_weights,
-    encode_weights_from, encode_weights_into, f32_bytes, gradient_header, max_binary_len,
-    weights_header, DecodeError, Envelope, JsonMessage, MAGIC, MAX_ACKS, MAX_BODY_BYTES,
-    MAX_JSON_BYTES, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
+    encode_weights_from, f32_bytes, gradient_header, max_binary_len, weights_header, DecodeError,
+    Envelope, JsonMessage, MAGIC, MAX_ACKS, MAX_BODY_BYTES, MAX_JSON_BYTES, MAX_MESSAGE_BYTES,
+    PROTOCOL_VERSION,
 };
 pub use messages::{
     Control, EpisodeEnd, EpisodeReport, Gradient, Losses, LossesMean, Progress, Rejections, Weights,

@@ -308,10 +308,9 @@ fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>
     }
 }
 
+/// The current weights message, as bytes.
 fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
-    let mut out = Vec::new();
-    encode_weights_into(&mut out, me, core);
-    out
+    proto::encode_weights_from(me, &weights_meta(core), &core.learner.weights)
 }
 
 /// The current weights message's header (its vector is the learner's
@@ -324,11 +323,6 @@ fn weights_meta(core: &ServerState) -> Weights {
         acks: core.acks.clone(),
         weights: Vec::new(),
     }
-}
-
-/// The current weights message, into `out`.
-fn encode_weights_into(out: &mut Vec<u8>, me: &Envelope, core: &ServerState) {
-    proto::encode_weights_into(out, me, &weights_meta(core), &core.learner.weights)
 }
 
 /// The current weights message written once, straight into `shm` (or a
