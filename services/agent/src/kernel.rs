@@ -80,34 +80,34 @@ fn store(y: &mut [f32], v: f32x8) {
 }
 
 /// `c (m × n) = a (m × k) · b (k × n)`, `b` and `c` row-major, `a` read
-/// through `a(row, col)`: blocks of 4 rows × 24, 16 or 8 columns held in
-/// registers while `k` runs, each load of `b` shared by the 4 rows.
+/// through `a(row, col)`: blocks of 4 rows × 16 or 8 columns held in
+/// registers while `k` runs, each load of `b` shared by the 4 rows. The 4
+/// rows' entries of `a` are packed first (`k` × 4, contiguous), so the
+/// inner loop only loads, broadcasts and multiplies.
 fn gemm(c: &mut [f32], m: usize, n: usize, k: usize, a: impl Fn(usize, usize) -> f32, b: &[f32]) {
-    let a_at = |i: usize, kk: usize| if i < m { a(i, kk) } else { 0.0 };
+    let b = &b[..k * n];
+    let mut packed = vec![[0.0f32; MR]; k];
     let mut m0 = 0;
     while m0 < m {
         let rows = (m - m0).min(MR);
+        for (kk, p) in packed.iter_mut().enumerate() {
+            *p = std::array::from_fn(|i| if i < rows { a(m0 + i, kk) } else { 0.0 });
+        }
         let mut n0 = 0;
         while n0 + 24 <= n {
-            gemm_block::<3>(c, n, k, m0, rows, n0, &a_at, b);
+            gemm_block::<3>(c, n, m0, rows, n0, &packed, b);
             n0 += 24;
         }
         if n0 + 16 <= n {
-            gemm_block::<2>(c, n, k, m0, rows, n0, &a_at, b);
+            gemm_block::<2>(c, n, m0, rows, n0, &packed, b);
             n0 += 16;
         }
         if n0 + 8 <= n {
-            gemm_block::<1>(c, n, k, m0, rows, n0, &a_at, b);
+            gemm_block::<1>(c, n, m0, rows, n0, &packed, b);
             n0 += 8;
         }
-        for col in n0..n {
-            for i in 0..rows {
-                let mut s = 0.0f32;
-                for kk in 0..k {
-                    s = a(m0 + i, kk).mul_add(b[kk * n + col], s);
-                }
-                c[(m0 + i) * n + col] = s;
-            }
+        if n0 < n {
+            gemm_tail(c, n, m0, rows, n0, &packed, b);
         }
         m0 += MR;
     }
@@ -117,29 +117,23 @@ fn gemm(c: &mut [f32], m: usize, n: usize, k: usize, a: impl Fn(usize, usize) ->
 const MR: usize = 4;
 
 /// One block of [`gemm`]: rows `m0..m0 + rows` (of [`MR`]), columns
-/// `n0..n0 + 8·NB`.
-#[allow(clippy::too_many_arguments)]
+/// `n0..n0 + 8·NB`, from the block's packed rows of `a`.
 #[inline(always)]
 fn gemm_block<const NB: usize>(
     c: &mut [f32],
     n: usize,
-    k: usize,
     m0: usize,
     rows: usize,
     n0: usize,
-    a_at: &impl Fn(usize, usize) -> f32,
+    packed: &[[f32; MR]],
     b: &[f32],
 ) {
-    let load = |at: usize| -> f32x8 {
-        b.get(at..)
-            .and_then(|s| s.first_chunk::<8>())
-            .map_or(f32x8::ZERO, |v| f32x8::from(*v))
-    };
     let mut acc = [[f32x8::ZERO; NB]; MR];
-    for kk in 0..k {
-        let bv: [f32x8; NB] = std::array::from_fn(|q| load(kk * n + n0 + 8 * q));
-        for (i, acc) in acc.iter_mut().enumerate() {
-            let av = f32x8::splat(a_at(m0 + i, kk));
+    for (a4, brow) in packed.iter().zip(b.chunks_exact(n)) {
+        let (bc, _) = brow[n0..n0 + 8 * NB].as_chunks::<8>();
+        let bv: [f32x8; NB] = std::array::from_fn(|q| f32x8::from(bc[q]));
+        for (acc, &a) in acc.iter_mut().zip(a4) {
+            let av = f32x8::splat(a);
             for q in 0..NB {
                 acc[q] = av.mul_add(bv[q], acc[q]);
             }
@@ -150,6 +144,33 @@ fn gemm_block<const NB: usize>(
         for (q, v) in acc.iter().enumerate() {
             store(&mut c[at + 8 * q..at + 8 * q + 8], *v);
         }
+    }
+}
+
+/// The last `n - n0 < 8` columns of a [`gemm`] block: 8 lanes, those past
+/// the matrix 0. Each entry is the same chain of FMAs over `k` from 0 as a
+/// full block's, so it rounds alike.
+fn gemm_tail(
+    c: &mut [f32],
+    n: usize,
+    m0: usize,
+    rows: usize,
+    n0: usize,
+    packed: &[[f32; MR]],
+    b: &[f32],
+) {
+    let w = n - n0;
+    let mut acc = [f32x8::ZERO; MR];
+    for (a4, brow) in packed.iter().zip(b.chunks_exact(n)) {
+        let t: [f32; 8] = std::array::from_fn(|i| brow.get(n0 + i).copied().unwrap_or(0.0));
+        let bv = f32x8::from(t);
+        for (acc, &a) in acc.iter_mut().zip(a4) {
+            *acc = f32x8::splat(a).mul_add(bv, *acc);
+        }
+    }
+    for (i, acc) in acc.iter().enumerate().take(rows) {
+        let at = (m0 + i) * n + n0;
+        c[at..at + w].copy_from_slice(&acc.to_array()[..w]);
     }
 }
 
