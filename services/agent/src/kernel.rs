@@ -177,29 +177,61 @@ fn gemm_tail(
 impl Dense {
     /// `y = W x + b` for `n` rows of `x` (`n × n_in`) into `y` (`n ×
     /// n_out`), ReLU'd when `relu`: blocks of 4 rows × 2 outputs (a batch),
-    /// then single rows against 8 outputs at a time (acting).
+    /// then single rows against 8 outputs at a time (acting); an input
+    /// narrower than 8 (the observation) as plain products for one row and
+    /// 8 outputs in the lanes for several. Every path computes an entry
+    /// with the same operations in the same order, so a row of a batch is
+    /// bit for bit that row alone (`rollout`'s lockstep test).
     fn forward(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32], relu: bool) {
         let (ni, no) = (self.n_in, self.n_out);
         let w = |j: usize| &p[self.w + j * ni..self.w + (j + 1) * ni];
         let xr = |r: usize| &x[r * ni..(r + 1) * ni];
-        let mut put = |r: usize, j: usize, v: f32| {
-            let v = v + p[self.b + j];
-            y[r * no + j] = if relu { v.max(0.0) } else { v };
-        };
         if ni < 8 {
-            // a narrow input (the observation): plain products, no lanes
+            // a narrow input (the observation): 8 outputs in the lanes, each
+            // the chain of FMAs over its inputs from 0 that a plain product
+            // gives; an 8-output block's weights are gathered once for all
+            // rows
+            let mut j = 0;
+            while n >= 2 && j + 8 <= no {
+                // lane k of wv[i] is W[j + k][i]
+                let mut t = [[0.0f32; 8]; 8];
+                let blk = &p[self.w + j * ni..self.w + (j + 8) * ni];
+                for (k, row) in blk.chunks_exact(ni).enumerate() {
+                    for (t, &v) in t.iter_mut().zip(row) {
+                        t[k & 7] = v;
+                    }
+                }
+                let wv: [f32x8; 8] = t.map(f32x8::from);
+                let (bc, _) = p[self.b + j..self.b + j + 8].as_chunks::<8>();
+                let bv = f32x8::from(bc[0]);
+                for r in 0..n {
+                    let mut s = f32x8::ZERO;
+                    for (wv, &x) in wv.iter().zip(xr(r)) {
+                        s = wv.mul_add(f32x8::splat(x), s);
+                    }
+                    let v = s + bv;
+                    let v = if relu { v.max(f32x8::ZERO) } else { v };
+                    store(&mut y[r * no + j..r * no + j + 8], v);
+                }
+                j += 8;
+            }
             for r in 0..n {
                 let x = xr(r);
-                for j in 0..no {
+                for j in j..no {
                     let s = w(j)
                         .iter()
                         .zip(x)
                         .fold(0.0f32, |s, (w, x)| w.mul_add(*x, s));
-                    put(r, j, s);
+                    let v = s + p[self.b + j];
+                    y[r * no + j] = if relu { v.max(0.0) } else { v };
                 }
             }
             return;
         }
+        let mut put = |r: usize, j: usize, v: f32| {
+            let v = v + p[self.b + j];
+            y[r * no + j] = if relu { v.max(0.0) } else { v };
+        };
         let mut r = 0;
         while r + 4 <= n {
             let rows = [xr(r), xr(r + 1), xr(r + 2), xr(r + 3)];
