@@ -340,6 +340,12 @@ async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, 
     }
 }
 
+/// Gradients each synthetic worker keeps in flight (not yet acknowledged
+/// in the weights), whatever the config's policy lag: the figures stay
+/// comparable across sessions (a real worker at the defaults keeps up to a
+/// round of its walkers', `TrainConfig::gradients_in_flight`).
+const SYNTHETIC_IN_FLIGHT: u64 = 4;
+
 /// Measures with `workers` publishers over `transport` for `seconds`.
 pub fn measure(
     workers: usize,
@@ -436,7 +442,7 @@ pub fn measure(
         let lo0 = loopback_bytes();
         let t0 = Instant::now();
         let deadline = Duration::from_secs_f64(seconds);
-        let lag = cfg.train.max_policy_lag;
+        let lag = SYNTHETIC_IN_FLIGHT;
         let mut tasks = Vec::new();
         for (i, s) in sessions.iter().enumerate() {
             let s = s.clone();

@@ -61,8 +61,9 @@ pub struct TrainConfig {
     /// in this worker's rounds: one segment of each of its walkers): a
     /// worker computes its next round while up to this many of its rounds
     /// are not wholly in the weights it holds, and waits (up to
-    /// `sync_timeout_ms`) only at the bound. 1: the paper's wait for every
-    /// gradient's round trip. In `1..=8`.
+    /// `sync_timeout_ms`) only at the bound. 1 (the default): a round
+    /// waits for its gradients' round trip, as the paper's worker waits for
+    /// each (with one walker per worker it is the paper's). In `1..=8`.
     pub max_policy_lag: u64,
     /// Walkers each worker process runs: every round, each walker runs its
     /// own eq. (5) segment on the same weights. In `1..=64`; 1: the paper's
@@ -96,7 +97,7 @@ impl Default for TrainConfig {
             stop_when_solved: true,
             max_staleness: 0,
             sync_timeout_ms: 1000,
-            max_policy_lag: 4,
+            max_policy_lag: 1,
             walkers_per_worker: 8,
             walker_gradients: WalkerGradients::Each,
             apply: ApplyMode::Each,

@@ -163,7 +163,9 @@ fn differences_name_each_changed_key_with_both_values() {
 #[test]
 fn a_round_sends_a_gradient_per_walker_or_one_of_their_sum() {
     let mut t = RunConfig::default().train;
-    assert_eq!((t.walkers_per_worker, t.max_policy_lag), (8, 4));
+    assert_eq!((t.walkers_per_worker, t.max_policy_lag), (8, 1));
+    assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (8, 8));
+    t.max_policy_lag = 4;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (8, 32));
     t.walker_gradients = runs::WalkerGradients::Sum;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (1, 4));
