@@ -80,10 +80,11 @@ fn store(y: &mut [f32], v: f32x8) {
 }
 
 /// `c (m × n) = a (m × k) · b (k × n)`, `b` and `c` row-major, `a` read
-/// through `a(row, col)`: blocks of 4 rows × 16 or 8 columns held in
-/// registers while `k` runs, each load of `b` shared by the 4 rows. The 4
-/// rows' entries of `a` are packed first (`k` × 4, contiguous), so the
-/// inner loop only loads, broadcasts and multiplies.
+/// through `a(row, col)`: blocks of 4 rows × 24, 16 or 8 columns held in
+/// registers while `k` runs, each load of `b` shared by the 4 rows, and
+/// the last `< 8` columns in 8 lanes padded with 0. The 4 rows' entries of
+/// `a` are packed first (`k` × 4, contiguous), so the inner loop only
+/// loads, broadcasts and multiplies.
 fn gemm(c: &mut [f32], m: usize, n: usize, k: usize, a: impl Fn(usize, usize) -> f32, b: &[f32]) {
     let b = &b[..k * n];
     let mut packed = vec![[0.0f32; MR]; k];
@@ -93,21 +94,35 @@ fn gemm(c: &mut [f32], m: usize, n: usize, k: usize, a: impl Fn(usize, usize) ->
         for (kk, p) in packed.iter_mut().enumerate() {
             *p = std::array::from_fn(|i| if i < rows { a(m0 + i, kk) } else { 0.0 });
         }
+        let block = Block {
+            n,
+            m0,
+            rows,
+            packed: &packed,
+        };
+        // a full block's 8 lanes lie within the row
+        let full = |s: &[f32]| f32x8::from(*s.first_chunk::<8>().unwrap_or(&[0.0; 8]));
         let mut n0 = 0;
         while n0 + 24 <= n {
-            gemm_block::<3>(c, n, m0, rows, n0, &packed, b);
+            block.run::<3>(c, b, n0, 24, full);
             n0 += 24;
         }
         if n0 + 16 <= n {
-            gemm_block::<2>(c, n, m0, rows, n0, &packed, b);
+            block.run::<2>(c, b, n0, 16, full);
             n0 += 16;
         }
         if n0 + 8 <= n {
-            gemm_block::<1>(c, n, m0, rows, n0, &packed, b);
+            block.run::<1>(c, b, n0, 8, full);
             n0 += 8;
         }
         if n0 < n {
-            gemm_tail(c, n, m0, rows, n0, &packed, b);
+            // each entry is the same chain of FMAs over `k` from 0 as in a
+            // full block, so it rounds alike
+            block.run::<1>(c, b, n0, n - n0, |s| {
+                f32x8::from(std::array::from_fn::<f32, 8, _>(|i| {
+                    s.get(i).copied().unwrap_or(0.0)
+                }))
+            });
         }
         m0 += MR;
     }
@@ -116,61 +131,43 @@ fn gemm(c: &mut [f32], m: usize, n: usize, k: usize, a: impl Fn(usize, usize) ->
 /// Rows of one register block of [`gemm`].
 const MR: usize = 4;
 
-/// One block of [`gemm`]: rows `m0..m0 + rows` (of [`MR`]), columns
-/// `n0..n0 + 8·NB`, from the block's packed rows of `a`.
-#[inline(always)]
-fn gemm_block<const NB: usize>(
-    c: &mut [f32],
+/// The rows `m0..m0 + rows` (of [`MR`]) of a [`gemm`] of `n` columns, with
+/// their packed entries of `a`.
+struct Block<'a> {
     n: usize,
     m0: usize,
     rows: usize,
-    n0: usize,
-    packed: &[[f32; MR]],
-    b: &[f32],
-) {
-    let mut acc = [[f32x8::ZERO; NB]; MR];
-    for (a4, brow) in packed.iter().zip(b.chunks_exact(n)) {
-        let (bc, _) = brow[n0..n0 + 8 * NB].as_chunks::<8>();
-        let bv: [f32x8; NB] = std::array::from_fn(|q| f32x8::from(bc[q]));
-        for (acc, &a) in acc.iter_mut().zip(a4) {
-            let av = f32x8::splat(a);
-            for q in 0..NB {
-                acc[q] = av.mul_add(bv[q], acc[q]);
-            }
-        }
-    }
-    for (i, acc) in acc.iter().enumerate().take(rows) {
-        let at = (m0 + i) * n + n0;
-        for (q, v) in acc.iter().enumerate() {
-            store(&mut c[at + 8 * q..at + 8 * q + 8], *v);
-        }
-    }
+    packed: &'a [[f32; MR]],
 }
 
-/// The last `n - n0 < 8` columns of a [`gemm`] block: 8 lanes, those past
-/// the matrix 0. Each entry is the same chain of FMAs over `k` from 0 as a
-/// full block's, so it rounds alike.
-fn gemm_tail(
-    c: &mut [f32],
-    n: usize,
-    m0: usize,
-    rows: usize,
-    n0: usize,
-    packed: &[[f32; MR]],
-    b: &[f32],
-) {
-    let w = n - n0;
-    let mut acc = [f32x8::ZERO; MR];
-    for (a4, brow) in packed.iter().zip(b.chunks_exact(n)) {
-        let t: [f32; 8] = std::array::from_fn(|i| brow.get(n0 + i).copied().unwrap_or(0.0));
-        let bv = f32x8::from(t);
-        for (acc, &a) in acc.iter_mut().zip(a4) {
-            *acc = f32x8::splat(a).mul_add(bv, *acc);
+impl Block<'_> {
+    /// Columns `n0..n0 + width` (`width ≤ 8·NB`): `load` reads 8 lanes of a
+    /// row of `b` from the slice starting at a block's column.
+    #[inline(always)]
+    fn run<const NB: usize>(
+        &self,
+        c: &mut [f32],
+        b: &[f32],
+        n0: usize,
+        width: usize,
+        load: impl Fn(&[f32]) -> f32x8,
+    ) {
+        let mut acc = [[f32x8::ZERO; NB]; MR];
+        for (a4, brow) in self.packed.iter().zip(b.chunks_exact(self.n)) {
+            let bv: [f32x8; NB] = std::array::from_fn(|q| load(&brow[n0 + 8 * q..]));
+            for (acc, &a) in acc.iter_mut().zip(a4) {
+                let av = f32x8::splat(a);
+                for q in 0..NB {
+                    acc[q] = av.mul_add(bv[q], acc[q]);
+                }
+            }
         }
-    }
-    for (i, acc) in acc.iter().enumerate().take(rows) {
-        let at = (m0 + i) * n + n0;
-        c[at..at + w].copy_from_slice(&acc.to_array()[..w]);
+        for (i, acc) in acc.iter().enumerate().take(self.rows) {
+            let row = &mut c[(self.m0 + i) * self.n + n0..][..width];
+            for (out, v) in row.chunks_mut(8).zip(acc) {
+                out.copy_from_slice(&v.to_array()[..out.len()]);
+            }
+        }
     }
 }
 
@@ -186,6 +183,10 @@ impl Dense {
         let (ni, no) = (self.n_in, self.n_out);
         let w = |j: usize| &p[self.w + j * ni..self.w + (j + 1) * ni];
         let xr = |r: usize| &x[r * ni..(r + 1) * ni];
+        let put = |y: &mut [f32], r: usize, j: usize, v: f32| {
+            let v = v + p[self.b + j];
+            y[r * no + j] = if relu { v.max(0.0) } else { v };
+        };
         if ni < 8 {
             // a narrow input (the observation): 8 outputs in the lanes, each
             // the chain of FMAs over its inputs from 0 that a plain product
@@ -222,16 +223,12 @@ impl Dense {
                         .iter()
                         .zip(x)
                         .fold(0.0f32, |s, (w, x)| w.mul_add(*x, s));
-                    let v = s + p[self.b + j];
-                    y[r * no + j] = if relu { v.max(0.0) } else { v };
+                    put(y, r, j, s);
                 }
             }
             return;
         }
-        let mut put = |r: usize, j: usize, v: f32| {
-            let v = v + p[self.b + j];
-            y[r * no + j] = if relu { v.max(0.0) } else { v };
-        };
+        let mut put = |r: usize, j: usize, v: f32| put(y, r, j, v);
         let mut r = 0;
         while r + 4 <= n {
             let rows = [xr(r), xr(r + 1), xr(r + 2), xr(r + 3)];
