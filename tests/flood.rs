@@ -115,7 +115,8 @@ fn a_client_flooding_gradients_cannot_starve_the_workers_nor_grow_the_server() {
             );
         }
         // and the server's memory stays bounded: the flooder's queue holds
-        // at most the gradients a worker keeps in flight + 4 (36 of 0.5 MB)
+        // at most the gradients a worker keeps in flight + 4 (12 of 0.5 MB at
+        // the defaults)
         assert!(
             rss_max - rss0 <= 100.0,
             "server RSS grew from {rss0:.0} to {rss_max:.0} MiB"
