@@ -37,6 +37,38 @@ impl Default for JudgeRule {
     }
 }
 
+impl JudgeRule {
+    /// Judges `weights` (version `version`, after `episodes` episodes) with
+    /// `judge`, a policy of the run's shape whose weights it overwrites:
+    /// the deterministic policy walks up to `steps` steps from `θ̇₀`.
+    /// Records nothing (see [`Record::note`]), so that it can run on
+    /// another thread than the learner.
+    pub fn evaluate(
+        &self,
+        judge: &Policy,
+        walker: &WalkerConfig,
+        weights: &[f32],
+        version: u64,
+        episodes: u64,
+    ) -> Result<Judgement, AgentError> {
+        judge.net.set_weights(weights)?;
+        let r = crate::eval::evaluate(judge, walker, self.theta_dot0, self.steps, 0, None)?;
+        let start = walker::StepStart {
+            theta: -walker.alpha / 2.0,
+            theta_dot: self.theta_dot0,
+        };
+        let mean_action_at_reset = judge
+            .act::<rand_chacha::ChaCha8Rng>(&judge.observe(start, judge.nominal_step_time), None)?
+            .action;
+        Ok(Judgement {
+            episode: episodes,
+            version,
+            steps_walked: r.steps_walked,
+            mean_action_at_reset,
+        })
+    }
+}
+
 /// One judgement of the deterministic policy during training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Judgement {
@@ -119,7 +151,9 @@ impl Record {
     }
 
     /// Judges `weights` (version `version`, after `episodes` episodes) with
-    /// `judge`, a policy of the run's shape whose weights it overwrites.
+    /// `judge`, a policy of the run's shape whose weights it overwrites,
+    /// and records the judgement ([`JudgeRule::evaluate`], then
+    /// [`Record::note`]).
     pub fn judge(
         &mut self,
         judge: &Policy,
@@ -128,35 +162,24 @@ impl Record {
         version: u64,
         episodes: u64,
     ) -> Result<Judgement, AgentError> {
-        judge.net.set_weights(weights)?;
-        let r = crate::eval::evaluate(
-            judge,
-            walker,
-            self.rule.theta_dot0,
-            self.rule.steps,
-            0,
-            None,
-        )?;
-        let start = walker::StepStart {
-            theta: -walker.alpha / 2.0,
-            theta_dot: self.rule.theta_dot0,
-        };
-        let mean_action_at_reset = judge
-            .act::<rand_chacha::ChaCha8Rng>(&judge.observe(start, judge.nominal_step_time), None)?
-            .action;
-        self.judged_steps = Some(r.steps_walked);
-        if self.best.as_ref().is_none_or(|(s, _)| r.steps_walked >= *s) {
-            self.best = Some((r.steps_walked, weights.to_vec()));
+        let j = self
+            .rule
+            .evaluate(judge, walker, weights, version, episodes)?;
+        self.note(&j, weights);
+        Ok(j)
+    }
+
+    /// Records a judgement of `weights` made by [`JudgeRule::evaluate`]:
+    /// the steps walked, the best weights (the latest among equals) and the
+    /// episode count at which the rule was first met.
+    pub fn note(&mut self, j: &Judgement, weights: &[f32]) {
+        self.judged_steps = Some(j.steps_walked);
+        if self.best.as_ref().is_none_or(|(s, _)| j.steps_walked >= *s) {
+            self.best = Some((j.steps_walked, weights.to_vec()));
         }
-        if r.steps_walked >= self.rule.steps && self.solved_at.is_none() {
-            self.solved_at = Some(episodes);
+        if j.steps_walked >= self.rule.steps && self.solved_at.is_none() {
+            self.solved_at = Some(j.episode);
         }
-        Ok(Judgement {
-            episode: episodes,
-            version,
-            steps_walked: r.steps_walked,
-            mean_action_at_reset,
-        })
     }
 
     /// Whether training is over after `episodes` of a cycle of `total`.

@@ -4,7 +4,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
 use agent::checkpoint::Checkpoint;
-use agent::{Judgement, Learner, Policy, Record};
+use agent::{Learner, Policy, Record};
 use proto::{DecodeError, EpisodeReport, Progress, Rejections};
 use runs::{MetricLine, RunConfig};
 
@@ -25,8 +25,10 @@ fn bounded_insert<V>(map: &mut BTreeMap<String, V>, key: &str, value: V) {
     }
 }
 
-/// Keeps an occasional task (judging) to at most `share` of a thread: after
-/// a run that took `d`, the next may start `d / share - d` later.
+/// Keeps an occasional task (judging) to at most `share` of a core: after
+/// a run that kept its thread busy for `d` (its CPU time, so that a core
+/// shared with other threads does not stretch the pause), the next may
+/// start `d / share - d` after it ended.
 #[derive(Debug, Clone, Copy)]
 pub struct Pace {
     share: f64,
@@ -47,9 +49,9 @@ impl Pace {
         self.next.is_none_or(|t| now >= t)
     }
 
-    /// The task ran from `start` to `end`.
-    pub fn took(&mut self, start: Instant, end: Instant) {
-        let d = end.duration_since(start).as_secs_f64();
+    /// The task ended at `end`, busy for `busy`.
+    pub fn took(&mut self, end: Instant, busy: std::time::Duration) {
+        let d = busy.as_secs_f64();
         self.next = Some(end + std::time::Duration::from_secs_f64(d / self.share - d));
     }
 }
@@ -61,7 +63,7 @@ pub struct ServerState {
     pub cfg: RunConfig,
     /// Weights, version, optimizer.
     pub learner: Learner,
-    /// For judging and the final model.
+    /// For the final model and σ (judging has its own, on its thread).
     pub policy: Policy,
     /// This process's random id.
     pub incarnation: u64,
@@ -390,17 +392,6 @@ impl ServerState {
         }
     }
 
-    /// Judges the deterministic policy at the current weights.
-    pub fn judge(&mut self) -> anyhow::Result<Judgement> {
-        Ok(self.record.judge(
-            &self.policy,
-            &self.cfg.walker,
-            &self.learner.weights,
-            self.learner.version,
-            self.episodes,
-        )?)
-    }
-
     /// Whether training is over.
     pub fn finished(&self) -> bool {
         self.record.finished(self.episodes, self.cfg.train.episodes)
@@ -665,7 +656,7 @@ mod tests {
         let mut p = Pace::new(0.2);
         assert!(p.allows(t0));
         // a run of 100 ms: the next waits 400 ms after it ends
-        p.took(t0, t0 + Duration::from_millis(100));
+        p.took(t0 + Duration::from_millis(100), Duration::from_millis(100));
         assert!(!p.allows(t0 + Duration::from_millis(499)));
         assert!(p.allows(t0 + Duration::from_millis(500)));
         // so that however often it is asked, it runs at most a fifth of the time
@@ -674,7 +665,7 @@ mod tests {
         while now < end {
             if p.allows(now) {
                 let d = Duration::from_millis(37);
-                p.took(now, now + d);
+                p.took(now + d, d);
                 busy += d;
                 now += d;
             } else {

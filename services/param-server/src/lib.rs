@@ -12,6 +12,7 @@ pub mod checkpoints;
 pub mod cli;
 pub mod core;
 pub mod inbox;
+pub mod judging;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -427,6 +428,13 @@ fn compute_loop(
     let mut last_judged = u64::MAX;
     let mut judge_pending = false;
     let mut judge_pace = crate::core::Pace::new(0.2);
+    let mut judge = judging::Judge::spawn(
+        "param-server-judge",
+        core.record.rule,
+        agent::Policy::new(&core.cfg.agent, &core.cfg.walker, core.cfg.run.seed)?,
+        core.cfg.walker.clone(),
+    )
+    .context("cannot start the judge thread")?;
     let mut disk = Disk::default();
     let mut model_pending = false;
     // publish the starting weights at once, for workers already waiting
@@ -476,15 +484,29 @@ fn compute_loop(
         }
         // `train.apply = "sum"`: the round's gradients as one step
         core.flush();
-        // judging takes at most a fifth of this thread, whatever the rate
-        // of episode reports: a judgement due meanwhile waits (several
-        // become one), none is skipped; the last one is never put off
-        if judge_pending && (finished || judge_pace.allows(Instant::now())) {
+        // judging runs on its own thread, at most a fifth of its time
+        // whatever the rate of episode reports: a judgement due meanwhile
+        // waits (several become one), none is skipped; the last one is
+        // never put off, and the run ends only once it is recorded
+        let mut results = Vec::new();
+        results.extend(if finished {
+            judge.wait()?
+        } else {
+            judge.poll()?
+        });
+        if judge_pending && judge.idle() && (finished || judge_pace.allows(Instant::now())) {
             judge_pending = false;
-            let t0 = Instant::now();
+            judge.start(&core.learner.weights, core.learner.version, core.episodes)?;
+            if finished {
+                results.extend(judge.wait()?);
+            }
+        }
+        for done in results {
+            judge_pace.took(done.ended, done.busy);
+            let j = &done.judgement;
+            let steps = j.steps_walked;
             let best_before = core.record.model_judged_steps();
-            let steps = core.judge()?.steps_walked;
-            judge_pace.took(t0, Instant::now());
+            core.record.note(j, &done.weights);
             if core.record.model_judged_steps() > best_before {
                 // a better model: on disk at once, so that a run that never
                 // ends still yields one
@@ -497,8 +519,8 @@ fn compute_loop(
                 };
             }
             let line = JudgedLine {
-                episode: core.episodes,
-                version: core.learner.version,
+                episode: j.episode,
+                version: j.version,
                 steps,
                 seconds: started.elapsed().as_secs_f64(),
             };
@@ -509,15 +531,15 @@ fn compute_loop(
                 disk.failed("the TensorBoard event file", &e);
             }
             // every 100 episodes, and whenever it changes, at info
-            if steps != last_judged || core.episodes.is_multiple_of(100) {
+            if steps != last_judged || j.episode.is_multiple_of(100) {
                 tracing::info!(
                     "episode {}: the deterministic policy walks {steps} steps",
-                    core.episodes
+                    j.episode
                 );
             } else {
                 tracing::debug!(
                     "episode {}: the deterministic policy walks {steps} steps",
-                    core.episodes
+                    j.episode
                 );
             }
             last_judged = steps;
