@@ -71,6 +71,25 @@ fn dots<const R: usize, const J: usize>(x: [&[f32]; R], w: [&[f32]; J], n: usize
     out
 }
 
+/// `y[j] = W[j]·x + b[j]`, ReLU'd when `relu`, for the rows of `w` (`N`
+/// inputs each, `N` < 8): each the chain of FMAs over its inputs from 0,
+/// then the bias, as the lanes of [`Dense::forward`]'s narrow path compute
+/// it.
+#[inline(always)]
+fn narrow_row<const N: usize>(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32], relu: bool) {
+    let Some(x) = x.first_chunk::<N>() else {
+        return;
+    };
+    for ((w, &b), y) in w.as_chunks::<N>().0.iter().zip(b).zip(y) {
+        let mut s = 0.0f32;
+        for i in 0..N {
+            s = w[i].mul_add(x[i], s);
+        }
+        let v = s + b;
+        *y = if relu { v.max(0.0) } else { v };
+    }
+}
+
 /// `y[..8] = v`.
 #[inline(always)]
 fn store(y: &mut [f32], v: f32x8) {
@@ -216,14 +235,22 @@ impl Dense {
                 }
                 j += 8;
             }
+            // the outputs left (all of them for one row): plain products,
+            // unrolled for the input's width
+            let (wl, bl) = (
+                &p[self.w + j * ni..self.w + no * ni],
+                &p[self.b + j..self.b + no],
+            );
             for r in 0..n {
-                let x = xr(r);
-                for j in j..no {
-                    let s = w(j)
-                        .iter()
-                        .zip(x)
-                        .fold(0.0f32, |s, (w, x)| w.mul_add(*x, s));
-                    put(y, r, j, s);
+                let (x, y) = (xr(r), &mut y[r * no + j..(r + 1) * no]);
+                match ni {
+                    1 => narrow_row::<1>(wl, bl, x, y, relu),
+                    2 => narrow_row::<2>(wl, bl, x, y, relu),
+                    3 => narrow_row::<3>(wl, bl, x, y, relu),
+                    4 => narrow_row::<4>(wl, bl, x, y, relu),
+                    5 => narrow_row::<5>(wl, bl, x, y, relu),
+                    6 => narrow_row::<6>(wl, bl, x, y, relu),
+                    _ => narrow_row::<7>(wl, bl, x, y, relu),
                 }
             }
             return;
