@@ -153,10 +153,14 @@ impl Judge {
 
 impl Drop for Judge {
     fn drop(&mut self) {
-        // closing the channel ends the thread after its judgement
+        // closing the channel ends the thread; one in the middle of a
+        // judgement (up to `judge_steps` = 10^6 steps: seconds) is left to
+        // finish on its own, so that a stopping server never waits for it
         self.tx = None;
         if let Some(t) = self.thread.take() {
-            let _ = t.join();
+            if !self.busy {
+                let _ = t.join();
+            }
         }
     }
 }
