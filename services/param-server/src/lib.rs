@@ -484,7 +484,7 @@ fn compute_loop(
         }
         // `train.apply = "sum"`: the round's gradients as one step
         core.flush();
-        // judging runs on its own thread, at most a fifth of its time
+        // judging runs on its own thread, at most a fifth of a core
         // whatever the rate of episode reports: a judgement due meanwhile
         // waits (several become one), none is skipped; the last one is
         // never put off, and the run ends only once it is recorded
