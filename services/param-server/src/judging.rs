@@ -4,7 +4,8 @@
 //! worker that waits for its round's weights (`max_policy_lag = 1`) with
 //! it. The learner now hands the judge a copy of the weights and goes on;
 //! the judgement comes back with the weights it judged, and the learner
-//! records it ([`agent::Record::note`]). One judgement at a time.
+//! records it ([`agent::Record::note`]). One judgement at a time, paced
+//! ([`crate::core::Pace`]) by the judge thread's CPU time.
 
 use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
 use std::thread::JoinHandle;
@@ -12,6 +13,8 @@ use std::time::{Duration, Instant};
 
 use agent::{AgentError, JudgeRule, Judgement, Policy};
 use walker::WalkerConfig;
+
+use crate::core::Pace;
 
 /// A judgement made on the judge thread.
 #[derive(Debug)]
@@ -49,23 +52,26 @@ struct Request {
     episodes: u64,
 }
 
-/// The judge thread and the judgement in flight, if any.
+/// The judge thread, the judgement in flight (if any) and the pace.
 #[derive(Debug)]
 pub struct Judge {
     tx: Option<SyncSender<Request>>,
     rx: Receiver<Result<Done, AgentError>>,
     busy: bool,
+    pace: Pace,
     thread: Option<JoinHandle<()>>,
 }
 
 impl Judge {
     /// Starts the thread `name`, judging by `rule` with `policy` (a policy
-    /// of the run's shape, whose weights each judgement overwrites).
+    /// of the run's shape, whose weights each judgement overwrites), busy
+    /// at most `share` of a core.
     pub fn spawn(
         name: &str,
         rule: JudgeRule,
         policy: Policy,
         walker: WalkerConfig,
+        share: f64,
     ) -> std::io::Result<Self> {
         let (tx, requests) = mpsc::sync_channel::<Request>(1);
         let (results, rx) = mpsc::sync_channel(1);
@@ -95,6 +101,7 @@ impl Judge {
             tx: Some(tx),
             rx,
             busy: false,
+            pace: Pace::new(share),
             thread: Some(thread),
         })
     }
@@ -102,6 +109,12 @@ impl Judge {
     /// Whether no judgement is in flight.
     pub fn idle(&self) -> bool {
         !self.busy
+    }
+
+    /// Whether a judgement may start at `now`: none in flight, and the
+    /// last one's pause (the pace) is over.
+    pub fn may_start(&self, now: Instant) -> bool {
+        !self.busy && self.pace.allows(now)
     }
 
     /// Starts judging a copy of `weights` (version `version`, after
@@ -128,10 +141,7 @@ impl Judge {
             return Ok(None);
         }
         match self.rx.try_recv() {
-            Ok(r) => {
-                self.busy = false;
-                Ok(Some(r?))
-            }
+            Ok(r) => self.finished(r),
             Err(TryRecvError::Empty) => Ok(None),
             Err(TryRecvError::Disconnected) => anyhow::bail!("the judge thread died"),
         }
@@ -146,8 +156,16 @@ impl Judge {
             .rx
             .recv()
             .map_err(|_| anyhow::anyhow!("the judge thread died"))?;
+        self.finished(r)
+    }
+
+    /// The judgement in flight came back: the pace counts it at once, so
+    /// that no other can start before its pause is over.
+    fn finished(&mut self, r: Result<Done, AgentError>) -> anyhow::Result<Option<Done>> {
         self.busy = false;
-        Ok(Some(r?))
+        let done = r?;
+        self.pace.took(done.ended, done.busy);
+        Ok(Some(done))
     }
 }
 
@@ -180,7 +198,7 @@ mod tests {
             ..JudgeRule::default()
         };
         let other = Policy::new(&agent_cfg, &walker_cfg, 4).unwrap();
-        let mut j = Judge::spawn("test-judge", rule, other, walker_cfg.clone()).unwrap();
+        let mut j = Judge::spawn("test-judge", rule, other, walker_cfg.clone(), 0.2).unwrap();
         assert!(j.idle());
         assert!(j.poll().unwrap().is_none() && j.wait().unwrap().is_none());
         let sent = Instant::now();
@@ -196,6 +214,11 @@ mod tests {
             "{:?}",
             done.busy
         );
+        // paced from the moment it came back: a fifth of a core, so the
+        // next may start 4 × its CPU time after it ended, not before
+        assert!(!j.may_start(done.ended));
+        assert!(!j.may_start(done.ended + done.busy * 3));
+        assert!(j.may_start(done.ended + done.busy * 5));
         let own = rule
             .evaluate(&policy, &walker_cfg, &weights, 7, 40)
             .unwrap();
@@ -209,7 +232,8 @@ mod tests {
         let agent_cfg = agent::AgentConfig::default();
         let walker_cfg = WalkerConfig::default();
         let policy = Policy::new(&agent_cfg, &walker_cfg, 3).unwrap();
-        let mut j = Judge::spawn("test-judge", JudgeRule::default(), policy, walker_cfg).unwrap();
+        let mut j =
+            Judge::spawn("test-judge", JudgeRule::default(), policy, walker_cfg, 0.2).unwrap();
         // weights of the wrong length: the policy refuses them
         j.start(&[0.0; 3], 1, 5).unwrap();
         let e = j.wait().unwrap_err();

@@ -427,12 +427,12 @@ fn compute_loop(
     let mut ck_episodes = core.episodes;
     let mut last_judged = u64::MAX;
     let mut judge_pending = false;
-    let mut judge_pace = crate::core::Pace::new(0.2);
     let mut judge = judging::Judge::spawn(
         "param-server-judge",
         core.record.rule,
         agent::Policy::new(&core.cfg.agent, &core.cfg.walker, core.cfg.run.seed)?,
         core.cfg.walker.clone(),
+        0.2,
     )
     .context("cannot start the judge thread")?;
     let mut disk = Disk::default();
@@ -494,7 +494,12 @@ fn compute_loop(
         } else {
             judge.poll()?
         });
-        if judge_pending && judge.idle() && (finished || judge_pace.allows(Instant::now())) {
+        let may_start = if finished {
+            judge.idle()
+        } else {
+            judge.may_start(Instant::now())
+        };
+        if judge_pending && may_start {
             judge_pending = false;
             judge.start(&core.learner.weights, core.learner.version, core.episodes)?;
             if finished {
@@ -502,7 +507,6 @@ fn compute_loop(
             }
         }
         for done in results {
-            judge_pace.took(done.ended, done.busy);
             let j = &done.judgement;
             let steps = j.steps_walked;
             let best_before = core.record.model_judged_steps();
