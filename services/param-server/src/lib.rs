@@ -33,6 +33,12 @@ use crate::broadcast::Latest;
 use crate::core::{GradOutcome, ServerState};
 use crate::inbox::{Inbound, Inbox, Limits};
 
+/// The share of a core the judge thread may keep busy. A third: with a
+/// fifth the runs to a walking model took about a fifth longer in wall
+/// time (the judgement that finds it waits longer for its turn), and a
+/// third costs a few percent of env steps/s (docs/RESULTS.md, session 10).
+const JUDGE_SHARE: f64 = 1.0 / 3.0;
+
 /// What the server is started with.
 #[derive(Debug, Clone)]
 pub struct ServerOptions {
@@ -432,7 +438,7 @@ fn compute_loop(
         core.record.rule,
         agent::Policy::new(&core.cfg.agent, &core.cfg.walker, core.cfg.run.seed)?,
         core.cfg.walker.clone(),
-        0.2,
+        JUDGE_SHARE,
     )
     .context("cannot start the judge thread")?;
     let mut disk = Disk::default();
@@ -484,7 +490,7 @@ fn compute_loop(
         }
         // `train.apply = "sum"`: the round's gradients as one step
         core.flush();
-        // judging runs on its own thread, at most a fifth of a core
+        // judging runs on its own thread, at most a third of a core
         // whatever the rate of episode reports: a judgement due meanwhile
         // waits (several become one), none is skipped; the last one is
         // never put off, and the run ends only once it is recorded
