@@ -1,4 +1,5 @@
-//! Acting (batch 1, and 8 walkers in lockstep) and the gradient of a
+//! Acting (batch 1 on weights that stay, as a judgement's, on the packed
+//! actor; batch 1 on fresh weights, unpacked; and 8 walkers in lockstep) and the gradient of a
 //! 10-step segment, one thread, on
 //! the paper's S4 networks (3 → 300 → 200 → heads): the hand-written kernel
 //! the workers use beside candle's graph (the reference), and one Adam step.
@@ -20,6 +21,24 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             p.act(std::hint::black_box(&obs), Some(&mut rng))
                 .expect("act")
+        })
+    });
+    // the first acts on new weights (a worker's: its weights change every
+    // segment), before the policy packs the actor, and the packing itself
+    let kernel = agent::kernel::Kernel::new(p.net.shape(), p.net.sigma_min());
+    let flat = p.net.weights().expect("weights");
+    c.bench_function("act_batch1_unpacked", |b| {
+        b.iter(|| {
+            kernel
+                .actor(&flat, std::hint::black_box(&obs), 1)
+                .expect("act")
+        })
+    });
+    c.bench_function("pack_actor", |b| {
+        b.iter(|| {
+            kernel
+                .pack_actor(std::hint::black_box(&flat))
+                .expect("pack")
         })
     });
     // a worker's 8 walkers acting in lockstep: one call for 8 actions

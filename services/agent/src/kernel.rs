@@ -350,6 +350,155 @@ impl Dense {
     }
 }
 
+/// Lane `k` is `acc[k].reduce_add()`, bit for bit: `wide`'s tree
+/// `((a0 + a4) + (a2 + a6)) + ((a1 + a5) + (a3 + a7))`, taken for 8
+/// accumulators at once by transposing shuffles (21 instructions in place
+/// of 8 horizontal sums of 6).
+#[inline(always)]
+fn reduce8(acc: [f32x8; 8]) -> f32x8 {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        use safe_arch::{add_m256, m256, permute2z_m256, shuffle_m256};
+        let a: [m256; 8] = acc.map(|v| m256::from_array(v.to_array()));
+        // [lo(x) + hi(x) | lo(y) + hi(y)]: each accumulator's a_i + a_{i+4}
+        let halves =
+            |x: m256, y: m256| add_m256(permute2z_m256::<0x20>(x, y), permute2z_m256::<0x31>(x, y));
+        let (p04, p15, p26, p37) = (
+            halves(a[0], a[4]),
+            halves(a[1], a[5]),
+            halves(a[2], a[6]),
+            halves(a[3], a[7]),
+        );
+        // per 128-bit lane [q0 + q2, q1 + q3] of x, then of y
+        let pairs = |x: m256, y: m256| {
+            add_m256(
+                shuffle_m256::<0b01_00_01_00>(x, y),
+                shuffle_m256::<0b11_10_11_10>(x, y),
+            )
+        };
+        let (r0145, r2367) = (pairs(p04, p15), pairs(p26, p37));
+        let s = add_m256(
+            shuffle_m256::<0b10_00_10_00>(r0145, r2367),
+            shuffle_m256::<0b11_01_11_01>(r0145, r2367),
+        );
+        f32x8::from(s.to_array())
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    {
+        f32x8::from(acc.map(f32x8::reduce_add))
+    }
+}
+
+/// Asks for the cache line holding `v` ahead of its use (a no-op off x86-64).
+#[inline(always)]
+fn prefetch(v: Option<&f32x8>) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v) = v {
+        safe_arch::prefetch_t0(v);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = v;
+}
+
+/// One actor layer rearranged for a single row ([`Panels`]).
+#[derive(Debug, Clone, PartialEq)]
+struct Panel {
+    /// Per block of 8 outputs (rows past `n_out` are 0), in vectors whose
+    /// lane `k` is the block's row `k`, but for the chunks: `chunks` × the 8
+    /// rows' 8 inputs (row by row), then one vector per input past the
+    /// chunks, then the biases. Vectors, so that no load splits a cache
+    /// line.
+    data: Vec<f32x8>,
+    n_in: usize,
+    n_out: usize,
+}
+
+impl Panel {
+    fn chunks(&self) -> usize {
+        self.n_in / 8
+    }
+
+    /// Vectors per block.
+    fn block_len(&self) -> usize {
+        self.chunks() * 8 + self.n_in % 8 + 1
+    }
+
+    fn pack(l: &Dense, p: &[f32]) -> Self {
+        let (ni, no) = (l.n_in, l.n_out);
+        let chunks = ni / 8;
+        let (w, b) = (&p[l.w..l.w + no * ni], &p[l.b..l.b + no]);
+        let zero = vec![0.0f32; ni];
+        let mut data = Vec::with_capacity(no.div_ceil(8) * (chunks * 8 + ni % 8 + 1));
+        for j0 in (0..no).step_by(8) {
+            // the block's 8 rows, those past the last output 0
+            let rows: [&[f32]; 8] =
+                std::array::from_fn(|k| w.get((j0 + k) * ni..(j0 + k + 1) * ni).unwrap_or(&zero));
+            let rows8 = rows.map(|row| row.as_chunks::<8>().0);
+            for c in 0..chunks {
+                data.extend(rows8.iter().map(|row| f32x8::from(row[c])));
+            }
+            for t in 8 * chunks..ni {
+                data.push(f32x8::from(rows.map(|row| row[t])));
+            }
+            data.push(f32x8::from(std::array::from_fn::<f32, 8, _>(|k| {
+                b.get(j0 + k).copied().unwrap_or(0.0)
+            })));
+        }
+        Self {
+            data,
+            n_in: ni,
+            n_out: no,
+        }
+    }
+
+    /// `y = W x + b` for one row `x`, ReLU'd when `relu`: each output the
+    /// chain [`Dense::forward`] computes (8-lane sums over the chunks, their
+    /// tree, the inputs left one by one, the bias), 8 outputs in the lanes,
+    /// the weights read as one stream with its lines asked for 512 bytes
+    /// ahead.
+    fn forward(&self, x: &[f32], y: &mut [f32], relu: bool) {
+        let chunks = self.chunks();
+        let xc = x[..8 * chunks].as_chunks::<8>().0;
+        let xt = &x[8 * chunks..self.n_in];
+        let len = self.block_len();
+        for (bi, block) in self.data.chunks_exact(len).enumerate() {
+            let (body, rest) = block.split_at(chunks * 8);
+            let (tw, bias) = rest.split_at(rest.len() - 1);
+            let mut acc = [f32x8::ZERO; 8];
+            let at = bi * len;
+            for (c, (w, xv)) in body.as_chunks::<8>().0.iter().zip(xc).enumerate() {
+                // 4 cache lines per chunk, 2 chunks ahead
+                let ahead = at + 8 * c + 16;
+                for line in 0..4 {
+                    prefetch(self.data.get(ahead + 2 * line));
+                }
+                let xv = f32x8::from(*xv);
+                for (acc, &w) in acc.iter_mut().zip(w) {
+                    *acc = xv.mul_add(w, *acc);
+                }
+            }
+            let mut s = reduce8(acc);
+            for (&w, &x) in tw.iter().zip(xt) {
+                s = f32x8::splat(x).mul_add(w, s);
+            }
+            let v = s + bias.first().copied().unwrap_or(f32x8::ZERO);
+            let v = if relu { v.max(f32x8::ZERO) } else { v };
+            let out = &mut y[8 * bi..(8 * bi + 8).min(self.n_out)];
+            out.copy_from_slice(&v.to_array()[..out.len()]);
+        }
+    }
+}
+
+/// The actor's weights rearranged for acting on one observation at a time
+/// ([`Kernel::pack_actor`]): per block of 8 outputs, the 8 rows' weights
+/// interleaved chunk by chunk, so that a row's pass reads one stream and
+/// sums 8 outputs at once. Every output is computed with the operations of
+/// the unpacked pass in their order, so both give the same bits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panels {
+    layers: Vec<Panel>,
+}
+
 /// Activations of one network for a batch: the input, then every layer's
 /// output (the last one linear).
 #[derive(Debug, Default, Clone)]
@@ -467,12 +616,64 @@ impl Kernel {
     ) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
         self.check(p, obs, n)?;
         let acts = Self::forward(&self.actor, p, Self::input(obs), n);
-        let out = acts.0.last().map(Vec::as_slice).unwrap_or(&[]);
+        Ok(self.heads(acts.0.last().map(Vec::as_slice).unwrap_or(&[]), n))
+    }
+
+    /// The actor's weights in `p` rearranged for [`Kernel::actor_packed`].
+    pub fn pack_actor(&self, p: &[f32]) -> Result<Panels, AgentError> {
+        if p.len() != self.len {
+            return Err(AgentError::Length {
+                what: "weight vector",
+                got: p.len(),
+                expected: self.len,
+            });
+        }
+        Ok(Panels {
+            layers: self.actor.iter().map(|l| Panel::pack(l, p)).collect(),
+        })
+    }
+
+    /// `(μ, σ)` of one observation from the packed actor: bit for bit
+    /// [`Kernel::actor`] at the weights `panels` were packed from.
+    pub fn actor_packed(
+        &self,
+        panels: &Panels,
+        obs: &[f64],
+    ) -> Result<(Vec<f64>, Vec<f64>), AgentError> {
+        let fits = panels.layers.len() == self.actor.len()
+            && panels
+                .layers
+                .iter()
+                .zip(&self.actor)
+                .all(|(a, b)| (a.n_in, a.n_out) == (b.n_in, b.n_out));
+        if !fits {
+            return Err(AgentError::Shape(
+                "the packed actor was made for another network shape".into(),
+            ));
+        }
+        if obs.len() != self.obs {
+            return Err(AgentError::Shape(format!(
+                "observation has {} numbers, expected {}",
+                obs.len(),
+                self.obs
+            )));
+        }
+        let mut x = Self::input(obs);
+        let last = panels.layers.len() - 1;
+        for (k, l) in panels.layers.iter().enumerate() {
+            let mut y = vec![0.0f32; l.n_out];
+            l.forward(&x, &mut y, k < last);
+            x = y;
+        }
+        Ok(self.heads(&x, 1))
+    }
+
+    /// `(μ, σ)` of the actor's last layer for `n` rows.
+    fn heads(&self, out: &[f32], n: usize) -> (Vec<f64>, Vec<f64>) {
         let a = self.act;
         let mut mu = Vec::with_capacity(n * a);
         let mut sigma = Vec::with_capacity(n * a);
-        for r in 0..n {
-            let row = &out[r * 2 * a..(r + 1) * 2 * a];
+        for row in out.chunks_exact(2 * a).take(n) {
             mu.extend(row[..a].iter().map(|&v| f64::from(v).tanh()));
             sigma.extend(
                 row[a..]
@@ -480,7 +681,7 @@ impl Kernel {
                     .map(|&v| softplus(f64::from(v)) + self.sigma_min),
             );
         }
-        Ok((mu, sigma))
+        (mu, sigma)
     }
 
     /// The critic's `V` of `n` observations.
@@ -778,5 +979,79 @@ mod tests {
         };
         assert!(k.gradient(&p, &b, w, &mut short).is_err());
         assert!(k.gradient(&p, &b, w, &mut g).is_ok());
+    }
+
+    #[test]
+    fn the_transposed_sum_is_each_accumulators_own_bit_for_bit() {
+        // magnitudes far apart, so that any other order of the additions
+        // rounds differently
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut differs = 0;
+        for _ in 0..2000 {
+            let acc: [f32x8; 8] = std::array::from_fn(|_| {
+                f32x8::from(std::array::from_fn::<f32, 8, _>(|_| {
+                    let e = rng.random_range(-20..20);
+                    rng.random_range(-1.0f32..1.0) * 2f32.powi(e)
+                }))
+            });
+            let got = reduce8(acc).to_array();
+            for (k, a) in acc.iter().enumerate() {
+                assert_eq!(
+                    got[k].to_bits(),
+                    a.reduce_add().to_bits(),
+                    "lane {k} of {acc:?}"
+                );
+                let l = a.to_array();
+                let seq = l.iter().fold(0.0f32, |s, &x| s + x);
+                differs += usize::from(seq.to_bits() != got[k].to_bits());
+            }
+        }
+        // the check above can tell trees apart: a left-to-right sum differs
+        assert!(
+            differs > 1000,
+            "only {differs} of 16000 sums depend on the order"
+        );
+    }
+
+    #[test]
+    fn the_packed_actor_gives_the_unpacked_bits() {
+        // wide and narrow inputs, outputs not a multiple of 8, inputs a
+        // multiple of 8 (no tail) and not
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let cases: &[(&[usize], usize, usize)] = &[
+            (&[300, 200], 3, 2),
+            (&[300, 200], 3, 3),
+            (&[16, 24], 2, 2),
+            (&[5], 3, 2),
+            (&[33, 17, 9], 7, 1),
+            (&[8], 8, 4),
+            (&[12], 11, 2),
+        ];
+        for (case, &(hidden, obs, act)) in cases.iter().enumerate() {
+            let (f32net, _, k) = nets(hidden, obs, act, case as u64 + 40);
+            let p = f32net.weights().unwrap();
+            let panels = k.pack_actor(&p).unwrap();
+            for _ in 0..20 {
+                let b = batch(&k, 1, &mut rng);
+                let (mu, sigma) = k.actor(&p, &b.obs, 1).unwrap();
+                let (pm, ps) = k.actor_packed(&panels, &b.obs).unwrap();
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&pm), bits(&mu), "case {case} {hidden:?}: μ");
+                assert_eq!(bits(&ps), bits(&sigma), "case {case} {hidden:?}: σ");
+            }
+        }
+    }
+
+    #[test]
+    fn a_packed_actor_of_another_shape_or_length_is_an_error() {
+        let (n1, _, k1) = nets(&[6], 3, 2, 1);
+        let (n2, _, k2) = nets(&[7], 3, 2, 1);
+        let p1 = n1.weights().unwrap();
+        assert!(k1.pack_actor(&p1[1..]).is_err());
+        let other = k2.pack_actor(&n2.weights().unwrap()).unwrap();
+        assert!(k1.actor_packed(&other, &[0.0; 3]).is_err());
+        let mine = k1.pack_actor(&p1).unwrap();
+        assert!(k1.actor_packed(&mine, &[0.0; 4]).is_err());
+        assert!(k1.actor_packed(&mine, &[0.0; 3]).is_ok());
     }
 }

@@ -1,5 +1,7 @@
 //! The policy: observation scaling, the actor's Gaussian, the action mapping.
 
+use std::sync::{Arc, Mutex};
+
 use candle_core::DType;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -7,7 +9,7 @@ use walker::{Action, ActionRanges, ObsScaling, StepStart, Variant, WalkerConfig}
 
 use crate::config::AgentConfig;
 use crate::error::AgentError;
-use crate::kernel::Kernel;
+use crate::kernel::{Kernel, Panels};
 use crate::loss::{Batch, LossParts, LossWeights};
 use crate::networks::{Init, Net, NetShape};
 
@@ -28,6 +30,25 @@ pub struct Policy {
     pub walker: WalkerConfig,
     /// The hand-written passes over the net's flat weights.
     kernel: Kernel,
+    /// The actor packed for single acts, once the weights have served
+    /// [`PACK_AFTER`] of them (each clone has its own).
+    acting: Mutex<Acting>,
+}
+
+/// Single acts on the same weights after which [`Policy::act`] packs the
+/// actor ([`Kernel::pack_actor`]). For the paper's networks packing takes
+/// about 8 µs, what 10 packed acts save (`cargo bench -p agent`), so
+/// weights that serve one short segment stay unpacked, and weights that
+/// serve a long segment, a judgement or an evaluation are packed after
+/// this many acts.
+pub const PACK_AFTER: u32 = 64;
+
+/// Which weights the single acts ran on, how many, and their packed actor.
+#[derive(Debug, Default)]
+struct Acting {
+    at: Option<(usize, u64)>,
+    acts: u32,
+    panels: Option<Arc<Panels>>,
 }
 
 impl Clone for Policy {
@@ -40,6 +61,7 @@ impl Clone for Policy {
             nominal_step_time: self.nominal_step_time,
             walker: self.walker.clone(),
             kernel: self.kernel.clone(),
+            acting: Mutex::default(),
         }
     }
 }
@@ -106,6 +128,7 @@ impl Policy {
             nominal_step_time,
             walker,
             kernel,
+            acting: Mutex::default(),
         }
     }
 
@@ -143,7 +166,41 @@ impl Policy {
                 self.net.shape().obs_dim
             )));
         }
-        self.kernel.actor(&self.net.shared_weights()?, obs, 1)
+        let at = self.net.generation();
+        let w = self.net.shared_weights()?;
+        match self.packed(at, &w)? {
+            Some(panels) => self.kernel.actor_packed(&panels, obs),
+            None => self.kernel.actor(&w, obs, 1),
+        }
+    }
+
+    /// Whether the next single act runs on the packed actor: the current
+    /// weights have served more than [`PACK_AFTER`] acts.
+    pub fn acting_is_packed(&self) -> bool {
+        let at = self.net.generation();
+        self.acting
+            .lock()
+            .map(|a| a.at == Some(at) && a.panels.is_some())
+            .unwrap_or(false)
+    }
+
+    /// Counts a single act on the weights `w` of generation `at`, and gives
+    /// their packed actor once they have served [`PACK_AFTER`] acts.
+    fn packed(&self, at: (usize, u64), w: &[f32]) -> Result<Option<Arc<Panels>>, AgentError> {
+        let Ok(mut a) = self.acting.lock() else {
+            return Ok(None);
+        };
+        if a.at != Some(at) {
+            *a = Acting {
+                at: Some(at),
+                ..Acting::default()
+            };
+        }
+        a.acts = a.acts.saturating_add(1);
+        if a.panels.is_none() && a.acts > PACK_AFTER {
+            a.panels = Some(Arc::new(self.kernel.pack_actor(w)?));
+        }
+        Ok(a.panels.clone())
     }
 
     /// `(μ, σ)` for one observation, through candle.

@@ -257,3 +257,45 @@ fn fast_acting_path_matches_candle_and_follows_new_weights() {
         assert!(p.distribution_fast(&vec![0.0; od + 1]).is_err());
     }
 }
+
+/// Acting on the same weights past `PACK_AFTER` acts (the packed actor)
+/// gives the bits of the first acts (the unpacked one), and a weight load
+/// after that is followed at once, packed again once it has served as many.
+#[test]
+fn the_packed_actor_gives_the_same_acts_and_follows_new_weights() {
+    let p = policy(Variant::S4, 21);
+    let other = policy(Variant::S4, 22);
+    let od = Variant::S4.obs_dim();
+    let obs = |k: usize| -> Vec<f64> {
+        (0..od)
+            .map(|i| ((k * 5 + i * 3) % 13) as f64 / 6.0 - 1.0)
+            .collect()
+    };
+    let n = 3 * agent::policy::PACK_AFTER as usize;
+    let first: Vec<_> = (0..n)
+        .map(|k| {
+            assert_eq!(
+                p.acting_is_packed(),
+                k > agent::policy::PACK_AFTER as usize,
+                "act {k}"
+            );
+            p.distribution_fast(&obs(k)).unwrap()
+        })
+        .collect();
+    // the same observations again: all of them packed now
+    for (k, f) in first.iter().enumerate() {
+        assert_eq!(&p.distribution_fast(&obs(k)).unwrap(), f, "act {k}");
+    }
+    p.net.set_weights(&other.net.weights().unwrap()).unwrap();
+    assert!(!p.acting_is_packed(), "packed for the old weights");
+    for (k, old) in first.iter().enumerate() {
+        let now = p.distribution_fast(&obs(k)).unwrap();
+        assert_eq!(
+            now,
+            other.distribution_fast(&obs(k)).unwrap(),
+            "act {k} after the load"
+        );
+        assert_ne!(&now, old, "act {k}: old weights");
+    }
+    assert!(p.acting_is_packed());
+}
