@@ -113,6 +113,7 @@ pub fn load_config(path: &std::path::Path) -> Result<runs::RunConfig> {
 /// error printed as `error: …` with its causes.
 pub fn main() -> ExitCode {
     process::one_compute_thread();
+    net::few_zenoh_threads();
     let cli = Cli::parse();
     process::init_tracing();
     process::exit(run(cli))

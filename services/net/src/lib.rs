@@ -1,11 +1,31 @@
 //! zenoh set-up shared by the services and `biped`: the run's `[net]` table
 //! ([`NetConfig`]), a zenoh config from it (and an optional zenoh config
 //! file) with multicast scouting off, opening a session, and turning zenoh's
-//! errors into `anyhow` ones ([`ZResultExt`]).
+//! errors into `anyhow` ones ([`ZResultExt`]); and how many threads zenoh
+//! runs on ([`few_zenoh_threads`]).
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use zenoh::{Config, Wait};
+
+/// Runs all of zenoh's own runtimes (receive, transmit, accept, network,
+/// application) on one thread of its application runtime, unless
+/// `ZENOH_RUNTIME` says otherwise ([`ZENOH_RUNTIME`] is the value). A
+/// message then passes fewer sleeping threads on its way: on this
+/// project's 2-core machine a gradient's round trip fell from 0.46–0.54 ms
+/// to 0.33–0.43 (`biped bench-server`, docs/RESULTS.md, session 11). Call
+/// it first in `main`, before any thread starts (an unreadable value makes
+/// zenoh panic at its first use, in every test that starts a process).
+pub fn few_zenoh_threads() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // called from `main` before any other thread exists
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME);
+    }
+}
+
+/// The `ZENOH_RUNTIME` that [`few_zenoh_threads`] sets (zenoh-runtime's
+/// RON syntax).
+pub const ZENOH_RUNTIME: &str = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
 
 /// The `[net]` table: zenoh endpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

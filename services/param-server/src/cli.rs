@@ -119,6 +119,7 @@ pub fn main_with(args: Args) -> Result<()> {
 /// `main` of the binary: logging, one compute thread, the arguments.
 pub fn main_from_args(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     process::one_compute_thread();
+    net::few_zenoh_threads();
     process::init_tracing();
     main_with(Args::parse_from(args))
 }

@@ -83,6 +83,7 @@ pub fn main_with(args: Args) -> Result<()> {
 /// `main` of the binary.
 pub fn main_from_args(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     process::one_compute_thread();
+    net::few_zenoh_threads();
     process::init_tracing();
     main_with(Args::parse_from(args))
 }
