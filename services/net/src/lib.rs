@@ -12,8 +12,9 @@ use zenoh::{Config, Wait};
 /// application) on one thread of its application runtime, unless
 /// `ZENOH_RUNTIME` says otherwise ([`ZENOH_RUNTIME`] is the value). A
 /// message then passes fewer sleeping threads on its way: on this
-/// project's 2-core machine a gradient's round trip fell from 0.46–0.54 ms
-/// to 0.33–0.43 (`biped bench-server`, docs/RESULTS.md, session 11). Call
+/// project's 2-core machine the median of a gradient's round trip at 4
+/// synthetic workers fell from 0.55 to 0.41 ms (`biped bench-server`, 10
+/// interleaved pairs, docs/RESULTS.md, session 11). Call
 /// it first in `main`, before any thread starts (an unreadable value makes
 /// zenoh panic at its first use, in every test that starts a process).
 pub fn few_zenoh_threads() {
