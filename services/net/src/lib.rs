@@ -8,15 +8,19 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use zenoh::{Config, Wait};
 
-/// Runs all of zenoh's own runtimes (receive, transmit, accept, network,
-/// application) on one thread of its application runtime, unless
-/// `ZENOH_RUNTIME` says otherwise ([`ZENOH_RUNTIME`] is the value). A
-/// message then passes fewer sleeping threads on its way: on this
+/// Runs zenoh's receive, accept, network and application runtimes on one
+/// thread (its application runtime's), and its transmit runtime on its own,
+/// unless `ZENOH_RUNTIME` says otherwise ([`ZENOH_RUNTIME`] is the value).
+/// A message then passes fewer sleeping threads on its way: on this
 /// project's 2-core machine the median of a gradient's round trip at 4
-/// synthetic workers fell from 0.55 to 0.41 ms (`biped bench-server`, 10
-/// interleaved pairs, docs/RESULTS.md, session 11). Call
-/// it first in `main`, before any thread starts (an unreadable value makes
-/// zenoh panic at its first use, in every test that starts a process).
+/// synthetic workers fell from 0.46 to 0.39 ms (`biped bench-server`, 10
+/// interleaved pairs, docs/RESULTS.md, session 11). Transmission keeps a thread of its own: a
+/// message forwarded with `CongestionControl::Block` waits on a receive
+/// thread for room in a transmit queue, which only the transmit thread
+/// makes (with all runtimes on one thread, a forwarded 0.5-MB put over QUIC
+/// stalled the link, `tests/cluster.rs`). Call it first in `main`, before
+/// any thread starts (an unreadable value makes zenoh panic at its first
+/// use, in every test that starts a process).
 pub fn few_zenoh_threads() {
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
         // called from `main` before any other thread exists
@@ -26,7 +30,8 @@ pub fn few_zenoh_threads() {
 
 /// The `ZENOH_RUNTIME` that [`few_zenoh_threads`] sets (zenoh-runtime's
 /// RON syntax).
-pub const ZENOH_RUNTIME: &str = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+pub const ZENOH_RUNTIME: &str =
+    "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
 
 /// The `[net]` table: zenoh endpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
