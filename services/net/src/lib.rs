@@ -14,13 +14,14 @@ use zenoh::{Config, Wait};
 /// A message then passes fewer sleeping threads on its way: on this
 /// project's 2-core machine the median of a gradient's round trip at 4
 /// synthetic workers fell from 0.46 to 0.39 ms (`biped bench-server`, 10
-/// interleaved pairs, docs/RESULTS.md, session 11). Transmission keeps a thread of its own: a
-/// message forwarded with `CongestionControl::Block` waits on a receive
-/// thread for room in a transmit queue, which only the transmit thread
-/// makes (with all runtimes on one thread, a forwarded 0.5-MB put over QUIC
-/// stalled the link, `tests/cluster.rs`). Call it first in `main`, before
-/// any thread starts (an unreadable value makes zenoh panic at its first
-/// use, in every test that starts a process).
+/// interleaved pairs, docs/RESULTS.md, session 11). Transmission keeps a
+/// thread of its own: with all runtimes on one thread, forwarded 0.5-MB
+/// puts with `CongestionControl::Block` over QUIC stalled a link
+/// (`tests/cluster.rs`), most likely because forwarding waits on the
+/// receiving thread for room in a transmit queue that only the transmitting
+/// thread makes. Call it first in `main`, before any thread starts (an
+/// unreadable value makes zenoh panic at its first use, in every test that
+/// starts a process).
 pub fn few_zenoh_threads() {
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
         // called from `main` before any other thread exists
