@@ -559,6 +559,11 @@ impl Kernel {
     }
 
     fn check(&self, p: &[f32], obs: &[f64], n: usize) -> Result<(), AgentError> {
+        self.check_weights(p)?;
+        self.check_obs(obs, n)
+    }
+
+    fn check_weights(&self, p: &[f32]) -> Result<(), AgentError> {
         if p.len() != self.len {
             return Err(AgentError::Length {
                 what: "weight vector",
@@ -566,6 +571,10 @@ impl Kernel {
                 expected: self.len,
             });
         }
+        Ok(())
+    }
+
+    fn check_obs(&self, obs: &[f64], n: usize) -> Result<(), AgentError> {
         if n == 0 || obs.len() != n * self.obs {
             return Err(AgentError::Shape(format!(
                 "observation batch has {} numbers, expected {n} × {} (n > 0)",
@@ -621,13 +630,7 @@ impl Kernel {
 
     /// The actor's weights in `p` rearranged for [`Kernel::actor_packed`].
     pub fn pack_actor(&self, p: &[f32]) -> Result<Panels, AgentError> {
-        if p.len() != self.len {
-            return Err(AgentError::Length {
-                what: "weight vector",
-                got: p.len(),
-                expected: self.len,
-            });
-        }
+        self.check_weights(p)?;
         Ok(Panels {
             layers: self.actor.iter().map(|l| Panel::pack(l, p)).collect(),
         })
@@ -651,13 +654,7 @@ impl Kernel {
                 "the packed actor was made for another network shape".into(),
             ));
         }
-        if obs.len() != self.obs {
-            return Err(AgentError::Shape(format!(
-                "observation has {} numbers, expected {}",
-                obs.len(),
-                self.obs
-            )));
-        }
+        self.check_obs(obs, 1)?;
         let mut x = Self::input(obs);
         let last = panels.layers.len() - 1;
         for (k, l) in panels.layers.iter().enumerate() {
