@@ -14,13 +14,13 @@ use crate::util::*;
 #[test]
 fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
     let _g = lock();
-    // not stop_when_solved: the servo robot can be solved in 20 episodes,
-    // before a worker that connects a second late has joined; 300 episodes
-    // were too few once every worker's 8 walkers each send a gradient per
-    // segment (a CI run counted 300 in 0.26 s, before w0 connected): 2,000
-    // (most of them walking to the target) give every worker time to take
-    // part and to be told to stop
-    let mut c = Cluster::new("episodes = 2000\nstop_when_solved = false");
+    // the run starts once all three workers are alive
+    // (train.wait_for_workers), so that each takes part whatever the
+    // trainer's speed (the servo robot can be solved in 20 episodes, and a
+    // run without the wait counted 300 episodes in 0.26 s before its third
+    // worker connected); not stop_when_solved: 2,000 episodes, most of them
+    // walking to the target, end in a budget that every worker is told of
+    let mut c = Cluster::new("episodes = 2000\nstop_when_solved = false\nwait_for_workers = 3");
     c.server();
     for i in 0..3 {
         c.worker(&format!("w{i}"));
@@ -82,26 +82,99 @@ fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
 }
 
 #[test]
+fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
+    let _g = lock();
+    let mut c =
+        Cluster::new("episodes = 100000000\nstop_when_solved = false\nwait_for_workers = 2");
+    let server = c.server();
+    c.worker("w0");
+    let rt = process::runtime().unwrap();
+    let (endpoint, run) = (c.endpoint(), c.run.clone());
+    rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        wait_alive(&session, &run, "worker", 1, 60).await;
+        // a second of the server's progress with one worker: no weights
+        // answered, nothing applied, no episode counted
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        let p0 = progress_on(&sub, &run, 60, "the server sees w0", |p| {
+            p.workers_alive == 1
+        })
+        .await;
+        progress_on(&sub, &run, 30, "a second with one worker", |p| {
+            assert_eq!((p.version, p.episodes), (0, 0), "started early: {p:?}");
+            p.elapsed_s >= p0.elapsed_s + 1.0
+        })
+        .await;
+        let replies = session
+            .get(proto::keys::weights(&run))
+            .timeout(Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert!(
+            replies.recv_async().await.is_err(),
+            "the weights were answered before the run started"
+        );
+        session.close().await.unwrap();
+    });
+    assert_eq!(c.episodes(), 0);
+    // the second worker starts the run
+    c.worker("w1");
+    c.wait_episodes(20, 120);
+    c.procs[server].terminate();
+    let s = c.wait_summary(60);
+    assert!(!s.completed && s.episodes >= 20, "{s:?}");
+}
+
+#[test]
 fn a_worker_killed_with_sigkill_does_not_stop_training() {
     let _g = lock();
-    let mut c = Cluster::new("episodes = 400\nstop_when_solved = false");
-    c.server();
+    // a run that cannot end by itself: the test stops it
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let server = c.server();
     let victim = c.worker("w0");
     c.worker("w1");
     c.worker("w2");
     c.wait_episodes(60, 120);
     c.kill9(victim);
     let at_kill = c.episodes();
-    let s = c.wait_summary(300);
-    assert!(s.completed, "{s:?}");
-    assert_eq!(s.episodes, 400);
-    assert!(c.episodes() == 400 && at_kill < 400);
+    // the others train on: 100 more episodes, from w1 and w2
+    let rt = process::runtime().unwrap();
+    let (endpoint, run) = (c.endpoint(), c.run.clone());
+    let p = rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        let gone = progress_on(&sub, &run, 60, "the server sees w0 gone", |p| {
+            p.workers_alive == 2
+        })
+        .await;
+        let g = |p: &proto::Progress, w: &str| p.gradients.get(w).copied().unwrap_or(0);
+        let p = progress_on(&sub, &run, 120, "w1 and w2 train on", |p| {
+            p.episodes >= at_kill + 100
+                && g(p, "w1") > g(&gone, "w1")
+                && g(p, "w2") > g(&gone, "w2")
+        })
+        .await;
+        session.close().await.unwrap();
+        p
+    });
+    assert!(p.workers_alive == 2, "{p:?}");
+    c.procs[server].terminate();
+    let s = c.wait_summary(60);
+    assert!(!s.completed && s.episodes >= at_kill + 100, "{s:?}");
+    assert_eq!(c.episode_numbers(), (1..=s.episodes).collect::<Vec<_>>());
 }
 
 #[test]
 fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
     let _g = lock();
-    let mut c = Cluster::new("episodes = 400\nstop_when_solved = false");
+    // a run that cannot end by itself: the test stops it
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
     let server = c.server();
     c.worker("w0");
     c.worker("w1");
@@ -116,17 +189,33 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
         .newest_checkpoint()
         .expect("a checkpoint survives SIGKILL");
     assert!(version > 0 && episodes > 0);
-    c.server();
-    let s = c.wait_summary(300);
-    assert!(s.completed, "{s:?}");
+    let server = c.server();
+    // the workers reconnect to the new server, which counts on from the
+    // checkpoint (the only server alive: every progress message is its)
+    let rt = process::runtime().unwrap();
+    let (endpoint, run) = (c.endpoint(), c.run.clone());
+    rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        progress_until(
+            &session,
+            &run,
+            120,
+            "100 episodes past the checkpoint",
+            |p| p.episodes >= episodes + 100 && p.version > version,
+        )
+        .await;
+        session.close().await.unwrap();
+    });
+    c.procs[server].terminate();
+    let s = c.wait_summary(60);
+    assert!(!s.completed, "{s:?}");
     assert_eq!(s.resumed_from, Some((version, episodes)), "{s:?}");
-    assert_eq!(s.episodes, 400);
+    assert!(s.episodes >= episodes + 100, "{s:?}");
     // the workers reconnected: gradients were applied after the restart
     assert!(s.version > version, "{s:?}");
-    let numbers = c.episode_numbers();
     assert_eq!(
-        numbers,
-        (1..=400).collect::<Vec<_>>(),
+        c.episode_numbers(),
+        (1..=s.episodes).collect::<Vec<_>>(),
         "episode numbers continue without gaps or repeats"
     );
 }
@@ -134,8 +223,10 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
 #[test]
 fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistently() {
     let _g = lock();
-    // no periodic checkpoint within the test: the first is the final one
-    let mut c = Cluster::new("episodes = 80\nstop_when_solved = false\ncheckpoint_every_s = 3600");
+    // no periodic checkpoint within the test, and a run that cannot end by
+    // itself: the only checkpoint is the one the test's stop writes
+    let mut c =
+        Cluster::new("episodes = 100000000\nstop_when_solved = false\ncheckpoint_every_s = 3600");
     let server = c.server();
     c.worker("w0");
     c.wait_episodes(30, 120);
@@ -143,16 +234,27 @@ fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistent
     assert_eq!(c.newest_checkpoint(), None, "killed before any checkpoint");
     let before = c.episodes();
     assert!(before >= 30);
-    c.server();
-    let s = c.wait_summary(300);
-    assert!(s.completed, "{s:?}");
+    let server = c.server();
+    let rt = process::runtime().unwrap();
+    let (endpoint, run) = (c.endpoint(), c.run.clone());
+    rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        progress_until(&session, &run, 120, "30 episodes after the restart", |p| {
+            p.episodes >= 30
+        })
+        .await;
+        session.close().await.unwrap();
+    });
+    c.procs[server].terminate();
+    let s = c.wait_summary(60);
+    assert!(!s.completed, "{s:?}");
     assert_eq!(s.resumed_from, None, "{s:?}");
     let numbers = c.episode_numbers();
-    // the lines of the lost weights are gone: 1..=80 once each, not
-    // 1..=before followed by 1..=80
+    // the lines of the lost weights are gone: 1..=N once each, not
+    // 1..=before followed by 1..=N
     assert_eq!(
         numbers,
-        (1..=80).collect::<Vec<_>>(),
+        (1..=s.episodes).collect::<Vec<_>>(),
         "{before} lines before the kill"
     );
     let judged = c.dir().read_judged().unwrap().unwrap_or_default();
@@ -209,10 +311,10 @@ fn a_second_server_or_train_on_a_running_run_is_refused_and_touches_nothing() {
 fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
     let _g = lock();
     // the bad messages go first, before any worker starts, so that they are
-    // all processed whatever the length of the run; 300 episodes (not
-    // stop_when_solved) leave time for the forgeries aimed at the workers
-    let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
-    c.server();
+    // all processed; a run that cannot end by itself (the test stops it)
+    // leaves time for the forgeries aimed at the workers
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let server = c.server();
     let n = default_params();
     let run = c.run.clone();
     let me = proto::Envelope {
@@ -366,23 +468,25 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
             |p| {
                 let seen = |w: &str| p.worker_dropped.get(w).copied().unwrap_or(0);
                 let sent = |w: &str| p.gradients.get(w).copied().unwrap_or(0);
-                let both = ["w0", "w1"]
+                ["w0", "w1"]
                     .iter()
-                    .all(|w| seen(w) >= 4 && sent(w) >= g0(w) + 100);
-                assert!(
-                    both || !p.done,
-                    "the run ended first: {:?} {:?}",
-                    p.worker_dropped,
-                    p.gradients
-                );
-                both
+                    .all(|w| seen(w) >= 4 && sent(w) >= g0(w) + 100)
             },
         )
         .await;
         session.close().await.unwrap();
     });
-    let s = c.wait_summary(300);
-    assert!(s.completed, "{s:?}");
+    // training is unaffected: it reaches a policy that walks
+    c.wait_for("a judged policy that walks 5,500 steps", 180, || {
+        c.dir()
+            .read_judged()
+            .ok()
+            .flatten()
+            .filter(|j| j.iter().any(|l| l.steps == 5500))
+    });
+    c.procs[server].terminate();
+    let s = c.wait_summary(60);
+    assert!(!s.completed, "{s:?}");
     let r = &s.rejected;
     // malformed: the garbage, the bad report, the truncated gradient, the
     // long id, and the NaN report (JSON has no NaN: it travels as null and
@@ -434,12 +538,14 @@ fn a_run_that_never_ends_still_leaves_its_best_model() {
 #[test]
 fn watch_attached_mid_run_sees_the_servers_episode_count() {
     let _g = lock();
-    let mut c = Cluster::new("episodes = 300\nstop_when_solved = false");
-    c.server();
+    // a run that cannot end by itself: the test stops the server, then the
+    // watcher
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let server = c.server();
     c.worker("w0");
     c.worker("w1");
     c.wait_episodes(30, 120);
-    let out = Command::new(biped())
+    let mut watch = Command::new(biped())
         .args([
             "watch",
             "--connect",
@@ -447,37 +553,60 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
             "--run",
             &c.run,
             "--json",
-            "--idle-timeout",
-            "60",
         ])
         .env("RUST_BACKTRACE", "0")
-        .output()
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .expect("biped watch runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
-    let lines: Vec<Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert!(
-        lines.len() >= 2,
-        "watch saw {} progress messages",
-        lines.len()
-    );
-    let first = &lines[0];
+    let out = watch.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<Value>();
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        for l in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(serde_json::from_str(&l).unwrap()).is_err() {
+                break;
+            }
+        }
+    });
+    let next = |what: &str| {
+        rx.recv_timeout(Duration::from_secs(60))
+            .unwrap_or_else(|_| panic!("watch printed no line within 60 s: {what}"))
+    };
+    let first = next("the first progress");
     assert!(
         first["episodes"].as_u64().unwrap() >= 30,
         "attached mid-run: {first}"
     );
-    let last = lines.last().unwrap();
-    assert_eq!(last["done"], true);
+    // the episode count it shows follows the server's
+    let later = loop {
+        let l = next("a later progress");
+        if l["episodes"].as_u64() > first["episodes"].as_u64() {
+            break l;
+        }
+    };
+    assert!(later["version"].as_u64() >= first["version"].as_u64());
+    c.procs[server].terminate();
     let s = c.wait_summary(60);
-    assert_eq!(last["episodes"].as_u64(), Some(s.episodes));
-    assert_eq!(last["version"].as_u64(), Some(s.version));
+    // the server's last progress, as its summary counts it
+    loop {
+        let l = next("the server's last progress");
+        if l["episodes"].as_u64() == Some(s.episodes) && l["version"].as_u64() == Some(s.version) {
+            assert_eq!(l["done"], false, "stopped, not completed: {l}");
+            break;
+        }
+    }
+    // a watcher stops cleanly at SIGTERM
+    let pid = watch.id().to_string();
+    Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .expect("kill runs");
+    let status = watch.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut watch.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{status}: {err}");
+    reader.join().unwrap();
 }
 
 /// The documented deployment (deploy/zenoh/: QUIC with client certificates,
@@ -503,7 +632,7 @@ fn without_the_access_control_the_same_forgeries_get_through() {
 
 fn roles(acl: bool) {
     let _g = lock();
-    let mut c = Cluster::new("episodes = 100000\nstop_when_solved = false");
+    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
     let d = c.tmp().to_path_buf();
     let repo = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
     let make = |dir: &std::path::Path| {

@@ -34,6 +34,91 @@ pub fn max_binary_len(n: usize) -> usize {
 
 const KIND_GRADIENT: u8 = 1;
 const KIND_WEIGHTS: u8 = 2;
+/// The kind byte's high nibble: how the vector's numbers are written
+/// ([`Dtype`]); its low nibble is the kind of message.
+const DTYPE_SHIFT: u8 = 4;
+
+/// How a binary message writes its vector's numbers. The receiver reads
+/// either: the kind byte says which (an f32 message is byte for byte what
+/// it was before bf16 existed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Dtype {
+    /// IEEE single precision, little-endian: exact.
+    #[default]
+    F32,
+    /// bfloat16 (the upper half of an f32, rounded to nearest, ties to
+    /// even), little-endian: half the bytes, 8 bits of mantissa.
+    Bf16,
+}
+
+impl Dtype {
+    /// Bytes per number.
+    pub fn size(self) -> usize {
+        match self {
+            Self::F32 => 4,
+            Self::Bf16 => 2,
+        }
+    }
+
+    fn code(self) -> u8 {
+        match self {
+            Self::F32 => 0,
+            Self::Bf16 => 1,
+        }
+    }
+
+    fn from_code(c: u8) -> Option<Self> {
+        match c {
+            0 => Some(Self::F32),
+            1 => Some(Self::Bf16),
+            _ => None,
+        }
+    }
+}
+
+/// `x` rounded to the nearest bfloat16 (ties to even), as its bits. A
+/// finite `x` beyond bf16's range rounds to an infinity, which a receiver
+/// refuses as it refuses any non-finite number; a NaN stays a NaN.
+#[inline]
+pub fn bf16_bits(x: f32) -> u16 {
+    let b = x.to_bits();
+    let rounded = b.wrapping_add(0x7FFF + ((b >> 16) & 1));
+    // a NaN stays a quiet NaN, whatever its payload (rounding could carry
+    // it to an infinity); a select, not a branch, so that it vectorizes
+    let nan = (b & 0x7FFF_FFFF) > 0x7F80_0000;
+    let out = if nan { b | 0x0040_0000 } else { rounded };
+    (out >> 16) as u16
+}
+
+/// The f32 of bfloat16 bits (exact).
+#[inline]
+pub fn bf16_value(bits: u16) -> f32 {
+    f32::from_bits(u32::from(bits) << 16)
+}
+
+/// `v` as the little-endian bytes a message of `dtype` carries: the f32s
+/// themselves (borrowed, on a little-endian host), or their bf16 roundings
+/// written into `scratch` (cleared first; keep it to save an allocation).
+pub fn vector_bytes<'a>(v: &'a [f32], dtype: Dtype, scratch: &'a mut Vec<u8>) -> &'a [u8] {
+    match dtype {
+        Dtype::F32 if cfg!(target_endian = "little") => bytemuck::cast_slice(v),
+        Dtype::F32 => {
+            scratch.clear();
+            scratch.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+            scratch
+        }
+        Dtype::Bf16 => {
+            scratch.clear();
+            scratch.resize(2 * v.len(), 0);
+            // a plain loop over fixed-size chunks: it vectorizes
+            for (out, x) in scratch.as_chunks_mut::<2>().0.iter_mut().zip(v) {
+                *out = bf16_bits(*x).to_le_bytes();
+            }
+            scratch
+        }
+    }
+}
 
 /// Who sent a message, for which run.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -102,18 +187,28 @@ fn put_str(out: &mut Vec<u8>, s: &str) {
     out.extend_from_slice(&b[..n]);
 }
 
-fn encode_binary<T: Serialize>(kind: u8, env: &Envelope, meta: &T, vec: &[f32]) -> Vec<u8> {
+fn encode_binary<T: Serialize>(
+    kind: u8,
+    env: &Envelope,
+    meta: &T,
+    vec: &[f32],
+    dtype: Dtype,
+) -> Vec<u8> {
     let mut out = Vec::new();
-    header_into(&mut out, kind, env, meta, vec.len(), 4 * vec.len());
-    put_f32s(&mut out, vec);
+    let mut scratch = Vec::new();
+    let bytes = vector_bytes(vec, dtype, &mut scratch);
+    header_into(&mut out, kind, dtype, env, meta, vec.len(), bytes.len());
+    out.extend_from_slice(bytes);
     out
 }
 
 /// Everything of a binary message before its vector's bytes, into `out`
 /// (cleared first, with room for `room` more bytes after it).
+#[allow(clippy::too_many_arguments)]
 fn header_into<T: Serialize>(
     out: &mut Vec<u8>,
     kind: u8,
+    dtype: Dtype,
     env: &Envelope,
     meta: &T,
     vec_len: usize,
@@ -129,7 +224,7 @@ fn header_into<T: Serialize>(
     out.reserve_exact(MAGIC.len() + 2 + 1 + (1 + run) + (1 + sender) + 4 + body.len() + 4 + room);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-    out.push(kind);
+    out.push(kind | (dtype.code() << DTYPE_SHIFT));
     put_str(out, &env.run);
     put_str(out, &env.sender);
     out.extend_from_slice(&(body.len() as u32).to_le_bytes());
@@ -137,37 +232,53 @@ fn header_into<T: Serialize>(
     out.extend_from_slice(&(vec_len as u32).to_le_bytes());
 }
 
-/// `v` as the little-endian bytes a message carries: borrowed on a
-/// little-endian host.
-pub fn f32_bytes(v: &[f32]) -> std::borrow::Cow<'_, [u8]> {
-    if cfg!(target_endian = "little") {
-        std::borrow::Cow::Borrowed(bytemuck::cast_slice(v))
-    } else {
-        std::borrow::Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect())
-    }
-}
-
-/// Appends `v` as little-endian f32: one memcpy on a little-endian host.
-fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
-    if cfg!(target_endian = "little") {
-        out.extend_from_slice(bytemuck::cast_slice(v));
-    } else {
-        for x in v {
-            out.extend_from_slice(&x.to_le_bytes());
+/// The numbers of a message's vector, its bytes spread over `parts` from
+/// byte `skip` of their concatenation on (little-endian, of `dtype`, a whole
+/// number of them, any part boundary), into `v`, resized to `n`: one
+/// copy of f32s on a little-endian host, one widening pass of bf16s, and
+/// no joining of the parts first.
+fn get_vector(parts: &[&[u8]], mut skip: usize, dtype: Dtype, n: usize, v: &mut Vec<f32>) {
+    v.resize(n, 0.0);
+    let pieces = parts.iter().filter_map(|p| {
+        let take = skip.min(p.len());
+        skip -= take;
+        (take < p.len()).then(|| &p[take..])
+    });
+    match dtype {
+        Dtype::F32 => {
+            let out: &mut [u8] = bytemuck::cast_slice_mut(v);
+            let mut at = 0;
+            for p in pieces {
+                let m = p.len().min(out.len() - at);
+                out[at..at + m].copy_from_slice(&p[..m]);
+                at += m;
+            }
+            if cfg!(target_endian = "big") {
+                for x in v.iter_mut() {
+                    *x = f32::from_bits(u32::from_le(x.to_bits()));
+                }
+            }
         }
-    }
-}
-
-/// Little-endian f32s from `b` into `v`, resized (`b` a multiple of 4 bytes long, at any
-/// alignment): one copy on a little-endian host.
-fn get_f32s(b: &[u8], v: &mut Vec<f32>) {
-    v.resize(b.len() / 4, 0.0);
-    if cfg!(target_endian = "little") {
-        let n = 4 * v.len();
-        bytemuck::cast_slice_mut::<f32, u8>(v).copy_from_slice(&b[..n]);
-    } else {
-        for (x, c) in v.iter_mut().zip(b.as_chunks::<4>().0) {
-            *x = f32::from_le_bytes(*c);
+        Dtype::Bf16 => {
+            let mut at = 0;
+            // a number whose two bytes lie in two parts
+            let mut carry: Option<u8> = None;
+            for mut p in pieces {
+                if let (Some(lo), Some((&hi, rest))) = (carry, p.split_first()) {
+                    if at < n {
+                        v[at] = bf16_value(u16::from_le_bytes([lo, hi]));
+                        at += 1;
+                    }
+                    p = rest;
+                }
+                let (pairs, tail) = p.as_chunks::<2>();
+                let m = pairs.len().min(n - at);
+                for (x, c) in v[at..at + m].iter_mut().zip(pairs) {
+                    *x = bf16_value(u16::from_le_bytes(*c));
+                }
+                at += m;
+                carry = tail.first().copied();
+            }
         }
     }
 }
@@ -210,28 +321,58 @@ impl<'a> Reader<'a> {
     }
 }
 
-/// A binary message's parts, framed but not decoded.
+/// The longest a binary message's header (everything before its
+/// vector) can be.
+const MAX_HEADER: usize = 4 + 2 + 1 + 2 * (1 + 255) + 4 + MAX_BODY_BYTES + 4;
+
+/// The first bytes of a message held in `parts` (as zenoh delivers a large
+/// one: in fragments), contiguous: enough to hold any header. Borrowed
+/// from the first part when it holds them (always, for a message in one
+/// part), else joined into `scratch`.
+fn prefix<'a>(parts: &[&'a [u8]], scratch: &'a mut Vec<u8>) -> &'a [u8] {
+    let total: usize = parts.iter().map(|p| p.len()).sum();
+    let want = total.min(MAX_HEADER);
+    match parts.first() {
+        Some(p) if p.len() >= want => p,
+        _ => {
+            scratch.clear();
+            for p in parts {
+                let take = (want - scratch.len()).min(p.len());
+                scratch.extend_from_slice(&p[..take]);
+            }
+            scratch
+        }
+    }
+}
+
+/// A binary message's header, framed but not decoded.
 struct Frame<'a> {
     run: String,
     sender: String,
     body: &'a [u8],
-    /// `4 · n` bytes of little-endian f32.
-    vector: &'a [u8],
+    /// How the vector's numbers are written.
+    dtype: Dtype,
+    /// The vector's length.
+    n: usize,
+    /// Where the vector starts.
+    vector_at: usize,
 }
 
-/// Splits a binary message into its parts: size, magic, version, kind, run,
-/// and lengths that add up to the message's size. O(header): neither the
-/// body nor the vector is decoded.
+/// Frames a binary message of `total` bytes from its first bytes `head`
+/// (all of it, or at least [`MAX_HEADER`]): size, magic, version, kind,
+/// run, and lengths that add up to the message's size. O(header): neither
+/// the body nor the vector is decoded.
 fn frame<'a>(
-    bytes: &'a [u8],
+    head: &'a [u8],
+    total: usize,
     kind: u8,
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<Frame<'a>, DecodeError> {
-    if bytes.len() > MAX_MESSAGE_BYTES {
-        return Err(DecodeError::Oversized(bytes.len()));
+    if total > MAX_MESSAGE_BYTES {
+        return Err(DecodeError::Oversized(total));
     }
-    let mut r = Reader { b: bytes };
+    let mut r = Reader { b: head };
     if r.take(4, "magic").map_err(|_| DecodeError::BadMagic)? != MAGIC {
         return Err(DecodeError::BadMagic);
     }
@@ -241,12 +382,13 @@ fn frame<'a>(
         return Err(DecodeError::WrongVersion { got: version });
     }
     let k = r.u8("kind")?;
-    if k != kind {
+    let dtype = Dtype::from_code(k >> DTYPE_SHIFT);
+    let Some(dtype) = dtype.filter(|_| k & 0x0F == kind) else {
         return Err(DecodeError::WrongKind {
             got: k,
             expected: kind,
         });
-    }
+    };
     let msg_run = r.string("run id")?;
     if msg_run != run {
         return Err(DecodeError::ForeignRun {
@@ -256,6 +398,11 @@ fn frame<'a>(
     }
     let sender = r.string("sender")?;
     let body_len = r.u32("body length")? as usize;
+    if body_len > MAX_BODY_BYTES {
+        return Err(DecodeError::Malformed(format!(
+            "a body of {body_len} bytes is over the limit of {MAX_BODY_BYTES}"
+        )));
+    }
     let body = r.take(body_len, "body")?;
     let n = r.u32("vector length")? as usize;
     if let Some(expected) = expected_len {
@@ -263,22 +410,27 @@ fn frame<'a>(
             return Err(DecodeError::WrongLength { got: n, expected });
         }
     }
-    let vector = r.take(
-        n.checked_mul(4)
-            .ok_or_else(|| DecodeError::Malformed("length overflow".into()))?,
-        "vector",
-    )?;
-    if !r.b.is_empty() {
+    let vector_at = head.len() - r.b.len();
+    let vector = n
+        .checked_mul(dtype.size())
+        .ok_or_else(|| DecodeError::Malformed("length overflow".into()))?;
+    let left = total - vector_at;
+    if left < vector {
+        return Err(DecodeError::Malformed("truncated in vector".into()));
+    }
+    if left > vector {
         return Err(DecodeError::Malformed(format!(
             "{} trailing bytes",
-            r.b.len()
+            left - vector
         )));
     }
     Ok(Frame {
         run: msg_run,
         sender,
         body,
-        vector,
+        dtype,
+        n,
+        vector_at,
     })
 }
 
@@ -290,38 +442,63 @@ pub fn check_weights_frame(
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(), DecodeError> {
-    frame(bytes, KIND_WEIGHTS, run, expected_len).map(|_| ())
+    check_weights_frame_parts(&[bytes], run, expected_len)
+}
+
+/// [`check_weights_frame`] of a message in parts (joined only where its
+/// header straddles them).
+pub fn check_weights_frame_parts(
+    parts: &[&[u8]],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(), DecodeError> {
+    let total = parts.iter().map(|p| p.len()).sum();
+    let mut scratch = Vec::new();
+    frame(
+        prefix(parts, &mut scratch),
+        total,
+        KIND_WEIGHTS,
+        run,
+        expected_len,
+    )
+    .map(|_| ())
 }
 
 fn decode_binary<T: DeserializeOwned>(
-    bytes: &[u8],
+    parts: &[&[u8]],
     kind: u8,
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(Envelope, T, Vec<f32>), DecodeError> {
     let mut vec = Vec::new();
-    let (env, meta) = decode_binary_into(bytes, kind, run, expected_len, &mut vec)?;
+    let (env, meta) = decode_binary_into(parts, kind, run, expected_len, &mut vec, true)?;
     Ok((env, meta, vec))
 }
 
-/// As [`decode_binary`], the vector written into `vec` (resized): a buffer
-/// the caller keeps saves an allocation per message.
+/// As [`decode_binary`], the vector written into `vec` (resized; left
+/// alone without `vector`): a buffer the caller keeps saves an allocation
+/// per message.
 fn decode_binary_into<T: DeserializeOwned>(
-    bytes: &[u8],
+    parts: &[&[u8]],
     kind: u8,
     run: &str,
     expected_len: Option<usize>,
     vec: &mut Vec<f32>,
+    vector: bool,
 ) -> Result<(Envelope, T), DecodeError> {
-    let f = frame(bytes, kind, run, expected_len)?;
+    let total = parts.iter().map(|p| p.len()).sum();
+    let mut scratch = Vec::new();
+    let f = frame(prefix(parts, &mut scratch), total, kind, run, expected_len)?;
     let (meta, used): (T, usize) = bincode::serde::decode_from_slice(f.body, bincode_cfg())
         .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
     if used != f.body.len() {
         return Err(DecodeError::Malformed("trailing bytes in body".into()));
     }
-    get_f32s(f.vector, vec);
-    if !all_finite(vec) {
-        return Err(DecodeError::NonFinite("vector"));
+    if vector {
+        get_vector(parts, f.vector_at, f.dtype, f.n, vec);
+        if !all_finite(vec) {
+            return Err(DecodeError::NonFinite("vector"));
+        }
     }
     Ok((
         Envelope {
@@ -332,18 +509,24 @@ fn decode_binary_into<T: DeserializeOwned>(
     ))
 }
 
-/// Encodes a gradient.
+/// Encodes a gradient, its vector as f32.
 pub fn encode_gradient(env: &Envelope, g: &Gradient) -> Vec<u8> {
-    encode_binary(KIND_GRADIENT, env, g, &g.grad)
+    encode_gradient_as(env, g, Dtype::F32)
 }
 
-/// The first part of [`encode_gradient`] of `g` with a vector of
+/// Encodes a gradient, its vector as `dtype`.
+pub fn encode_gradient_as(env: &Envelope, g: &Gradient, dtype: Dtype) -> Vec<u8> {
+    encode_binary(KIND_GRADIENT, env, g, &g.grad, dtype)
+}
+
+/// The first part of [`encode_gradient_as`] of `g` with a vector of
 /// `grad_len` entries (`g.grad` is ignored): the message is these bytes
-/// followed by [`f32_bytes`] of the vector. A sender that writes both
-/// straight into its outgoing buffer copies the vector once.
-pub fn gradient_header(env: &Envelope, g: &Gradient, grad_len: usize) -> Vec<u8> {
+/// followed by [`vector_bytes`] of the vector in the same `dtype`. A
+/// sender that writes both straight into its outgoing buffer copies the
+/// vector once.
+pub fn gradient_header(env: &Envelope, g: &Gradient, grad_len: usize, dtype: Dtype) -> Vec<u8> {
     let mut out = Vec::new();
-    header_into(&mut out, KIND_GRADIENT, env, g, grad_len, 0);
+    header_into(&mut out, KIND_GRADIENT, dtype, env, g, grad_len, 0);
     out
 }
 
@@ -355,22 +538,23 @@ pub fn decode_gradient(
     expected_len: Option<usize>,
 ) -> Result<(Envelope, Gradient), DecodeError> {
     let mut vec = Vec::new();
-    let (env, mut g) = decode_gradient_into(bytes, run, expected_len, &mut vec)?;
+    let (env, mut g) = decode_gradient_into(&[bytes], run, expected_len, &mut vec)?;
     g.grad = vec;
     Ok((env, g))
 }
 
-/// Decodes a gradient as [`decode_gradient`] does, its vector written into
-/// `grad` (resized; the returned `Gradient::grad` is empty): the server
-/// keeps one buffer for every gradient it decodes.
+/// Decodes a gradient held in `parts` (one buffer, or the fragments a
+/// transport delivered, never joined) as [`decode_gradient`] does, its
+/// vector written into `grad` (resized; the returned `Gradient::grad` is
+/// empty): the server keeps one buffer for every gradient it decodes.
 pub fn decode_gradient_into(
-    bytes: &[u8],
+    parts: &[&[u8]],
     run: &str,
     expected_len: Option<usize>,
     grad: &mut Vec<f32>,
 ) -> Result<(Envelope, Gradient), DecodeError> {
     let (env, g): (Envelope, Gradient) =
-        decode_binary_into(bytes, KIND_GRADIENT, run, expected_len, grad)?;
+        decode_binary_into(parts, KIND_GRADIENT, run, expected_len, grad, true)?;
     if !g.episode_reward.is_finite() {
         return Err(DecodeError::NonFinite("episode_reward"));
     }
@@ -380,47 +564,42 @@ pub fn decode_gradient_into(
     Ok((env, g))
 }
 
-/// Encodes weights.
+/// Encodes weights, their vector as f32.
 pub fn encode_weights(env: &Envelope, w: &Weights) -> Vec<u8> {
-    encode_binary(KIND_WEIGHTS, env, w, &w.weights)
+    encode_binary(KIND_WEIGHTS, env, w, &w.weights, Dtype::F32)
 }
 
 /// Encodes weights whose vector lives elsewhere (`w.weights` is ignored),
-/// saving a copy of the vector.
-pub fn encode_weights_from(env: &Envelope, w: &Weights, weights: &[f32]) -> Vec<u8> {
-    encode_binary(KIND_WEIGHTS, env, w, weights)
+/// as `dtype`, saving a copy of the vector.
+pub fn encode_weights_from(env: &Envelope, w: &Weights, weights: &[f32], dtype: Dtype) -> Vec<u8> {
+    encode_binary(KIND_WEIGHTS, env, w, weights, dtype)
 }
 
 /// Decodes a weights message's header only (version, incarnation,
 /// episodes, acks; `weights` left empty), checking the frame and the
 /// vector's length but not decoding it: what a receiver reads to decide
-/// whether the message is worth decoding.
+/// whether the message is worth decoding. The message may be in parts.
 pub fn decode_weights_header(
-    bytes: &[u8],
+    parts: &[&[u8]],
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(Envelope, Weights), DecodeError> {
-    let f = frame(bytes, KIND_WEIGHTS, run, expected_len)?;
-    let (w, used): (Weights, usize) = bincode::serde::decode_from_slice(f.body, bincode_cfg())
-        .map_err(|e| DecodeError::Malformed(format!("body: {e}")))?;
-    if used != f.body.len() {
-        return Err(DecodeError::Malformed("trailing bytes in body".into()));
-    }
-    Ok((
-        Envelope {
-            run: f.run,
-            sender: f.sender,
-        },
-        w,
-    ))
+    decode_binary_into(
+        parts,
+        KIND_WEIGHTS,
+        run,
+        expected_len,
+        &mut Vec::new(),
+        false,
+    )
 }
 
 /// The first part of [`encode_weights_from`] of `w` with a vector of
-/// `len` entries: the message is these bytes followed by [`f32_bytes`]
-/// of the vector (as [`gradient_header`]).
-pub fn weights_header(env: &Envelope, w: &Weights, len: usize) -> Vec<u8> {
+/// `len` entries: the message is these bytes followed by [`vector_bytes`]
+/// of the vector in the same `dtype` (as [`gradient_header`]).
+pub fn weights_header(env: &Envelope, w: &Weights, len: usize, dtype: Dtype) -> Vec<u8> {
     let mut out = Vec::new();
-    header_into(&mut out, KIND_WEIGHTS, env, w, len, 0);
+    header_into(&mut out, KIND_WEIGHTS, dtype, env, w, len, 0);
     out
 }
 
@@ -430,8 +609,18 @@ pub fn decode_weights(
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(Envelope, Weights), DecodeError> {
+    decode_weights_parts(&[bytes], run, expected_len)
+}
+
+/// Decodes weights held in `parts` (one buffer, or the fragments a
+/// transport delivered, never joined).
+pub fn decode_weights_parts(
+    parts: &[&[u8]],
+    run: &str,
+    expected_len: Option<usize>,
+) -> Result<(Envelope, Weights), DecodeError> {
     let (env, mut w, vec): (Envelope, Weights, Vec<f32>) =
-        decode_binary(bytes, KIND_WEIGHTS, run, expected_len)?;
+        decode_binary(parts, KIND_WEIGHTS, run, expected_len)?;
     w.weights = vec;
     Ok((env, w))
 }

@@ -38,8 +38,8 @@ fn binary_round_trips() {
         grad: Vec::new(),
         ..g.clone()
     };
-    let mut parts = gradient_header(&env(), &meta, g.grad.len());
-    parts.extend_from_slice(&f32_bytes(&g.grad));
+    let mut parts = gradient_header(&env(), &meta, g.grad.len(), Dtype::F32);
+    parts.extend_from_slice(vector_bytes(&g.grad, Dtype::F32, &mut Vec::new()));
     assert_eq!(parts, bytes);
     let w = Weights {
         version: 3,
@@ -54,9 +54,12 @@ fn binary_round_trips() {
         weights: Vec::new(),
         ..w.clone()
     };
-    assert_eq!(encode_weights_from(&env(), &meta, &w.weights), bytes);
-    let mut parts = weights_header(&env(), &meta, w.weights.len());
-    parts.extend_from_slice(&f32_bytes(&w.weights));
+    assert_eq!(
+        encode_weights_from(&env(), &meta, &w.weights, Dtype::F32),
+        bytes
+    );
+    let mut parts = weights_header(&env(), &meta, w.weights.len(), Dtype::F32);
+    parts.extend_from_slice(vector_bytes(&w.weights, Dtype::F32, &mut Vec::new()));
     assert_eq!(parts, bytes);
     // a weights message is not a gradient
     assert!(matches!(
@@ -111,8 +114,13 @@ fn bad_binary_messages_are_typed_errors() {
     nan_loss.losses.critic = f32::NAN;
     let mut into = Vec::new();
     assert_eq!(
-        proto::decode_gradient_into(&encode_gradient(&env(), &nan_loss), "run1", None, &mut into)
-            .map(|_| ()),
+        proto::decode_gradient_into(
+            &[&encode_gradient(&env(), &nan_loss)],
+            "run1",
+            None,
+            &mut into
+        )
+        .map(|_| ()),
         Err(DecodeError::NonFinite("losses"))
     );
     // the losses travel
@@ -315,4 +323,129 @@ fn the_weights_header_fits_by_design_and_max_binary_len_bounds_every_message() {
     assert!(decode_weights(&encode_weights(&long, &too_many), &long.run, Some(1000)).is_err());
     let g = grad(1000);
     assert!(encode_gradient(&long, &g).len() <= proto::max_binary_len(1000));
+}
+
+/// The bf16 rounding of `x` by the `half` crate's reference conversion.
+fn half_bits(x: f32) -> u16 {
+    half::bf16::from_f32(x).to_bits()
+}
+
+#[test]
+fn bf16_rounds_to_nearest_even_as_the_half_crate_does() {
+    // every f32 whose low 16 bits sit at the rounding's edges, over every
+    // high half: ties (0x8000), just below and above, and the extremes
+    for hi in 0..=u16::MAX {
+        for lo in [0u32, 1, 0x7FFF, 0x8000, 0x8001, 0xFFFF] {
+            let x = f32::from_bits((u32::from(hi) << 16) | lo);
+            let (ours, theirs) = (bf16_bits(x), half_bits(x));
+            if x.is_nan() {
+                assert!(bf16_value(ours).is_nan(), "{x:e}: {ours:#06x}");
+            } else {
+                assert_eq!(ours, theirs, "{x:e} ({:#010x})", x.to_bits());
+            }
+        }
+    }
+    // exact where bf16 holds the number; half an ulp at most elsewhere
+    assert_eq!(bf16_value(bf16_bits(1.5)), 1.5);
+    assert_eq!(bf16_value(bf16_bits(-0.0)).to_bits(), (-0.0f32).to_bits());
+    // f32::MAX rounds beyond bf16's range: an infinity, refused on receipt
+    assert!(bf16_value(bf16_bits(f32::MAX)).is_infinite());
+}
+
+/// `bytes` cut into parts at `cuts` (sorted, within the length).
+fn split<'a>(bytes: &'a [u8], cuts: &[usize]) -> Vec<&'a [u8]> {
+    let mut parts = Vec::new();
+    let mut at = 0;
+    for &c in cuts {
+        parts.push(&bytes[at..c]);
+        at = c;
+    }
+    parts.push(&bytes[at..]);
+    parts
+}
+
+proptest! {
+    #[test]
+    fn bf16_messages_round_trip_to_the_rounded_vector_in_any_parts(
+        v in proptest::collection::vec(-1e30f32..1e30, 0..300),
+        mut cuts in proptest::collection::vec(0usize..2000, 0..6),
+        bf16 in any::<bool>(),
+    ) {
+        let dtype = if bf16 { Dtype::Bf16 } else { Dtype::F32 };
+        let g = Gradient { grad: v.clone(), ..grad(0) };
+        let bytes = encode_gradient_as(&env(), &g, dtype);
+        // the header, then 2 or 4 bytes a number
+        let header = gradient_header(&env(), &Gradient { grad: Vec::new(), ..g.clone() }, v.len(), dtype);
+        prop_assert_eq!(bytes.len(), header.len() + dtype.size() * v.len());
+        let expected: Vec<f32> = match dtype {
+            Dtype::F32 => v.clone(),
+            Dtype::Bf16 => v.iter().map(|&x| bf16_value(bf16_bits(x))).collect(),
+        };
+        for cut in cuts.iter_mut() {
+            *cut = (*cut).min(bytes.len());
+        }
+        cuts.sort_unstable();
+        let parts = split(&bytes, &cuts);
+        let mut into = vec![7.0; 3];
+        let (e, back) = decode_gradient_into(&parts, "run1", Some(v.len()), &mut into).unwrap();
+        prop_assert_eq!(e, env());
+        prop_assert_eq!(back.seq, g.seq);
+        prop_assert_eq!(&into, &expected);
+        // within half a bf16 ulp of the f32 (8 bits of mantissa)
+        for (a, b) in v.iter().zip(&into) {
+            prop_assert!((a - b).abs() <= a.abs() * (1.0 / 256.0), "{a} {b}");
+        }
+        // weights alike, and the header alone
+        let w = Weights { version: 3, incarnation: 5, episodes: 1, acks: Default::default(), weights: Vec::new() };
+        let wb = encode_weights_from(&env(), &w, &v, dtype);
+        let wparts = split(&wb, &cuts.iter().map(|&c| c.min(wb.len())).collect::<Vec<_>>());
+        prop_assert_eq!(decode_weights_parts(&wparts, "run1", None).unwrap().1.weights, expected);
+        prop_assert_eq!(decode_weights_header(&wparts, "run1", None).unwrap().1.version, 3);
+        prop_assert!(check_weights_frame_parts(&wparts, "run1", Some(v.len())).is_ok());
+        // every truncation of the parts is refused
+        let cut = bytes.len() / 2;
+        prop_assert!(decode_gradient_into(&split(&bytes[..cut], &cuts.iter().map(|&c| c.min(cut)).collect::<Vec<_>>()), "run1", None, &mut into).is_err());
+    }
+}
+
+#[test]
+fn a_bf16_message_is_half_the_bytes_and_refuses_what_f32_refuses() {
+    let g = grad(1000);
+    let f = encode_gradient(&env(), &g);
+    let b = encode_gradient_as(&env(), &g, Dtype::Bf16);
+    assert_eq!(f.len() - b.len(), 2 * 1000);
+    // the kind byte says how the numbers are written; a weights decoder
+    // refuses a bf16 gradient as it refuses an f32 one
+    assert_ne!(f[6], b[6]);
+    assert!(matches!(
+        decode_weights(&b, "run1", None),
+        Err(DecodeError::WrongKind { .. })
+    ));
+    // an unknown number format is refused
+    let mut odd = b.clone();
+    odd[6] = (odd[6] & 0x0F) | 0x70;
+    assert!(matches!(
+        decode_gradient(&odd, "run1", None),
+        Err(DecodeError::WrongKind { .. })
+    ));
+    // a number beyond bf16's range arrives as an infinity: refused
+    let mut big = grad(4);
+    big.grad[2] = f32::MAX;
+    assert_eq!(
+        decode_gradient(&encode_gradient_as(&env(), &big, Dtype::Bf16), "run1", None),
+        Err(DecodeError::NonFinite("vector"))
+    );
+    // and a NaN stays one
+    big.grad[2] = f32::NAN;
+    assert_eq!(
+        decode_gradient(&encode_gradient_as(&env(), &big, Dtype::Bf16), "run1", None),
+        Err(DecodeError::NonFinite("vector"))
+    );
+    // every truncation of a bf16 message is refused
+    for cut in 0..b.len() {
+        assert!(
+            decode_gradient(&b[..cut], "run1", None).is_err(),
+            "cut at {cut}"
+        );
+    }
 }

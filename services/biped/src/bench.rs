@@ -28,6 +28,8 @@ pub struct BenchResult {
     pub workers: usize,
     /// `shm` (zenoh's shared memory between the sessions) or `tcp`.
     pub transport: String,
+    /// How gradients and weights write their numbers (`net.wire`).
+    pub wire: proto::Dtype,
     /// The server's `train.apply`.
     pub apply: String,
     /// Gradients applied per second at the server.
@@ -39,8 +41,10 @@ pub struct BenchResult {
     pub limit_round_trip_ms: f64,
     /// A memcpy of the gradient's bytes (ms, median).
     pub memcpy_ms: f64,
-    /// Bytes of one gradient message.
+    /// Bytes of one gradient message (up, worker to server).
     pub message_bytes: usize,
+    /// Bytes of one weights message (down, server to each worker).
+    pub weights_bytes: usize,
     /// Mean staleness (versions) in the server's last progress message.
     pub staleness_mean: f64,
     /// CPU of the server's learning thread (cores) while publishing.
@@ -78,6 +82,41 @@ pub struct BenchArgs {
     /// SVG at this path.
     #[arg(long)]
     pub svg: Option<std::path::PathBuf>,
+    /// Wire formats of gradients and weights (`net.wire`), side by side.
+    #[arg(long, value_delimiter = ',', default_value = "f32", value_parser = parse_dtype)]
+    pub wire: Vec<proto::Dtype>,
+    /// A zenoh config file (JSON5) for every session of the bench (server
+    /// and synthetic workers), as `net.zenoh_config`: to measure zenoh's
+    /// own settings.
+    #[arg(long)]
+    pub zenoh_config: Option<String>,
+}
+
+fn parse_dtype(s: &str) -> Result<proto::Dtype, String> {
+    match s {
+        "f32" => Ok(proto::Dtype::F32),
+        "bf16" => Ok(proto::Dtype::Bf16),
+        other => Err(format!("expected f32 or bf16, got `{other}`")),
+    }
+}
+
+/// One measurement's set-up.
+#[derive(Debug, Clone)]
+pub struct Spec {
+    /// Synthetic workers.
+    pub workers: usize,
+    /// Shared memory or TCP alone.
+    pub transport: Transport,
+    /// `net.wire`.
+    pub wire: proto::Dtype,
+    /// The server's `train.apply`.
+    pub apply: runs::ApplyMode,
+    /// Seconds of publishing.
+    pub seconds: f64,
+    /// The loopback port.
+    pub port: u16,
+    /// `net.zenoh_config`.
+    pub zenoh_config: Option<String>,
 }
 
 /// A transport between same-host sessions.
@@ -116,67 +155,85 @@ pub fn run(a: BenchArgs) -> Result<()> {
     )?
     .net
     .len();
-    let bytes = sample_gradient(n).len();
+    let bytes = sample_gradient(n, proto::Dtype::F32).len();
     let (memcpy_ms, echo_ms) = (memcpy_ms(bytes), tcp_echo_ms(bytes)?);
     if !a.json {
         println!(
             "references: memcpy of {bytes} bytes {memcpy_ms:.3} ms, loopback TCP echo {echo_ms:.3} ms"
         );
         println!(
-            "{:>7} {:>9} {:>12} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12}",
+            "{:>7} {:>9} {:>5} {:>12} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12} {:>9} {:>9}",
             "workers",
             "transport",
+            "wire",
             "applied/s",
             "rtt ms",
             "rtt/echo",
             "stale",
             "srv cpu",
             "proc cpu",
-            "lo B/grad"
+            "lo B/grad",
+            "grad B",
+            "wts B"
         );
     }
     let mut all: Vec<BenchResult> = Vec::new();
     for &w in &a.workers {
-        for &t in &a.transport {
+        for (&t, &wire) in a
+            .transport
+            .iter()
+            .flat_map(|t| a.wire.iter().map(move |d| (t, d)))
+        {
             let port = match a.port {
                 Some(p) => p,
                 None => cluster::free_port()?,
             };
-            let mut r = measure(w, t, apply, a.seconds, port)?;
+            let spec = Spec {
+                workers: w,
+                transport: t,
+                wire,
+                apply,
+                seconds: a.seconds,
+                port,
+                zenoh_config: a.zenoh_config.clone(),
+            };
+            let mut r = measure(&spec)?;
             r.memcpy_ms = memcpy_ms;
             r.limit_round_trip_ms = echo_ms;
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "{:>7} {:>9} {:>12.0} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0}",
+                    "{:>7} {:>9} {:>5} {:>12.0} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0} {:>9} {:>9}",
                     r.workers,
                     r.transport,
+                    wire_name(r.wire),
                     r.applied_per_s,
                     r.round_trip_ms,
                     r.round_trip_ms / r.limit_round_trip_ms,
                     r.staleness_mean,
                     r.server_compute_cpu,
                     r.process_cpu,
-                    r.lo_bytes_per_gradient
+                    r.lo_bytes_per_gradient,
+                    r.message_bytes,
+                    r.weights_bytes
                 );
             }
             all.push(r);
         }
     }
     if let Some(path) = &a.svg {
-        let series: Vec<(String, Vec<(f64, f64)>)> = a
-            .transport
-            .iter()
-            .map(|t| {
+        let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+        for t in &a.transport {
+            for &d in &a.wire {
                 let pts = all
                     .iter()
-                    .filter(|r| r.transport == t.name())
+                    .filter(|r| r.transport == t.name() && r.wire == d)
                     .map(|r| (r.workers as f64, r.applied_per_s))
                     .collect();
-                (format!("{} ({})", t.name(), a.apply), pts)
-            })
-            .collect();
+                series.push((format!("{} {} ({})", t.name(), wire_name(d), a.apply), pts));
+            }
+        }
         let refs: Vec<lab::plot::Series> = series
             .iter()
             .map(|(n, p)| (n.as_str(), p.as_slice()))
@@ -192,19 +249,38 @@ pub fn run(a: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// A gradient message as a worker sends it: written once into the
-/// sender's shared-memory pool (or a plain buffer without one).
-fn message(pool: &net::ShmPool, me: &Envelope, g: &Gradient) -> zenoh::bytes::ZBytes {
-    let header = proto::gradient_header(me, g, g.grad.len());
-    pool.wrap_parts(&[&header, &proto::f32_bytes(&g.grad)])
+/// A payload's slices, as zenoh holds them.
+fn parts(z: &zenoh::bytes::ZBytes) -> Vec<&[u8]> {
+    z.slices().collect()
 }
 
-fn sample_gradient(n: usize) -> Vec<u8> {
+/// `f32` or `bf16`.
+fn wire_name(d: proto::Dtype) -> &'static str {
+    match d {
+        proto::Dtype::F32 => "f32",
+        proto::Dtype::Bf16 => "bf16",
+    }
+}
+
+/// A gradient message as a worker sends it: written once into the
+/// sender's shared-memory pool (or a plain buffer without one).
+fn message(
+    pool: &net::ShmPool,
+    me: &Envelope,
+    g: &Gradient,
+    dtype: proto::Dtype,
+    scratch: &mut Vec<u8>,
+) -> zenoh::bytes::ZBytes {
+    let header = proto::gradient_header(me, g, g.grad.len(), dtype);
+    pool.wrap_parts(&[&header, proto::vector_bytes(&g.grad, dtype, scratch)])
+}
+
+fn sample_gradient(n: usize, dtype: proto::Dtype) -> Vec<u8> {
     let me = Envelope {
         run: "bench".into(),
         sender: "b0".into(),
     };
-    proto::encode_gradient(
+    proto::encode_gradient_as(
         &me,
         &Gradient {
             base_version: 0,
@@ -216,6 +292,7 @@ fn sample_gradient(n: usize) -> Vec<u8> {
             losses: Default::default(),
             grad: vec![1e-6; n],
         },
+        dtype,
     )
 }
 
@@ -319,7 +396,8 @@ fn loopback_bytes() -> u64 {
         .unwrap_or(0)
 }
 
-async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, u64)> {
+/// The server's (incarnation, version, message bytes), from its queryable.
+async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, u64, usize)> {
     let t0 = Instant::now();
     loop {
         let replies = session
@@ -329,8 +407,9 @@ async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, 
             .zerr()?;
         while let Ok(r) = replies.recv_async().await {
             if let Ok(s) = r.result() {
-                let (_, w) = proto::decode_weights(&s.payload().to_bytes(), run, Some(n))?;
-                return Ok((w.incarnation, w.version));
+                let bytes = s.payload().to_bytes();
+                let (_, w) = proto::decode_weights(&bytes, run, Some(n))?;
+                return Ok((w.incarnation, w.version, bytes.len()));
             }
         }
         anyhow::ensure!(
@@ -346,19 +425,25 @@ async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, 
 /// round of its walkers', `TrainConfig::gradients_in_flight`).
 const SYNTHETIC_IN_FLIGHT: u64 = 4;
 
-/// Measures with `workers` publishers over `transport` for `seconds`.
-pub fn measure(
-    workers: usize,
-    transport: Transport,
-    apply: runs::ApplyMode,
-    seconds: f64,
-    port: u16,
-) -> Result<BenchResult> {
+/// Measures with `spec.workers` publishers over `spec.transport` for
+/// `spec.seconds`.
+pub fn measure(spec: &Spec) -> Result<BenchResult> {
+    let &Spec {
+        workers,
+        transport,
+        wire,
+        apply,
+        seconds,
+        port,
+        ..
+    } = spec;
     let mut cfg = runs::RunConfig::default();
     cfg.run.name = format!("bench{port}");
     cfg.net.listen = format!("tcp/127.0.0.1:{port}");
     cfg.net.connect = cfg.net.listen.clone();
     cfg.net.shared_memory = transport == Transport::Shm;
+    cfg.net.wire = wire;
+    cfg.net.zenoh_config = spec.zenoh_config.clone();
     cfg.train.episodes = u64::MAX / 2;
     cfg.train.judge_every = 0;
     cfg.train.checkpoint_every_s = 3600.0;
@@ -382,7 +467,7 @@ pub fn measure(
         for _ in 0..workers.max(1) {
             sessions.push(net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?);
         }
-        let (inc, v0) = current(&sessions[0], &run, n).await?;
+        let (inc, v0, weights_bytes) = current(&sessions[0], &run, n).await?;
         let msg_len = proto::max_binary_len(n);
         // round trip: one publisher waiting for each acknowledgement
         let rtt = {
@@ -398,6 +483,7 @@ pub fn measure(
                 sender: "rtt".into(),
             };
             let rtt_pool = net::ShmPool::new(&cfg.net, msg_len, 4, "the bench's gradients");
+            let mut scratch = Vec::new();
             let mut samples = Vec::new();
             for seq in 1..=220u64 {
                 let g = Gradient {
@@ -411,7 +497,9 @@ pub fn measure(
                     grad: vec![1e-6; n],
                 };
                 let t0 = Instant::now();
-                publ.put(message(&rtt_pool, &me, &g)).await.zerr()?;
+                publ.put(message(&rtt_pool, &me, &g, wire, &mut scratch))
+                    .await
+                    .zerr()?;
                 loop {
                     let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
                         .await
@@ -420,7 +508,7 @@ pub fn measure(
                     // the version's acks are in the header: no need to
                     // decode the vector to know whether it is ours
                     let (_, w) =
-                        proto::decode_weights_header(&sample.payload().to_bytes(), &run, Some(n))?;
+                        proto::decode_weights_header(&parts(sample.payload()), &run, Some(n))?;
                     if w.acks.get("rtt").copied().unwrap_or(0) >= seq {
                         break;
                     }
@@ -437,7 +525,7 @@ pub fn measure(
             .await
             .zerr()?;
         // throughput: every publisher as fast as it can
-        let (_, va) = current(&sessions[0], &run, n).await?;
+        let (_, va, _) = current(&sessions[0], &run, n).await?;
         let (cpu0, compute0) = cpu_seconds("param-server-co");
         let lo0 = loopback_bytes();
         let t0 = Instant::now();
@@ -461,6 +549,7 @@ pub fn measure(
                 };
                 let pool =
                     net::ShmPool::new(&net_cfg, msg_len, lag as usize + 2, "the bench's gradients");
+                let mut scratch = Vec::new();
                 // as a worker: each gradient is computed on the newest
                 // weights' version (read from the header), and at most
                 // `lag` of this worker's gradients are in flight (not yet
@@ -471,7 +560,7 @@ pub fn measure(
                     .declare_subscriber(keys::weights(&run))
                     .callback(move |sample| {
                         if let Ok((_, w)) =
-                            proto::decode_weights_header(&sample.payload().to_bytes(), &run2, None)
+                            proto::decode_weights_header(&parts(sample.payload()), &run2, None)
                         {
                             let ack = w.acks.get(&id2).copied().unwrap_or(0);
                             seen_tx.send_if_modified(|v| {
@@ -505,7 +594,9 @@ pub fn measure(
                     }
                     g.seq += 1;
                     g.base_version = version;
-                    publ.put(message(&pool, &me, &g)).await.zerr()?;
+                    publ.put(message(&pool, &me, &g, wire, &mut scratch))
+                        .await
+                        .zerr()?;
                 }
                 anyhow::Ok(())
             }));
@@ -513,7 +604,7 @@ pub fn measure(
         for t in tasks {
             t.await??;
         }
-        let (_, vb) = current(&sessions[0], &run, n).await?;
+        let (_, vb, _) = current(&sessions[0], &run, n).await?;
         let elapsed = t0.elapsed().as_secs_f64();
         let (cpu1, compute1) = cpu_seconds("param-server-co");
         let lo = loopback_bytes().saturating_sub(lo0);
@@ -545,6 +636,7 @@ pub fn measure(
         Ok(BenchResult {
             workers,
             transport: transport.name().into(),
+            wire,
             apply: match apply {
                 runs::ApplyMode::Each => "each".into(),
                 runs::ApplyMode::Sum => "sum".into(),
@@ -553,7 +645,8 @@ pub fn measure(
             round_trip_ms: rtt,
             limit_round_trip_ms: f64::NAN,
             memcpy_ms: f64::NAN,
-            message_bytes: sample_gradient(n).len(),
+            message_bytes: sample_gradient(n, wire).len(),
+            weights_bytes,
             staleness_mean: last.as_ref().map_or(f64::NAN, |p| p.staleness_mean),
             server_compute_cpu: (compute1 - compute0) / elapsed,
             process_cpu: (cpu1 - cpu0) / elapsed,

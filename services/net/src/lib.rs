@@ -56,6 +56,12 @@ pub struct NetConfig {
     /// zenoh's shared memory, a 16-MiB pool per session, and fall back to
     /// the link between hosts (or when either side has it off).
     pub shared_memory: bool,
+    /// How gradients and weights write their numbers on the wire: `f32`
+    /// (exact) or `bf16` (half the bytes; the server keeps f32 master
+    /// weights and optimizer state, and only what crosses the wire is
+    /// rounded). Each sender uses its own setting; every receiver reads
+    /// both.
+    pub wire: proto::Dtype,
 }
 
 impl Default for NetConfig {
@@ -67,6 +73,7 @@ impl Default for NetConfig {
             require_auth: false,
             insecure: false,
             shared_memory: true,
+            wire: proto::Dtype::F32,
         }
     }
 }
@@ -131,6 +138,17 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         "transport/shared_memory/enabled",
         if net.shared_memory { "true" } else { "false" },
     )?;
+    // a gradient or weights message is 4 (bf16) to 8 (f32) batches of
+    // 64 KiB: zenoh's default queue of 2 batches per priority makes the
+    // publishing thread wait for the transmitting one several times per
+    // message (a wake-up each). 16 batches (1 MiB per link, allocated as
+    // used) hold a whole message: a gradient's round trip over tcp/ fell
+    // from 0.84-1.32 to 0.57-0.58 ms (`biped bench-server --transport tcp`
+    // at 4 and 16 workers, docs/RESULTS.md). A zenoh config file that sets
+    // another size than zenoh's default keeps it.
+    if c.get_json(DATA_QUEUE).ok().as_deref() == Some("2") {
+        set(&mut c, DATA_QUEUE, &DATA_QUEUE_BATCHES.to_string())?;
+    }
     // zenoh reassembles messages up to 1 GiB by default: nothing larger
     // than the protocol's limit is ever sent, so nothing larger is taken
     set(
@@ -159,6 +177,13 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
     }
     Ok(c)
 }
+
+/// The zenoh key of the data priority's transmit queue (batches).
+const DATA_QUEUE: &str = "transport/link/tx/queue/size/data";
+
+/// Batches in the data priority's transmit queue, unless a zenoh config
+/// file sets another size than zenoh's default (2).
+pub const DATA_QUEUE_BATCHES: usize = 16;
 
 /// Whether a zenoh endpoint (`proto/host:port`, with optional `?…` or
 /// `#…` parts) names a loopback address (`127.0.0.0/8`, `::1`,
@@ -350,6 +375,27 @@ mod tests {
         assert_eq!(get(&c, "connect/endpoints"), "[\"tcp/10.0.0.1:2\"]");
         assert_eq!(get(&c, "connect/exit_on_failure"), "false");
         assert_eq!(get(&c, "scouting/multicast/enabled"), "false");
+        // a whole message fits the transmit queue
+        for cfg in [&l, &c] {
+            assert_eq!(get(cfg, DATA_QUEUE), DATA_QUEUE_BATCHES.to_string());
+        }
+    }
+
+    #[test]
+    fn a_zenoh_config_files_own_queue_size_is_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("z.json5");
+        std::fs::write(
+            &p,
+            r#"{ transport: { link: { tx: { queue: { size: { control: 2, real_time: 2, interactive_high: 2, interactive_low: 2, data_high: 2, data: 5, data_low: 2, background: 2 } } } } } }"#,
+        )
+        .unwrap();
+        let net = NetConfig {
+            zenoh_config: Some(p.display().to_string()),
+            ..NetConfig::default()
+        };
+        let c = config(&net, Role::Connect, "tcp/127.0.0.1:1").unwrap();
+        assert_eq!(get(&c, DATA_QUEUE), "5");
     }
 
     #[test]

@@ -193,13 +193,19 @@ impl ServerState {
 
     /// A gradient arrived on `grad/<worker>`.
     pub fn on_gradient(&mut self, worker: &str, bytes: &[u8]) -> GradOutcome {
+        self.on_gradient_parts(worker, &[bytes])
+    }
+
+    /// A gradient arrived on `grad/<worker>` in parts (the fragments zenoh
+    /// delivered, decoded without being joined).
+    pub fn on_gradient_parts(&mut self, worker: &str, parts: &[&[u8]]) -> GradOutcome {
         if !proto::keys::valid_id(worker) {
             self.rejected.malformed += 1;
             return GradOutcome::Dropped("the key's worker id is not a valid id".into());
         }
         let n = self.learner.weights.len();
         let mut grad = std::mem::take(&mut self.scratch);
-        let outcome = self.gradient_in(worker, bytes, n, &mut grad);
+        let outcome = self.gradient_in(worker, parts, n, &mut grad);
         self.scratch = grad;
         outcome
     }
@@ -207,11 +213,11 @@ impl ServerState {
     fn gradient_in(
         &mut self,
         worker: &str,
-        bytes: &[u8],
+        parts: &[&[u8]],
         n: usize,
         grad: &mut Vec<f32>,
     ) -> GradOutcome {
-        let g = match proto::decode_gradient_into(bytes, &self.cfg.run.name, Some(n), grad) {
+        let g = match proto::decode_gradient_into(parts, &self.cfg.run.name, Some(n), grad) {
             Ok((_, g)) => g,
             Err(e) => {
                 self.count(&e);
@@ -392,6 +398,11 @@ impl ServerState {
         }
     }
 
+    /// Workers with a liveliness token.
+    pub fn workers_alive(&self) -> usize {
+        self.alive.values().filter(|&&a| a).count()
+    }
+
     /// Whether training is over.
     pub fn finished(&self) -> bool {
         self.record.finished(self.episodes, self.cfg.train.episodes)
@@ -453,7 +464,7 @@ impl ServerState {
             mean_reward: self.recent_rewards.iter().sum::<f64>() / n,
             best_reward: self.record.best_reward,
             first_at_target: self.record.first_at_target,
-            workers_alive: self.alive.values().filter(|&&a| a).count() as u32,
+            workers_alive: self.workers_alive() as u32,
             staleness_mean: self.staleness.iter().sum::<u64>() as f64 / stale_n,
             staleness_max: self.staleness.iter().copied().max().unwrap_or(0),
             periods: self.periods.clone(),

@@ -151,7 +151,7 @@ pub async fn run(
     let shm = net::ShmPool::new(&cfg.net, first.len(), 8, "the weights");
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
-    let current: Arc<Mutex<ZBytes>> = Arc::new(Mutex::new(shm.wrap(&first)));
+    let current = Arc::new(Current::new(shm.wrap(&first)));
 
     // zenoh's callbacks only check the id and the size, copy, and queue:
     // nothing is parsed on zenoh's threads
@@ -201,7 +201,10 @@ pub async fn run(
     let _queryable = session
         .declare_queryable(&wkey)
         .callback(move |q| {
-            if let Ok(bytes) = cur_q.lock().map(|b| b.clone()) {
+            // before the run starts (`train.wait_for_workers`) the query is
+            // dropped unanswered: the querier learns at once that there are
+            // no weights yet
+            if let Some(bytes) = cur_q.get() {
                 // replied from a task: a querier that stopped reading must
                 // not hold up a zenoh thread
                 let key = wkey_q.clone();
@@ -286,6 +289,44 @@ pub async fn run(
     result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
 }
 
+/// The current weights message, shared by the broadcaster's source (the
+/// compute loop) and the queryable (`ZBytes` clones share the buffer);
+/// withheld until the run starts (`train.wait_for_workers`).
+#[derive(Debug)]
+pub struct Current {
+    bytes: Mutex<ZBytes>,
+    open: AtomicBool,
+}
+
+impl Current {
+    fn new(bytes: ZBytes) -> Self {
+        Self {
+            bytes: Mutex::new(bytes),
+            open: AtomicBool::new(false),
+        }
+    }
+
+    /// The message, once the run has started.
+    fn get(&self) -> Option<ZBytes> {
+        if !self.is_open() {
+            return None;
+        }
+        Some(self.bytes.lock().unwrap_or_else(|p| p.into_inner()).clone())
+    }
+
+    fn set(&self, bytes: ZBytes) {
+        *self.bytes.lock().unwrap_or_else(|p| p.into_inner()) = bytes;
+    }
+
+    fn open(&self) {
+        self.open.store(true, Ordering::SeqCst);
+    }
+
+    fn is_open(&self) -> bool {
+        self.open.load(Ordering::SeqCst)
+    }
+}
+
 /// A payload as zenoh delivered it (one contiguous buffer, or fragments
 /// that `to_bytes` joins), held by the inbox until the learner reads it.
 #[derive(Debug, Clone)]
@@ -317,7 +358,12 @@ fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>
 
 /// The current weights message, as bytes.
 fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
-    proto::encode_weights_from(me, &weights_meta(core), &core.learner.weights)
+    proto::encode_weights_from(
+        me,
+        &weights_meta(core),
+        &core.learner.weights,
+        core.cfg.net.wire,
+    )
 }
 
 /// The current weights message's header (its vector is the learner's
@@ -333,11 +379,18 @@ fn weights_meta(core: &ServerState) -> Weights {
 }
 
 /// The current weights message written once, straight into `shm` (or a
-/// plain buffer): the header, then the vector's bytes.
-fn weights_message(me: &Envelope, core: &ServerState, shm: &net::ShmPool) -> ZBytes {
+/// plain buffer): the header, then the vector's bytes (`net.wire`; bf16
+/// roundings go through `scratch`, kept by the caller).
+fn weights_message(
+    me: &Envelope,
+    core: &ServerState,
+    shm: &net::ShmPool,
+    scratch: &mut Vec<u8>,
+) -> ZBytes {
     let w = &core.learner.weights;
-    let header = proto::weights_header(me, &weights_meta(core), w.len());
-    shm.wrap_parts(&[&header, &proto::f32_bytes(w)])
+    let dtype = core.cfg.net.wire;
+    let header = proto::weights_header(me, &weights_meta(core), w.len(), dtype);
+    shm.wrap_parts(&[&header, proto::vector_bytes(w, dtype, scratch)])
 }
 
 /// `model.safetensors`: the best judged weights, else the current ones,
@@ -403,7 +456,7 @@ fn compute_loop(
     inbox: &Inbox<Wire>,
     dir: &RunDir,
     me: &Envelope,
-    current: &Mutex<ZBytes>,
+    current: &Current,
     shm: &net::ShmPool,
     stop: &AtomicBool,
     resumed_from: Option<(u64, u64)>,
@@ -443,18 +496,38 @@ fn compute_loop(
     .context("cannot start the judge thread")?;
     let mut disk = Disk::default();
     let mut model_pending = false;
-    // publish the starting weights at once, for workers already waiting
-    // (`run` encoded them into `current` for the queryable)
-    weights.offer(
-        current
-            .lock()
-            .map_err(|_| anyhow::anyhow!("poisoned"))?
-            .clone(),
-    );
+    // a fresh run may wait for its workers (`train.wait_for_workers`); a
+    // resumed one starts at once
+    let wait_for = if resumed_from.is_some() {
+        0
+    } else {
+        t.wait_for_workers
+    };
+    let mut said_waiting = false;
+    let mut wire_scratch = Vec::new();
     core.dirty = false;
     let completed = loop {
         if stop.load(Ordering::SeqCst) {
             break false;
+        }
+        if !current.is_open() {
+            if core.workers_alive() >= wait_for {
+                // publish the starting weights, for workers already waiting
+                // (`run` encoded them into `current` for the queryable)
+                current.open();
+                if let Some(w) = current.get() {
+                    weights.offer(w);
+                }
+                if said_waiting {
+                    tracing::info!("{wait_for} workers alive: training starts");
+                }
+            } else if !said_waiting {
+                said_waiting = true;
+                tracing::info!(
+                    "waiting for {wait_for} workers (train.wait_for_workers) before the first weights; {} alive",
+                    core.workers_alive()
+                );
+            }
         }
         // coalesce: apply up to 256 queued messages, one per worker in
         // turn, then broadcast once
@@ -463,7 +536,8 @@ fn compute_loop(
         for m in batch {
             match m {
                 Inbound::Grad(w, bytes) => {
-                    if let GradOutcome::Dropped(why) = core.on_gradient(&w, &bytes.0.to_bytes()) {
+                    let parts: Vec<&[u8]> = bytes.0.slices().collect();
+                    if let GradOutcome::Dropped(why) = core.on_gradient_parts(&w, &parts) {
                         tracing::debug!("dropped a gradient from `{w}`: {why}");
                     }
                 }
@@ -558,9 +632,11 @@ fn compute_loop(
             }
         }
         if core.dirty {
-            let w = weights_message(me, core, shm);
-            *current.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = w.clone();
-            weights.offer(w);
+            let w = weights_message(me, core, shm, &mut wire_scratch);
+            current.set(w.clone());
+            if current.is_open() {
+                weights.offer(w);
+            }
             core.dirty = false;
         }
         if finished {

@@ -84,6 +84,12 @@ pub struct TrainConfig {
     pub keep_checkpoints: usize,
     /// Progress messages per second.
     pub progress_hz: f64,
+    /// A fresh run starts once this many workers are alive: until then the
+    /// server sends no weights (and answers no weight query), so that no
+    /// worker trains ahead of the others. 0 or 1: at once. A resumed run
+    /// (a checkpoint was loaded) never waits: a worker lost meanwhile would
+    /// hold it up for good.
+    pub wait_for_workers: usize,
 }
 
 impl Default for TrainConfig {
@@ -104,6 +110,7 @@ impl Default for TrainConfig {
             checkpoint_every_s: 2.0,
             keep_checkpoints: 3,
             progress_hz: 4.0,
+            wait_for_workers: 0,
         }
     }
 }
@@ -288,6 +295,15 @@ impl RunConfig {
             return Err(bad(
                 "train.workers",
                 format!("must be in 1..=256, got {}", t.workers),
+            ));
+        }
+        if t.wait_for_workers > 256 {
+            return Err(bad(
+                "train.wait_for_workers",
+                format!(
+                    "must be in 0..=256 (0: start at once), got {}",
+                    t.wait_for_workers
+                ),
             ));
         }
         if !(t.judge_theta_dot0.is_finite()

@@ -176,6 +176,10 @@ pub struct WorkerState {
     per_round: u64,
     /// The buffer each gradient is computed into.
     grad: Vec<f32>,
+    /// How gradients write their numbers (`net.wire`).
+    wire: proto::Dtype,
+    /// The buffer a gradient's bf16 roundings are written into.
+    wire_scratch: Vec<u8>,
 }
 
 /// What a round leaves to send once its gradients are sent.
@@ -220,6 +224,8 @@ impl WorkerState {
             first: None,
             per_round: cfg.train.gradients_per_round() as u64,
             grad: Vec::new(),
+            wire: cfg.net.wire,
+            wire_scratch: Vec::new(),
         })
     }
 
@@ -237,7 +243,7 @@ impl WorkerState {
     /// Loads a reply of the weights queryable (the first weights of an
     /// incarnation); as [`WorkerState::load`] otherwise.
     pub fn load_fetched(&mut self, bytes: &[u8], live: &LiveServers, now: Instant) -> bool {
-        self.take(bytes, live, now, true)
+        self.take(&[bytes], live, now, true)
     }
 
     /// Loads a broadcast weights message when it comes from a live server
@@ -247,12 +253,18 @@ impl WorkerState {
     /// newer" and "not fetched" (a broadcast that overtook the reply).
     /// Returns whether it loaded.
     pub fn load(&mut self, bytes: &[u8], live: &LiveServers, now: Instant) -> bool {
-        self.take(bytes, live, now, false)
+        self.load_parts(&[bytes], live, now)
     }
 
-    fn take(&mut self, bytes: &[u8], live: &LiveServers, now: Instant, fetched: bool) -> bool {
+    /// [`WorkerState::load`] of a message in parts (the fragments zenoh
+    /// delivered, decoded without being joined).
+    pub fn load_parts(&mut self, parts: &[&[u8]], live: &LiveServers, now: Instant) -> bool {
+        self.take(parts, live, now, false)
+    }
+
+    fn take(&mut self, parts: &[&[u8]], live: &LiveServers, now: Instant, fetched: bool) -> bool {
         let n = self.policy.net.len();
-        let w = match proto::decode_weights(bytes, &self.me.run, Some(n)) {
+        let w = match proto::decode_weights_parts(parts, &self.me.run, Some(n)) {
             Ok((_, w)) => w,
             Err(e) => {
                 self.summary.weights_rejected += 1;
@@ -342,9 +354,11 @@ impl WorkerState {
         };
         let mut ended = Vec::new();
         let first_seq = self.seq;
+        let dtype = self.wire;
         let mut one = |me: &Envelope,
                        seq: &mut u64,
                        grad: &[f32],
+                       scratch: &mut Vec<u8>,
                        (steps, period, reward, loss): (usize, usize, f64, LossParts)|
          -> Result<(), E> {
             *seq += 1;
@@ -358,8 +372,8 @@ impl WorkerState {
                 losses: loss.per_step(steps),
                 grad: Vec::new(),
             };
-            let header = proto::gradient_header(me, &g, grad.len());
-            send(&[&header, &proto::f32_bytes(grad)])
+            let header = proto::gradient_header(me, &g, grad.len(), dtype);
+            send(&[&header, proto::vector_bytes(grad, dtype, scratch)])
         };
         if self.per_round > 1 {
             // `walker_gradients = "each"`: each walker's segment its own
@@ -371,7 +385,13 @@ impl WorkerState {
                     self.policy
                         .gradient_fast_into(&c.batch, r.loss_weights(), &mut self.grad)?;
                 let what = (c.batch.len(), c.period, r.episode_reward(), loss);
-                one(&self.me, &mut self.seq, &self.grad, what)?;
+                one(
+                    &self.me,
+                    &mut self.seq,
+                    &self.grad,
+                    &mut self.wire_scratch,
+                    what,
+                )?;
                 ended.extend(c.episode);
             }
         } else {
@@ -386,7 +406,13 @@ impl WorkerState {
                 .map(Rollout::episode_reward)
                 .fold(0.0, f64::max);
             let what = (joint.batch.len(), joint.period, reward, loss);
-            one(&self.me, &mut self.seq, &self.grad, what)?;
+            one(
+                &self.me,
+                &mut self.seq,
+                &self.grad,
+                &mut self.wire_scratch,
+                what,
+            )?;
             ended = joint.episodes;
         }
         self.summary.gradients += self.seq - first_seq;
@@ -650,5 +676,52 @@ mod tests {
         assert!(reports > 0);
         assert_eq!(s.summary.episodes, reports);
         assert_eq!(s.summary.gradients, 2001);
+    }
+
+    #[test]
+    fn with_a_bf16_wire_a_gradient_goes_out_rounded_and_bf16_weights_load() {
+        let mut c = cfg();
+        c.train.walker_gradients = runs::WalkerGradients::Sum;
+        let (l, t) = (live(&[42]), Instant::now());
+        let mut exact = WorkerState::new(&c, "w0").unwrap();
+        c.net.wire = proto::Dtype::Bf16;
+        let mut s = WorkerState::new(&c, "w0").unwrap();
+        // weights sent as bf16 load as their roundings
+        let n = s.policy.net.len();
+        let env = Envelope {
+            run: "r".into(),
+            sender: "server".into(),
+        };
+        let w: Vec<f32> = (0..n).map(|i| 0.01 + i as f32 * 1e-4).collect();
+        let meta = proto::Weights {
+            version: 7,
+            incarnation: 42,
+            episodes: 0,
+            acks: BTreeMap::new(),
+            weights: Vec::new(),
+        };
+        let bf = proto::encode_weights_from(&env, &meta, &w, proto::Dtype::Bf16);
+        assert!(s.load_fetched(&bf, &l, t));
+        let rounded: Vec<f32> = w
+            .iter()
+            .map(|&x| proto::bf16_value(proto::bf16_bits(x)))
+            .collect();
+        assert_ne!(rounded, w);
+        assert_eq!(s.policy.net.weights().unwrap(), rounded);
+        // the same rounded weights as f32 at a twin worker: the same
+        // gradient, which the bf16 worker sends rounded, in half the bytes
+        let f = proto::encode_weights_from(&env, &meta, &rounded, proto::Dtype::F32);
+        assert!(exact.load_fetched(&f, &l, t));
+        let (_, sent) = round(&mut s, 0).unwrap();
+        let (_, twin) = round(&mut exact, 0).unwrap();
+        assert_eq!(twin[0].len() - sent[0].len(), 2 * n);
+        let (_, g) = proto::decode_gradient(&sent[0], "r", Some(n)).unwrap();
+        let (_, g32) = proto::decode_gradient(&twin[0], "r", Some(n)).unwrap();
+        let expected: Vec<f32> = g32
+            .grad
+            .iter()
+            .map(|&x| proto::bf16_value(proto::bf16_bits(x)))
+            .collect();
+        assert_eq!(g.grad, expected);
     }
 }

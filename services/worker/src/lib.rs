@@ -78,7 +78,8 @@ pub async fn run(
             // counted here and never reaches the slot (where a newer message
             // could replace it unseen); one that is stays in zenoh's buffer
             // (shared memory, same host) until the walker thread takes it
-            match proto::check_weights_frame(&s.payload().to_bytes(), &run1, None) {
+            let parts: Vec<&[u8]> = s.payload().slices().collect();
+            match proto::check_weights_frame_parts(&parts, &run1, None) {
                 Ok(()) => l2.put(s.payload().clone()),
                 Err(e) => {
                     let n = bad1.bad_weights.fetch_add(1, Ordering::SeqCst) + 1;
@@ -273,7 +274,8 @@ fn compute_loop(
             }
         }
         if let Some(bytes) = latest.take() {
-            w.load(&bytes.to_bytes(), &live, Instant::now());
+            let parts: Vec<&[u8]> = bytes.slices().collect();
+            w.load_parts(&parts, &live, Instant::now());
         }
         let dropped =
             signals.bad_weights.load(Ordering::SeqCst) + signals.bad_control.load(Ordering::SeqCst);
@@ -310,7 +312,8 @@ fn compute_loop(
                     break;
                 }
                 if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
-                    w.load(&bytes.to_bytes(), &signals.live(), Instant::now());
+                    let parts: Vec<&[u8]> = bytes.slices().collect();
+                    w.load_parts(&parts, &signals.live(), Instant::now());
                 }
                 if w.within_lag(&out, lag) {
                     break;
