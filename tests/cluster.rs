@@ -330,6 +330,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
         episode_reward: 0.0,
         losses: Default::default(),
         grad,
+        wants_weights: false,
     };
     let mut nan = vec![0.0f32; n];
     nan[5] = f32::NAN;
@@ -779,6 +780,7 @@ fn roles(acl: bool) {
                 episode_reward: 0.0,
                 losses: Default::default(),
                 grad: vec![1.0; n],
+                wants_weights: false,
             };
             let env = proto::Envelope {
                 run: run.clone(),

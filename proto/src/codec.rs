@@ -35,8 +35,13 @@ pub fn max_binary_len(n: usize) -> usize {
 const KIND_GRADIENT: u8 = 1;
 const KIND_WEIGHTS: u8 = 2;
 /// The kind byte's high nibble: how the vector's numbers are written
-/// ([`Dtype`]); its low nibble is the kind of message.
+/// ([`Dtype`]); its low three bits are the kind of message.
 const DTYPE_SHIFT: u8 = 4;
+/// The kind byte's bit 3, on a gradient: its sender wants the weights that
+/// include it ([`Gradient::wants_weights`]).
+const WANTS_WEIGHTS: u8 = 0x08;
+/// The kind byte's bits that name the kind of message.
+const KIND_BITS: u8 = 0x07;
 
 /// How a binary message writes its vector's numbers. The receiver reads
 /// either: the kind byte says which (an f32 message is byte for byte what
@@ -99,7 +104,7 @@ pub fn bf16_value(bits: u16) -> f32 {
 
 /// `v` as the little-endian bytes a message of `dtype` carries: the f32s
 /// themselves (borrowed, on a little-endian host), or their bf16 roundings
-/// written into `scratch` (cleared first; keep it to save an allocation).
+/// written into `scratch` (overwritten; keep it to save an allocation and a clearing).
 pub fn vector_bytes<'a>(v: &'a [f32], dtype: Dtype, scratch: &'a mut Vec<u8>) -> &'a [u8] {
     match dtype {
         Dtype::F32 if cfg!(target_endian = "little") => bytemuck::cast_slice(v),
@@ -109,8 +114,12 @@ pub fn vector_bytes<'a>(v: &'a [f32], dtype: Dtype, scratch: &'a mut Vec<u8>) ->
             scratch
         }
         Dtype::Bf16 => {
-            scratch.clear();
-            scratch.resize(2 * v.len(), 0);
+            // every byte is written below: a kept buffer of the right
+            // length is not cleared first
+            if scratch.len() != 2 * v.len() {
+                scratch.clear();
+                scratch.resize(2 * v.len(), 0);
+            }
             // a plain loop over fixed-size chunks: it vectorizes
             for (out, x) in scratch.as_chunks_mut::<2>().0.iter_mut().zip(v) {
                 *out = bf16_bits(*x).to_le_bytes();
@@ -352,6 +361,8 @@ struct Frame<'a> {
     body: &'a [u8],
     /// How the vector's numbers are written.
     dtype: Dtype,
+    /// The kind byte's [`WANTS_WEIGHTS`] flag.
+    wants: bool,
     /// The vector's length.
     n: usize,
     /// Where the vector starts.
@@ -383,7 +394,9 @@ fn frame<'a>(
     }
     let k = r.u8("kind")?;
     let dtype = Dtype::from_code(k >> DTYPE_SHIFT);
-    let Some(dtype) = dtype.filter(|_| k & 0x0F == kind) else {
+    // the flag belongs to gradients only
+    let flag_ok = k & WANTS_WEIGHTS == 0 || kind == KIND_GRADIENT;
+    let Some(dtype) = dtype.filter(|_| k & KIND_BITS == kind && flag_ok) else {
         return Err(DecodeError::WrongKind {
             got: k,
             expected: kind,
@@ -429,6 +442,7 @@ fn frame<'a>(
         sender,
         body,
         dtype,
+        wants: k & WANTS_WEIGHTS != 0,
         n,
         vector_at,
     })
@@ -471,13 +485,13 @@ fn decode_binary<T: DeserializeOwned>(
     expected_len: Option<usize>,
 ) -> Result<(Envelope, T, Vec<f32>), DecodeError> {
     let mut vec = Vec::new();
-    let (env, meta) = decode_binary_into(parts, kind, run, expected_len, &mut vec, true)?;
+    let (env, meta, _) = decode_binary_into(parts, kind, run, expected_len, &mut vec, true)?;
     Ok((env, meta, vec))
 }
 
 /// As [`decode_binary`], the vector written into `vec` (resized; left
 /// alone without `vector`): a buffer the caller keeps saves an allocation
-/// per message.
+/// per message. Also the kind byte's [`WANTS_WEIGHTS`] flag.
 fn decode_binary_into<T: DeserializeOwned>(
     parts: &[&[u8]],
     kind: u8,
@@ -485,7 +499,7 @@ fn decode_binary_into<T: DeserializeOwned>(
     expected_len: Option<usize>,
     vec: &mut Vec<f32>,
     vector: bool,
-) -> Result<(Envelope, T), DecodeError> {
+) -> Result<(Envelope, T, bool), DecodeError> {
     let total = parts.iter().map(|p| p.len()).sum();
     let mut scratch = Vec::new();
     let f = frame(prefix(parts, &mut scratch), total, kind, run, expected_len)?;
@@ -506,7 +520,13 @@ fn decode_binary_into<T: DeserializeOwned>(
             sender: f.sender,
         },
         meta,
+        f.wants,
     ))
+}
+
+/// A gradient's kind byte before its [`Dtype`]: the kind and its flag.
+fn gradient_kind(g: &Gradient) -> u8 {
+    KIND_GRADIENT | if g.wants_weights { WANTS_WEIGHTS } else { 0 }
 }
 
 /// Encodes a gradient, its vector as f32.
@@ -516,7 +536,7 @@ pub fn encode_gradient(env: &Envelope, g: &Gradient) -> Vec<u8> {
 
 /// Encodes a gradient, its vector as `dtype`.
 pub fn encode_gradient_as(env: &Envelope, g: &Gradient, dtype: Dtype) -> Vec<u8> {
-    encode_binary(KIND_GRADIENT, env, g, &g.grad, dtype)
+    encode_binary(gradient_kind(g), env, g, &g.grad, dtype)
 }
 
 /// The first part of [`encode_gradient_as`] of `g` with a vector of
@@ -526,7 +546,7 @@ pub fn encode_gradient_as(env: &Envelope, g: &Gradient, dtype: Dtype) -> Vec<u8>
 /// vector once.
 pub fn gradient_header(env: &Envelope, g: &Gradient, grad_len: usize, dtype: Dtype) -> Vec<u8> {
     let mut out = Vec::new();
-    header_into(&mut out, KIND_GRADIENT, dtype, env, g, grad_len, 0);
+    header_into(&mut out, gradient_kind(g), dtype, env, g, grad_len, 0);
     out
 }
 
@@ -553,8 +573,9 @@ pub fn decode_gradient_into(
     expected_len: Option<usize>,
     grad: &mut Vec<f32>,
 ) -> Result<(Envelope, Gradient), DecodeError> {
-    let (env, g): (Envelope, Gradient) =
+    let (env, mut g, wants): (Envelope, Gradient, bool) =
         decode_binary_into(parts, KIND_GRADIENT, run, expected_len, grad, true)?;
+    g.wants_weights = wants;
     if !g.episode_reward.is_finite() {
         return Err(DecodeError::NonFinite("episode_reward"));
     }
@@ -584,14 +605,15 @@ pub fn decode_weights_header(
     run: &str,
     expected_len: Option<usize>,
 ) -> Result<(Envelope, Weights), DecodeError> {
-    decode_binary_into(
+    let (env, w, _) = decode_binary_into(
         parts,
         KIND_WEIGHTS,
         run,
         expected_len,
         &mut Vec::new(),
         false,
-    )
+    )?;
+    Ok((env, w))
 }
 
 /// The first part of [`encode_weights_from`] of `w` with a vector of

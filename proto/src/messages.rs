@@ -24,6 +24,12 @@ pub struct Gradient {
     /// The flat gradient (travels as raw bytes, not in the bincode body).
     #[serde(skip)]
     pub grad: Vec<f32>,
+    /// Its sender wants the weights that include it (the last gradient of
+    /// a worker's round, which the worker takes new weights after): the
+    /// server broadcasts once it is applied. Travels as a flag of the
+    /// message's kind byte, not in the bincode body.
+    #[serde(skip)]
+    pub wants_weights: bool,
 }
 
 /// A segment's A3C loss terms, each a mean per step (the server shows the

@@ -20,6 +20,7 @@ fn grad(n: usize) -> Gradient {
         episode_reward: 3.0,
         losses: Default::default(),
         grad: (0..n).map(|i| i as f32 * 0.5 - 1.0).collect(),
+        wants_weights: false,
     }
 }
 
@@ -435,6 +436,29 @@ fn a_bf16_message_is_half_the_bytes_and_refuses_what_f32_refuses() {
         decode_gradient(&encode_gradient_as(&env(), &big, Dtype::Bf16), "run1", None),
         Err(DecodeError::NonFinite("vector"))
     );
+    // the wants-weights flag travels in the kind byte, for gradients only
+    let wants = Gradient {
+        wants_weights: true,
+        ..grad(3)
+    };
+    let wb = encode_gradient_as(&env(), &wants, Dtype::Bf16);
+    assert!(decode_gradient(&wb, "run1", None).unwrap().1.wants_weights);
+    assert!(!decode_gradient(&b, "run1", None).unwrap().1.wants_weights);
+    let mut flagged = encode_weights(
+        &env(),
+        &Weights {
+            version: 1,
+            incarnation: 1,
+            episodes: 0,
+            acks: Default::default(),
+            weights: vec![1.0],
+        },
+    );
+    flagged[6] |= 0x08;
+    assert!(matches!(
+        decode_weights(&flagged, "run1", None),
+        Err(DecodeError::WrongKind { .. })
+    ));
     // and a NaN stays one
     big.grad[2] = f32::NAN;
     assert_eq!(

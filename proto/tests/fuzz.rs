@@ -62,6 +62,7 @@ fn valid_messages() -> Vec<Vec<u8>> {
         episode_reward: 4.0,
         losses: Default::default(),
         grad: (0..64).map(|i| i as f32 * 0.5).collect(),
+        wants_weights: false,
     };
     let w = Weights {
         version: 5,
@@ -162,6 +163,7 @@ fn big_gradient(n: usize) -> Vec<u8> {
         episode_reward: 1.0,
         losses: Default::default(),
         grad: vec![0.5; n],
+        wants_weights: false,
     };
     encode_gradient(&envelope(), &g)
 }

@@ -291,6 +291,7 @@ fn sample_gradient(n: usize, dtype: proto::Dtype) -> Vec<u8> {
             episode_reward: 0.0,
             losses: Default::default(),
             grad: vec![1e-6; n],
+            wants_weights: false,
         },
         dtype,
     )
@@ -442,7 +443,10 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
     cfg.net.listen = format!("tcp/127.0.0.1:{port}");
     cfg.net.connect = cfg.net.listen.clone();
     cfg.net.shared_memory = transport == Transport::Shm;
-    cfg.net.wire = wire;
+    cfg.net.wire = match wire {
+        proto::Dtype::F32 => net::Wire::F32,
+        proto::Dtype::Bf16 => net::Wire::Bf16,
+    };
     cfg.net.zenoh_config = spec.zenoh_config.clone();
     cfg.train.episodes = u64::MAX / 2;
     cfg.train.judge_every = 0;
@@ -495,6 +499,8 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                     episode_reward: 0.0,
                     losses: Default::default(),
                     grad: vec![1e-6; n],
+                    // it waits for each one's weights
+                    wants_weights: true,
                 };
                 let t0 = Instant::now();
                 publ.put(message(&rtt_pool, &me, &g, wire, &mut scratch))
@@ -582,6 +588,7 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                     episode_reward: 0.0,
                     losses: Default::default(),
                     grad: vec![1e-6; n],
+                    wants_weights: false,
                 };
                 while t0.elapsed() < deadline {
                     let (version, ack) = *seen.borrow_and_update();
@@ -594,6 +601,8 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                     }
                     g.seq += 1;
                     g.base_version = version;
+                    // the last before the bound: it waits for these
+                    g.wants_weights = g.seq - ack >= lag;
                     publ.put(message(&pool, &me, &g, wire, &mut scratch))
                         .await
                         .zerr()?;

@@ -70,6 +70,7 @@ pub fn spawn(
                     episode_reward: 0.0,
                     losses: Default::default(),
                     grad: vec![1e-9; n_params],
+                    wants_weights: false,
                 };
                 session
                     .put(&key, proto::encode_gradient(&me, &g))

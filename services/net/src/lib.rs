@@ -56,12 +56,39 @@ pub struct NetConfig {
     /// zenoh's shared memory, a 16-MiB pool per session, and fall back to
     /// the link between hosts (or when either side has it off).
     pub shared_memory: bool,
-    /// How gradients and weights write their numbers on the wire: `f32`
-    /// (exact) or `bf16` (half the bytes; the server keeps f32 master
-    /// weights and optimizer state, and only what crosses the wire is
-    /// rounded). Each sender uses its own setting; every receiver reads
-    /// both.
-    pub wire: proto::Dtype,
+    /// How gradients and weights write their numbers on the wire
+    /// ([`NetConfig::dtype`]). Each sender uses its own setting; every
+    /// receiver reads both.
+    pub wire: Wire,
+}
+
+/// `net.wire`: how a sender writes the numbers of its gradients and
+/// weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Wire {
+    /// bf16 when `shared_memory` is off (everything then crosses a link),
+    /// f32 when it is on (same-host peers map the message and a rounding
+    /// would save no bytes on a link).
+    #[default]
+    Auto,
+    /// Exact.
+    F32,
+    /// Half the bytes: the server keeps f32 master weights and f32
+    /// optimizer state, and only what crosses the wire is rounded.
+    Bf16,
+}
+
+impl NetConfig {
+    /// The format this sender writes its vectors in (`wire`, with `auto`
+    /// resolved).
+    pub fn dtype(&self) -> proto::Dtype {
+        match self.wire {
+            Wire::Auto if self.shared_memory => proto::Dtype::F32,
+            Wire::Auto | Wire::Bf16 => proto::Dtype::Bf16,
+            Wire::F32 => proto::Dtype::F32,
+        }
+    }
 }
 
 impl Default for NetConfig {
@@ -73,7 +100,7 @@ impl Default for NetConfig {
             require_auth: false,
             insecure: false,
             shared_memory: true,
-            wire: proto::Dtype::F32,
+            wire: Wire::Auto,
         }
     }
 }
@@ -378,6 +405,25 @@ mod tests {
         // a whole message fits the transmit queue
         for cfg in [&l, &c] {
             assert_eq!(get(cfg, DATA_QUEUE), DATA_QUEUE_BATCHES.to_string());
+        }
+    }
+
+    #[test]
+    fn auto_wire_is_bf16_exactly_when_shared_memory_is_off() {
+        let with = |wire, shared_memory| {
+            NetConfig {
+                wire,
+                shared_memory,
+                ..NetConfig::default()
+            }
+            .dtype()
+        };
+        assert_eq!(NetConfig::default().wire, Wire::Auto);
+        assert_eq!(with(Wire::Auto, true), proto::Dtype::F32);
+        assert_eq!(with(Wire::Auto, false), proto::Dtype::Bf16);
+        for shm in [true, false] {
+            assert_eq!(with(Wire::F32, shm), proto::Dtype::F32);
+            assert_eq!(with(Wire::Bf16, shm), proto::Dtype::Bf16);
         }
     }
 

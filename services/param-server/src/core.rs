@@ -98,8 +98,12 @@ pub struct ServerState {
     steps_total: u64,
     /// Start of this incarnation.
     pub started: Instant,
-    /// Weights changed since the last broadcast.
+    /// Weights (or acks) changed since the last broadcast.
     pub dirty: bool,
+    /// A gradient whose sender wants the weights that include it
+    /// (`Gradient::wants_weights`) was acknowledged since the last
+    /// broadcast: broadcast now.
+    pub wanted: bool,
     /// What the inbox shed (set by the compute loop).
     pub shed: Shed,
     /// What the weights broadcaster did (set by the compute loop).
@@ -172,6 +176,7 @@ impl ServerState {
             steps_total: 0,
             started: Instant::now(),
             dirty: true,
+            wanted: false,
             shed: Shed::default(),
             broadcast: BroadcastStats::default(),
         })
@@ -226,6 +231,7 @@ impl ServerState {
         };
         self.ack(worker, g.seq);
         self.dirty = true;
+        self.wanted |= g.wants_weights;
         if g.incarnation != self.incarnation {
             self.rejected.stale += 1;
             return GradOutcome::Dropped("computed on another server incarnation's weights".into());
@@ -509,8 +515,41 @@ mod tests {
                 episode_reward: 0.0,
                 losses: Default::default(),
                 grad: vec![value; c.learner.weights.len()],
+                wants_weights: false,
             },
         )
+    }
+
+    #[test]
+    fn a_gradient_whose_sender_wants_the_weights_asks_for_a_broadcast() {
+        let mut c = core();
+        let env = proto::Envelope {
+            run: "r".into(),
+            sender: "w".into(),
+        };
+        let with = |c: &ServerState, seq, wants_weights| {
+            let mut parts = grad(c, seq, 0, 42, 0.1);
+            let (_, mut g) = proto::decode_gradient(&parts, "r", None).unwrap();
+            g.wants_weights = wants_weights;
+            parts = proto::encode_gradient(&env, &g);
+            parts
+        };
+        c.dirty = false;
+        let m = with(&c, 1, false);
+        assert!(matches!(c.on_gradient("w", &m), GradOutcome::Applied(_)));
+        assert!(c.dirty && !c.wanted, "mid-round: no cue");
+        let m = with(&c, 2, true);
+        assert!(matches!(c.on_gradient("w", &m), GradOutcome::Applied(_)));
+        assert!(c.wanted, "the round's last");
+        // a wanted gradient that is dropped still asks: its sender waits
+        // for the ack
+        c.wanted = false;
+        let mut m = with(&c, 3, true);
+        let (_, mut g) = proto::decode_gradient(&m, "r", None).unwrap();
+        g.incarnation = 7;
+        m = proto::encode_gradient(&env, &g);
+        assert!(matches!(c.on_gradient("w", &m), GradOutcome::Dropped(_)));
+        assert!(c.wanted);
     }
 
     #[test]

@@ -39,6 +39,12 @@ use crate::inbox::{Inbound, Inbox, Limits};
 /// third costs a few percent of env steps/s (docs/RESULTS.md, session 10).
 const JUDGE_SHARE: f64 = 1.0 / 3.0;
 
+/// The longest changed weights wait for a broadcast that no worker asked
+/// for (`Gradient::wants_weights`): fresh enough for a worker that starts
+/// its round between other workers' rounds, for watchers and for
+/// gradients whose sender asked for nothing.
+const BROADCAST_EVERY: Duration = Duration::from_millis(10);
+
 /// What the server is started with.
 #[derive(Debug, Clone)]
 pub struct ServerOptions {
@@ -362,7 +368,7 @@ fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
         me,
         &weights_meta(core),
         &core.learner.weights,
-        core.cfg.net.wire,
+        core.cfg.net.dtype(),
     )
 }
 
@@ -388,7 +394,7 @@ fn weights_message(
     scratch: &mut Vec<u8>,
 ) -> ZBytes {
     let w = &core.learner.weights;
-    let dtype = core.cfg.net.wire;
+    let dtype = core.cfg.net.dtype();
     let header = proto::weights_header(me, &weights_meta(core), w.len(), dtype);
     shm.wrap_parts(&[&header, proto::vector_bytes(w, dtype, scratch)])
 }
@@ -505,6 +511,7 @@ fn compute_loop(
     };
     let mut said_waiting = false;
     let mut wire_scratch = Vec::new();
+    let mut last_broadcast = Instant::now();
     core.dirty = false;
     let completed = loop {
         if stop.load(Ordering::SeqCst) {
@@ -631,7 +638,13 @@ fn compute_loop(
                 finished = true;
             }
         }
-        if core.dirty {
+        // broadcast when a worker wants the weights (the last gradient of
+        // its round is in them), and otherwise at most every
+        // BROADCAST_EVERY: a gradient in the middle of a round is no
+        // worker's cue, and each broadcast goes to every worker
+        if core.dirty && (core.wanted || last_broadcast.elapsed() >= BROADCAST_EVERY) {
+            last_broadcast = Instant::now();
+            core.wanted = false;
             let w = weights_message(me, core, shm, &mut wire_scratch);
             current.set(w.clone());
             if current.is_open() {

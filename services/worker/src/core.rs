@@ -224,7 +224,7 @@ impl WorkerState {
             first: None,
             per_round: cfg.train.gradients_per_round() as u64,
             grad: Vec::new(),
-            wire: cfg.net.wire,
+            wire: cfg.net.dtype(),
             wire_scratch: Vec::new(),
         })
     }
@@ -359,6 +359,7 @@ impl WorkerState {
                        seq: &mut u64,
                        grad: &[f32],
                        scratch: &mut Vec<u8>,
+                       wants_weights: bool,
                        (steps, period, reward, loss): (usize, usize, f64, LossParts)|
          -> Result<(), E> {
             *seq += 1;
@@ -371,6 +372,7 @@ impl WorkerState {
                 episode_reward: reward,
                 losses: loss.per_step(steps),
                 grad: Vec::new(),
+                wants_weights,
             };
             let header = proto::gradient_header(me, &g, grad.len(), dtype);
             send(&[&header, proto::vector_bytes(grad, dtype, scratch)])
@@ -380,7 +382,8 @@ impl WorkerState {
             // gradient, in walker order (one walker: the joint segment
             // below is its segment)
             let segments = rollout::collect_lockstep(&mut self.rollouts, &self.policy)?;
-            for (r, c) in self.rollouts.iter().zip(segments) {
+            let last = segments.len().saturating_sub(1);
+            for (k, (r, c)) in self.rollouts.iter().zip(segments).enumerate() {
                 let loss =
                     self.policy
                         .gradient_fast_into(&c.batch, r.loss_weights(), &mut self.grad)?;
@@ -390,6 +393,8 @@ impl WorkerState {
                     &mut self.seq,
                     &self.grad,
                     &mut self.wire_scratch,
+                    // the round's last: the worker takes weights after it
+                    k == last,
                     what,
                 )?;
                 ended.extend(c.episode);
@@ -411,6 +416,7 @@ impl WorkerState {
                 &mut self.seq,
                 &self.grad,
                 &mut self.wire_scratch,
+                true,
                 what,
             )?;
             ended = joint.episodes;
@@ -684,7 +690,7 @@ mod tests {
         c.train.walker_gradients = runs::WalkerGradients::Sum;
         let (l, t) = (live(&[42]), Instant::now());
         let mut exact = WorkerState::new(&c, "w0").unwrap();
-        c.net.wire = proto::Dtype::Bf16;
+        c.net.wire = net::Wire::Bf16;
         let mut s = WorkerState::new(&c, "w0").unwrap();
         // weights sent as bf16 load as their roundings
         let n = s.policy.net.len();
