@@ -192,6 +192,9 @@ impl RunConfig {
                     let at = text[a..b].trim();
                     if p == "." || p.is_empty() {
                         at.to_string()
+                    } else if p == at || p.ends_with(&format!(".{at}")) {
+                        // the path already names the unknown key
+                        p.to_string()
                     } else {
                         format!("{p}.{at}")
                     }

@@ -21,6 +21,11 @@ fn configs_default_toml_is_the_built_in_default() {
 fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
     for (text, key) in [
         ("[train]\nepisodez = 3\n", "train.episodez"),
+        // an unknown key among known ones
+        (
+            "[train]\nepisodes = 3\nepisodez = 3\nworkers = 2\n",
+            "train.episodez",
+        ),
         ("[walker]\nleg_length = \"long\"\n", "walker.leg_length"),
         ("[agent]\nsigma_init = \"wide\"\n", "agent.sigma_init"),
         ("[agent.period]\nbase = 2.5\n", "agent.period.base"),
@@ -78,7 +83,8 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
         ("[net]\nshared_memory = \"yes\"\n", "net.shared_memory"),
     ] {
         let e = RunConfig::from_toml(text).unwrap_err().to_string();
-        assert!(e.contains(key), "{text:?}: {e}");
+        // the key exactly, as the message quotes it
+        assert!(e.contains(&format!("`{key}`")), "{text:?}: {e}");
     }
     let e = RunConfig::from_toml("\n\n[train]\nepisodez = 3\n")
         .unwrap_err()
