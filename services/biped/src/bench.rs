@@ -588,7 +588,9 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                     episode_reward: 0.0,
                     losses: Default::default(),
                     grad: vec![1e-6; n],
-                    wants_weights: false,
+                    // a window of in-flight gradients moves on with every
+                    // ack: each gradient asks for the weights
+                    wants_weights: true,
                 };
                 while t0.elapsed() < deadline {
                     let (version, ack) = *seen.borrow_and_update();
@@ -601,8 +603,6 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                     }
                     g.seq += 1;
                     g.base_version = version;
-                    // the last before the bound: it waits for these
-                    g.wants_weights = g.seq - ack >= lag;
                     publ.put(message(&pool, &me, &g, wire, &mut scratch))
                         .await
                         .zerr()?;
