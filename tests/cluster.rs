@@ -994,38 +994,45 @@ fn a_full_disk_holds_back_the_run_files_but_not_training_and_loses_no_episode() 
         );
     };
     prlimit(&limit.to_string());
-    let ck_before = c.newest_checkpoint();
     // training goes on: the server counts episodes the file cannot hold
     // (the server's own log is under the same limit: the test reads the
     // files and the progress, not the log)
     let rt = process::runtime().unwrap();
     let endpoint = c.endpoint();
     let run = c.run.clone();
-    let on_disk = rt.block_on(async {
+    let (ck_full, on_disk) = rt.block_on(async {
         let session = client(&endpoint, None).await;
-        let p = progress_until(
-            &session,
-            &run,
-            120,
-            "40 episodes counted past the file",
-            |p| p.episodes >= c.episodes() + 40,
-        )
+        let sub = session
+            .declare_subscriber(proto::keys::progress(&run))
+            .await
+            .unwrap();
+        progress_on(&sub, &run, 120, "40 episodes counted past the file", |p| {
+            p.episodes >= c.episodes() + 40
+        })
+        .await;
+        // the server has been refusing writes for 40 episodes: a checkpoint
+        // written before the limit (and renamed just after it) is in place
+        // by now, and none may follow while the limit holds
+        let ck_full = c.newest_checkpoint();
+        let p = progress_on(&sub, &run, 120, "40 more episodes past the file", |p| {
+            p.episodes >= c.episodes() + 80
+        })
         .await;
         session.close().await.unwrap();
-        p.episodes
+        (ck_full, p.episodes)
     });
     assert!(c.procs[server].running(), "{}", c.logs());
     assert!(fs::metadata(&metrics).unwrap().len() <= limit);
     assert_eq!(
         c.newest_checkpoint(),
-        ck_before,
+        ck_full,
         "no checkpoint while the disk is full"
     );
     // space returns: the kept lines are written, checkpoints resume
     prlimit("unlimited");
     c.wait_episodes(on_disk, 60);
     c.wait_for("a new checkpoint", 60, || {
-        (c.newest_checkpoint() != ck_before).then_some(())
+        (c.newest_checkpoint() != ck_full).then_some(())
     });
     c.procs[server].terminate();
     let s = c.wait_summary(60);
