@@ -39,10 +39,11 @@ use crate::inbox::{Inbound, Inbox, Limits};
 /// third costs a few percent of env steps/s (docs/RESULTS.md, session 10).
 const JUDGE_SHARE: f64 = 1.0 / 3.0;
 
-/// The longest changed weights wait for a broadcast that no worker asked
-/// for (`Gradient::wants_weights`): fresh enough for a worker that starts
-/// its round between other workers' rounds, for watchers and for
-/// gradients whose sender asked for nothing.
+/// Changed weights that no worker asked for (`Gradient::wants_weights`)
+/// are broadcast once this long has passed since the last broadcast (at
+/// the compute loop's next turn, which comes at least every 20 ms): fresh
+/// enough for a worker that starts its round between other workers'
+/// rounds, for watchers, and for gradients whose sender asked for nothing.
 const BROADCAST_EVERY: Duration = Duration::from_millis(10);
 
 /// What the server is started with.
