@@ -95,10 +95,7 @@ fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
         wait_alive(&session, &run, "worker", 1, 60).await;
         // a second of the server's progress with one worker: no weights
         // answered, nothing applied, no episode counted
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
+        let sub = progress_subscriber(&session, &run).await;
         let p0 = progress_on(&sub, &run, 60, "the server sees w0", |p| {
             p.workers_alive == 1
         })
@@ -145,10 +142,7 @@ fn a_worker_killed_with_sigkill_does_not_stop_training() {
     let (endpoint, run) = (c.endpoint(), c.run.clone());
     let p = rt.block_on(async {
         let session = client(&endpoint, None).await;
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
+        let sub = progress_subscriber(&session, &run).await;
         let gone = progress_on(&sub, &run, 60, "the server sees w0 gone", |p| {
             p.workers_alive == 2
         })
@@ -1002,10 +996,7 @@ fn a_full_disk_holds_back_the_run_files_but_not_training_and_loses_no_episode() 
     let run = c.run.clone();
     let (ck_full, on_disk) = rt.block_on(async {
         let session = client(&endpoint, None).await;
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
+        let sub = progress_subscriber(&session, &run).await;
         progress_on(&sub, &run, 120, "40 episodes counted past the file", |p| {
             p.episodes >= c.episodes() + 40
         })

@@ -34,10 +34,7 @@ fn a_client_flooding_gradients_cannot_starve_the_workers_nor_grow_the_server() {
     rt.block_on(async {
         let session = client(&endpoint, None).await;
         wait_alive(&session, &run, "worker", 2, 60).await;
-        let sub = session
-            .declare_subscriber(proto::keys::progress(&run))
-            .await
-            .unwrap();
+        let sub = progress_subscriber(&session, &run).await;
         let both = |p: &proto::Progress| applied(p, "w0") > 0 && applied(p, "w1") > 0;
         let p0 = progress_on(&sub, &run, 60, "both workers train", both).await;
         // the unflooded rate: 8 s of the server's own clock

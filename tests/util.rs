@@ -273,6 +273,17 @@ pub async fn put_all(session: &zenoh::Session, messages: &[(String, Vec<u8>)]) {
     }
 }
 
+/// A subscriber to `run`'s progress (for [`progress_on`]).
+pub async fn progress_subscriber(
+    session: &zenoh::Session,
+    run: &str,
+) -> zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>> {
+    session
+        .declare_subscriber(proto::keys::progress(run))
+        .await
+        .unwrap()
+}
+
 /// Follows `run`'s progress until `done` accepts a message (it may also
 /// assert on each one); fails after `secs`, or after 30 s without a
 /// message, naming `what`.
@@ -283,10 +294,7 @@ pub async fn progress_until(
     what: &str,
     done: impl FnMut(&proto::Progress) -> bool,
 ) -> proto::Progress {
-    let sub = session
-        .declare_subscriber(proto::keys::progress(run))
-        .await
-        .unwrap();
+    let sub = progress_subscriber(session, run).await;
     progress_on(&sub, run, secs, what, done).await
 }
 
