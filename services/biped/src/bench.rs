@@ -41,6 +41,15 @@ pub struct BenchResult {
     pub limit_round_trip_ms: f64,
     /// A memcpy of the gradient's bytes (ms, median).
     pub memcpy_ms: f64,
+    /// zenoh alone, on the same transport, sessions and config: messages of
+    /// the gradient's size per second that one subscriber receives from
+    /// `workers` publishers putting as fast as zenoh takes them, with
+    /// nothing decoded, applied or sent back. Every applied gradient
+    /// crosses the wire once, so no server can apply more than this.
+    pub limit_applied_per_s: f64,
+    /// CPU (ms, this whole process: senders, receiver, zenoh) per message
+    /// in that ceiling's run: what moving one gradient's bytes costs.
+    pub limit_cpu_ms_per_message: f64,
     /// Bytes of one gradient message (up, worker to server).
     pub message_bytes: usize,
     /// Bytes of one weights message (down, server to each worker).
@@ -162,11 +171,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
             "references: memcpy of {bytes} bytes {memcpy_ms:.3} ms, loopback TCP echo {echo_ms:.3} ms"
         );
         println!(
-            "{:>7} {:>9} {:>5} {:>12} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12} {:>9} {:>9}",
+            "{:>7} {:>9} {:>5} {:>12} {:>12} {:>10} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12} {:>9} {:>9}",
             "workers",
             "transport",
             "wire",
             "applied/s",
+            "zenoh max/s",
+            "cpu ms/msg",
             "rtt ms",
             "rtt/echo",
             "stale",
@@ -198,17 +209,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 zenoh_config: a.zenoh_config.clone(),
             };
             let mut r = measure(&spec)?;
+            (r.limit_applied_per_s, r.limit_cpu_ms_per_message) =
+                zenoh_ceiling(&spec, r.message_bytes)?;
             r.memcpy_ms = memcpy_ms;
             r.limit_round_trip_ms = echo_ms;
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "{:>7} {:>9} {:>5} {:>12.0} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0} {:>9} {:>9}",
+                    "{:>7} {:>9} {:>5} {:>12.0} {:>12.0} {:>10.3} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0} {:>9} {:>9}",
                     r.workers,
                     r.transport,
                     wire_name(r.wire),
                     r.applied_per_s,
+                    r.limit_applied_per_s,
+                    r.limit_cpu_ms_per_message,
                     r.round_trip_ms,
                     r.round_trip_ms / r.limit_round_trip_ms,
                     r.staleness_mean,
@@ -418,6 +433,89 @@ async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, 
             "the server did not answer"
         );
     }
+}
+
+/// zenoh's own ceiling for `spec`: `spec.workers` client sessions put
+/// messages of `bytes` bytes (written into their shared-memory pools where
+/// the transport has them, as a worker's are) to a peer session that
+/// listens, as fast as zenoh takes them (congestion control `Block`, no
+/// window), for `spec.seconds`; returns the messages per second its one
+/// subscriber received and the process's CPU milliseconds per message. No decode, no apply, nothing sent back: the
+/// transport's limit for a gradient's bytes with these sessions and this
+/// config, the bound of `applied_per_s`.
+pub fn zenoh_ceiling(spec: &Spec, bytes: usize) -> Result<(f64, f64)> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::Arc;
+    let mut net_cfg = runs::RunConfig::default().net;
+    net_cfg.listen = format!("tcp/127.0.0.1:{}", spec.port);
+    net_cfg.shared_memory = spec.transport == Transport::Shm;
+    net_cfg.zenoh_config = spec.zenoh_config.clone();
+    let key = format!("bench/ceiling/{}", spec.port);
+    let rt = process::runtime()?;
+    rt.block_on(async move {
+        let listener = net::open(&net_cfg, net::Role::Listen, &net_cfg.listen).await?;
+        let received = Arc::new(AtomicU64::new(0));
+        let counter = received.clone();
+        let _sub = listener
+            .declare_subscriber(&key)
+            .callback(move |sample| {
+                // touch the bytes as a decoder would begin to: its length
+                if sample.payload().len() == bytes {
+                    counter.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await
+            .zerr()?;
+        let mut sessions = Vec::new();
+        for _ in 0..spec.workers.max(1) {
+            sessions.push(net::open(&net_cfg, net::Role::Connect, &net_cfg.listen).await?);
+        }
+        // the subscriber's declaration reaches every client before timing
+        let warm = Instant::now();
+        while received.load(Ordering::Relaxed) < sessions.len() as u64 {
+            for s in &sessions {
+                s.put(&key, vec![0u8; bytes]).await.zerr()?;
+            }
+            anyhow::ensure!(
+                warm.elapsed() < Duration::from_secs(30),
+                "zenoh's ceiling: the subscriber received nothing in 30 s"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let deadline = Duration::from_secs_f64(spec.seconds);
+        let r0 = received.load(Ordering::Relaxed);
+        let cpu0 = cpu_seconds_in(std::path::Path::new("/proc/self/stat"));
+        let t0 = Instant::now();
+        let mut tasks = Vec::new();
+        for s in &sessions {
+            let (s, key) = (s.clone(), key.clone());
+            let pool = net::ShmPool::new(&net_cfg, bytes, 8, "the bench's messages");
+            tasks.push(tokio::spawn(async move {
+                let publ = s
+                    .declare_publisher(key)
+                    .congestion_control(CongestionControl::Block)
+                    .await
+                    .zerr()?;
+                let body = vec![1u8; bytes];
+                while t0.elapsed() < deadline {
+                    publ.put(pool.wrap(&body)).await.zerr()?;
+                }
+                anyhow::Ok(())
+            }));
+        }
+        for t in tasks {
+            t.await??;
+        }
+        let got = received.load(Ordering::Relaxed) - r0;
+        let rate = got as f64 / t0.elapsed().as_secs_f64();
+        let cpu_ms = (cpu_seconds_in(std::path::Path::new("/proc/self/stat")) - cpu0) * 1e3
+            / got.max(1) as f64;
+        for s in sessions {
+            let _ = s.close().await;
+        }
+        let _ = listener.close().await;
+        Ok((rate, cpu_ms))
+    })
 }
 
 /// Gradients each synthetic worker keeps in flight (not yet acknowledged
@@ -654,6 +752,8 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
             round_trip_ms: rtt,
             limit_round_trip_ms: f64::NAN,
             memcpy_ms: f64::NAN,
+            limit_applied_per_s: f64::NAN,
+            limit_cpu_ms_per_message: f64::NAN,
             message_bytes: sample_gradient(n, wire).len(),
             weights_bytes,
             staleness_mean: last.as_ref().map_or(f64::NAN, |p| p.staleness_mean),
