@@ -1,12 +1,19 @@
 #!/usr/bin/env python3
-"""A TCP relay that adds a fixed delay each way and counts the bytes.
+"""A TCP relay that adds a fixed delay each way, caps each direction's rate,
+and counts the bytes.
 
 deploy/wan/bench puts it between workers on a shaped docker network and a
-param-server on this host's loopback: this kernel has no netem, so the relay
-is the delay. Every chunk read is written `--delay-ms` after it arrived (a
-queue per direction, so the delay adds latency, not a cap on throughput).
-The byte counts (`down`: server to workers, `up`: workers to server) are
-written to `--stats` as JSON twice a second.
+param-server on this host's loopback: this kernel has neither netem nor ifb,
+so the relay is the delay, and the cap on the gradients' way up (tc on the
+bridge shapes only what leaves the host toward the containers). Every chunk
+read is written `--delay-ms` after it arrived (a queue per connection and
+direction, so the delay adds latency, not a cap on throughput). With
+`--rate-mbit R`, every direction is a link of R Mbit/s shared by all
+connections: a chunk of n bytes holds the link for 8n/R µs after the chunks
+before it, as a serialising link would, with a burst of 256 KiB (as the
+bench's tbf). The byte counts (`down`: server to
+workers, `up`: workers to server) are written to `--stats` as JSON twice a
+second.
 """
 import argparse
 import asyncio
@@ -17,7 +24,29 @@ import time
 counts = {"down": 0, "up": 0}
 
 
-async def pump(reader, writer, key, delay):
+class Link:
+    """One direction of a link of `rate` bytes/s, shared by every connection
+    (None: no cap), with a burst of `burst` bytes as tc's tbf has: a chunk
+    waits only for what the link owes beyond the burst, so the timer's
+    overshoot on short sleeps does not lower the rate."""
+
+    def __init__(self, rate, burst=256 * 1024):
+        self.rate = rate
+        self.burst = burst
+        self.free_at = 0.0
+
+    async def send(self, n):
+        if self.rate is None:
+            return
+        now = time.monotonic()
+        self.free_at = max(now, self.free_at) + n / self.rate
+        # the chunk's last byte leaves at free_at; the burst may run ahead
+        wait = self.free_at - now - self.burst / self.rate
+        if wait > 0:
+            await asyncio.sleep(wait)
+
+
+async def pump(reader, writer, key, delay, link):
     queue = asyncio.Queue()
 
     async def read():
@@ -36,6 +65,7 @@ async def pump(reader, writer, key, delay):
             wait = t + delay - time.monotonic()
             if wait > 0:
                 await asyncio.sleep(wait)
+            await link.send(len(data))
             writer.write(data)
             counts[key] += len(data)
             await writer.drain()
@@ -48,11 +78,15 @@ async def main():
     p.add_argument("--listen", required=True, help="HOST:PORT to accept workers on")
     p.add_argument("--to", required=True, help="HOST:PORT of the server")
     p.add_argument("--delay-ms", type=float, default=1.0)
+    p.add_argument("--rate-mbit", type=float, default=None,
+                   help="cap each direction at this many Mbit/s (default: no cap)")
     p.add_argument("--stats", required=True, help="file the byte counts go to")
     a = p.parse_args()
     lh, lp = a.listen.rsplit(":", 1)
     th, tp = a.to.rsplit(":", 1)
     delay = a.delay_ms / 1000.0
+    rate = None if a.rate_mbit is None else a.rate_mbit * 1e6 / 8
+    links = {"up": Link(rate), "down": Link(rate)}
 
     async def handle(r, w):
         try:
@@ -60,7 +94,8 @@ async def main():
         except OSError:
             w.close()
             return
-        await asyncio.gather(pump(r, sw, "up", delay), pump(sr, w, "down", delay))
+        await asyncio.gather(pump(r, sw, "up", delay, links["up"]),
+                             pump(sr, w, "down", delay, links["down"]))
 
     server = await asyncio.start_server(handle, lh, int(lp))
 
