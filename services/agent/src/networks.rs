@@ -1,4 +1,4 @@
-//! The actor and critic networks (DESIGN.md §2) in candle, with their
+//! The actor and critic networks (docs/MODEL.md, "Learning") in candle, with their
 //! parameters in one fixed, documented order.
 //!
 //! Parameter order of every flat weight or gradient vector:

@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-/// Disturbance presets of `biped eval` (DESIGN.md §1: a normal deviate
+/// Disturbance presets of `biped eval` (docs/MODEL.md, "Disturbances": a normal deviate
 /// added to θ̇⁺ at each impact, and a relative one on the push P), each
 /// calibrated per hip model with `cargo run --release -p walker --example
 /// probe` over 169 constant actions × 3 seeds from θ̇₀ = 1.25.

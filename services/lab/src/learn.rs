@@ -81,7 +81,7 @@ fn write_curves(
 /// `config.toml`, `metrics.jsonl` and `judged.jsonl` (the lines the
 /// param-server writes), the best judged `model.safetensors`,
 /// `summary.json`, and TensorBoard curves (`events.out.tfevents.*`: every
-/// episode, a tick every `train.progress_every`, the judgements at the
+/// episode, a tick every `1 / train.progress_hz` seconds, the judgements at the
 /// end). `tick` sees every episode as it is counted.
 pub fn learn(
     cfg: &RunConfig,

@@ -25,8 +25,8 @@ pub fn init_tracing() {
 /// The log filter when `RUST_LOG` is unset.
 pub const DEFAULT_LOG: &str = "info,zenoh=error";
 
-/// Keeps candle (rayon) on one thread per process (DESIGN.md §3: one core
-/// per walker) unless `RAYON_NUM_THREADS` says otherwise. Call it first in
+/// Keeps candle (rayon) on one thread per process (ARCHITECTURE.md,
+/// "Invariants") unless `RAYON_NUM_THREADS` says otherwise. Call it first in
 /// `main`, before any thread starts.
 pub fn one_compute_thread() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {

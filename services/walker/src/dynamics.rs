@@ -1,5 +1,5 @@
 //! The paper's equations (1)–(4), with the sign of eq. (4) corrected as in
-//! DESIGN.md §1.
+//! docs/MODEL.md ("The impact").
 
 use crate::ode::State;
 use crate::params::WalkerConfig;

@@ -144,7 +144,7 @@ pub enum SwingEnd {
     },
 }
 
-/// Integrates one swing phase from `y0` until the heel strike (DESIGN.md §1:
+/// Integrates one swing phase from `y0` until the heel strike (docs/MODEL.md, "The spring hip":
 /// the first crossing of `φ − 2θ` from positive to non-positive while
 /// `θ > θ_min`) or a fall. `observe` sees every accepted integrator step.
 /// Returns the end and the number of right-hand-side evaluations.

@@ -1,8 +1,8 @@
 //! The paper's 2D biped as an exact, fast and deterministic step-level
 //! simulator, with two hip models: the paper's robot, a position servo with a
-//! fixed strike angle (DESIGN.md §1b, [`Hip::Servo`], the default), and the
-//! hip spring of its equations 1–4 with the sign of eq. 4 fixed (DESIGN.md
-//! §1, [`Hip::Spring`]).
+//! fixed strike angle (docs/MODEL.md, "The servo hip"; [`Hip::Servo`], the default), and the
+//! hip spring of its equations 1–4 with the sign of eq. 4 fixed (docs/MODEL.md,
+//! "The spring hip" and "The impact"; [`Hip::Spring`]).
 //!
 //! No I/O and no global state; every random draw comes from a generator
 //! seeded through [`Walker::reset`].

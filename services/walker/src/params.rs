@@ -42,12 +42,12 @@ impl Range {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Hip {
-    /// The paper's robot (DESIGN.md §1b): a position servo moves the swing
+    /// The paper's robot (docs/MODEL.md, "The servo hip"): a position servo moves the swing
     /// leg rest-to-rest onto a fixed strike angle; the knee keeps the foot
     /// clear until then.
     #[default]
     Servo,
-    /// The paper's eqs. (1)–(2) with a hip spring (DESIGN.md §1).
+    /// The paper's eqs. (1)–(2) with a hip spring (docs/MODEL.md, "The spring hip").
     Spring,
 }
 
@@ -72,7 +72,7 @@ pub const SERVO_SA: Range = Range::new(
 pub const SPRING_SA: Range = Range::new(0.0, std::f64::consts::FRAC_PI_3);
 
 /// Everything the simulator needs. Defaults are the paper's Table 1 and
-/// DESIGN.md §1 and §1b.
+/// docs/MODEL.md.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct WalkerConfig {

@@ -1,5 +1,5 @@
 //! Where the walker's points are: hip and feet in the plane, from a swing
-//! state (DESIGN.md §1 conventions: stance foot at `x0` on the ground, hip
+//! state (docs/MODEL.md, "The robot": stance foot at `x0` on the ground, hip
 //! `H = foot + l(sin θ, cos θ)`, swing foot `F = H − l(sin(θ−φ), cos(θ−φ))`).
 
 use crate::ode::State;
@@ -34,7 +34,7 @@ pub fn pose(l: f64, x0: f64, y: &State) -> Pose {
     }
 }
 
-/// The servo robot's pose (DESIGN.md §1b): the swing leg points along
+/// The servo robot's pose (docs/MODEL.md, "The servo hip"): the swing leg points along
 /// `θ − φ` but its knee retracts it, shortening it just enough that its foot
 /// stays `clearance` metres above the ground (never longer than `l`). With
 /// `clearance = 0` a leg whose full-length foot would be under the ground

@@ -1,4 +1,4 @@
-//! The paper's robot (DESIGN.md §1b): a position-servo hip that moves the
+//! The paper's robot (docs/MODEL.md, "The servo hip"): a position-servo hip that moves the
 //! swing leg rest-to-rest onto a fixed strike angle, a stance leg that obeys
 //! eq. (1) with the servo's `φ(t)` as input, and a knee that keeps the swing
 //! foot clear of the ground until the leg reaches its target.

@@ -54,7 +54,7 @@ fn json_lines(hip: &str) {
     }
 }
 
-/// The servo walks like the independent simulator of DESIGN.md §1b and the
+/// The servo walks like the independent simulator of docs/MODEL.md ("The servo hip") and the
 /// paper's robot: (0.15, 2.0) settles at 0.635 s and 1.53 km/h.
 #[test]
 fn the_default_robot_is_the_servo() {

@@ -1,6 +1,6 @@
 //! The walker's integration tests, one binary (ripgrep's layout): the
 //! spring model against the paper's equations and the servo model against
-//! DESIGN.md §1b.
+//! docs/MODEL.md ("The servo hip").
 
 mod servo;
 mod spring;

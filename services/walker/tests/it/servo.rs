@@ -1,6 +1,6 @@
-//! The servo model (`walker.hip = "servo"`, DESIGN.md §1b) against eq. (1),
+//! The servo model (`walker.hip = "servo"`, docs/MODEL.md, "The servo hip") against eq. (1),
 //! the servo's closed-form profile, the work–energy theorem, and the
-//! behaviours §1b describes.
+//! behaviours it describes.
 
 use walker::ode::{self, Tolerance};
 use walker::servo::{self, energy, Profile, ServoEnd, ServoField, ServoState};
@@ -398,7 +398,7 @@ fn each_fall_kind_from_a_constructed_case() {
     assert!(w.step(act(0.1, 3.0)).is_err());
 }
 
-/// The independent simulator of DESIGN.md §1b (scipy DOP853, rtol 1e-12)
+/// The independent simulator of docs/MODEL.md ("The servo hip") (scipy DOP853, rtol 1e-12)
 /// settles (0.15, 2.0) at 0.635 s and 1.53 km/h and (0.1, 3.0) at 0.60 s
 /// and 1.63 km/h.
 #[test]

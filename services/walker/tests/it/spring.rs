@@ -1,5 +1,5 @@
 //! The spring model (`walker.hip = "spring"`) against the paper's equations, conservation laws and the
-//! behaviours DESIGN.md §1 describes.
+//! behaviours docs/MODEL.md describes.
 
 use walker::dynamics::{double_support, impact, strike_gap, Swing};
 use walker::ode::{self, State, Tolerance};
@@ -128,7 +128,7 @@ fn dense_output_matches_exact_steps() {
     }
 }
 
-/// Eq. (4) as corrected in DESIGN.md, and its P = 0 limit, the simplest
+/// Eq. (4) as corrected in docs/MODEL.md ("The impact"), and its P = 0 limit, the simplest
 /// walking model's θ̇⁺ = θ̇⁻ cos 2θ⁻.
 #[test]
 fn impact_map_is_equation_4_corrected() {
