@@ -614,7 +614,20 @@ fn watch_attached_mid_run_sees_the_servers_episode_count() {
 /// weights, stop, progress, a server token; a watcher's gradient).
 #[test]
 fn with_tls_passwords_and_roles_each_peer_does_only_what_its_role_may() {
-    roles(true);
+    roles(true, false);
+}
+
+/// The same deployment, every client (the worker that trains, the
+/// strangers, the worker's and the watcher's credentials) connected to a
+/// host's router (`biped router`, deploy/zenoh/router.json5) that logs in
+/// to the server as the `router` role: a credential at the router can do
+/// no more than at the server. The server lets the router carry a
+/// worker's and a watcher's messages alike, so what stops a watcher's
+/// gradient or its read of the weights here is the router's own access
+/// control.
+#[test]
+fn through_a_router_each_peer_still_does_only_what_its_role_may() {
+    roles(true, true);
 }
 
 /// The positive control of the test above: the same deployment with its
@@ -622,10 +635,10 @@ fn with_tls_passwords_and_roles_each_peer_does_only_what_its_role_may() {
 /// a fake server token, and stop the legit worker in the server's name.
 #[test]
 fn without_the_access_control_the_same_forgeries_get_through() {
-    roles(false);
+    roles(false, false);
 }
 
-fn roles(acl: bool) {
+fn roles(acl: bool, via_router: bool) {
     let _g = lock();
     let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
     let d = c.tmp().to_path_buf();
@@ -685,7 +698,15 @@ fn roles(acl: bool) {
             .join("\n")
     });
     let port = c.port;
-    let tls = format!("quic/127.0.0.1:{port}");
+    let server_ep = format!("quic/127.0.0.1:{port}");
+    let router_port = cluster::free_port().unwrap();
+    // where every client connects: the server, or this host's router
+    let tls = if via_router {
+        format!("quic/127.0.0.1:{router_port}")
+    } else {
+        server_ep.clone()
+    };
+    let plain_port = if via_router { router_port } else { port };
     let cfg = fs::read_to_string(c.config()).unwrap().replace(
         &format!("[net]\nlisten = \"tcp/127.0.0.1:{port}\"\nconnect = \"tcp/127.0.0.1:{port}\"\n"),
         &format!(
@@ -714,8 +735,34 @@ fn roles(acl: bool) {
     );
 
     c.server();
+    if via_router {
+        let router_cfg = d.join("router.json5");
+        let text = fs::read_to_string(repo.join("deploy/zenoh/router.json5"))
+            .unwrap()
+            .replace("deploy/zenoh/certs", &certs);
+        assert!(text.contains("enabled: true"), "the router's ACL is on");
+        fs::write(&router_cfg, text).unwrap();
+        let (rc, login) = (
+            router_cfg.display().to_string(),
+            format!("{certs}/router.user"),
+        );
+        c.spawn(
+            "router",
+            &[
+                "router",
+                "--listen",
+                &tls,
+                "--connect",
+                &server_ep,
+                "--zenoh-config",
+                &rc,
+                "--login-file",
+                &login,
+            ],
+        );
+    }
     let cfgp = c.config();
-    c.spawn(
+    let legit = c.spawn(
         "legit",
         &[
             "worker",
@@ -725,6 +772,8 @@ fn roles(acl: bool) {
             "legit",
             "--zenoh-config",
             &worker_cfg,
+            "--connect",
+            &tls,
         ],
     );
     let run = c.run.clone();
@@ -786,7 +835,7 @@ fn roles(acl: bool) {
         // path with the worker's credential must read the weights
         let strangers: Vec<(&str, Option<String>, String)> = vec![
             ("control", Some(worker_cfg.clone()), tls.clone()),
-            ("plain-tcp", None, format!("tcp/127.0.0.1:{port}")),
+            ("plain-tcp", None, format!("tcp/127.0.0.1:{plain_port}")),
             ("no-client-cert", Some(no_cert.clone()), tls.clone()),
             ("foreign-ca", Some(foreign_ca.clone()), tls.clone()),
             ("wrong-password", Some(wrong_pwd.clone()), tls.clone()),
@@ -939,9 +988,9 @@ fn roles(acl: bool) {
         watcher.close().await.unwrap();
     });
     if acl {
-        assert!(c.procs[1].running(), "the legit worker was stopped");
+        assert!(c.procs[legit].running(), "the legit worker was stopped");
     } else {
-        let stopped = c.procs[1].wait_or_kill(Duration::from_secs(20));
+        let stopped = c.procs[legit].wait_or_kill(Duration::from_secs(20));
         assert!(
             stopped,
             "the stop in the server's name did not stop the worker"

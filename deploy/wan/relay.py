@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import json
 import os
+import signal
 import time
 
 counts = {"down": 0, "up": 0}
@@ -74,6 +75,9 @@ async def pump(reader, writer, key, delay, link):
 
 
 async def main():
+    # stopped by its script: end at once, without asyncio's complaints about
+    # the connections still open
+    signal.signal(signal.SIGTERM, lambda *_: os._exit(0))
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--listen", required=True, help="HOST:PORT to accept workers on")
     p.add_argument("--to", required=True, help="HOST:PORT of the server")

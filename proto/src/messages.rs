@@ -222,6 +222,11 @@ pub struct Progress {
     pub solved_at: Option<u64>,
     /// Dropped messages by reason.
     pub rejected: Rejections,
+    /// Weights messages the broadcaster has published (each leaves the
+    /// server once per directly connected peer that subscribes: a worker,
+    /// or a router for all of its host's).
+    #[serde(default)]
+    pub weights_sent: u64,
     /// Weights messages replaced by newer ones before the broadcaster sent
     /// them.
     #[serde(default)]

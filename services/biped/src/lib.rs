@@ -17,6 +17,7 @@ pub mod flood;
 pub mod health;
 pub mod render;
 pub mod report;
+pub mod router;
 pub mod simulate;
 pub mod soak;
 pub mod train;
@@ -71,6 +72,10 @@ pub enum Command {
     ParamServer(param_server::cli::Args),
     /// One worker (what `biped train` starts).
     Worker(worker::cli::Args),
+    /// zenoh's router for the workers and watchers of one host: they
+    /// connect to it, it connects to the param-server, so a broadcast
+    /// crosses the link between hosts once per host.
+    Router(router::RouterArgs),
     /// Walk N steps with a constant action from the reset (θ = −α/2) and
     /// print one line per step.
     Simulate(simulate::SimulateArgs),
@@ -91,6 +96,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Soak(a) => soak::run(a),
         Command::ParamServer(a) => param_server::cli::main_with(a),
         Command::Worker(a) => worker::cli::main_with(a),
+        Command::Router(a) => router::run(a),
         Command::Simulate(a) => simulate::run(a),
     }
 }

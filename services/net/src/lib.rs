@@ -14,7 +14,7 @@ use zenoh::{Config, Wait};
 /// A message then passes fewer sleeping threads on its way: on this
 /// project's 2-core machine the median of a gradient's round trip at 4
 /// synthetic workers fell from 0.46 to 0.39 ms (`biped bench-server`, 10
-/// interleaved pairs, docs/RESULTS.md, session 11). Transmission keeps a
+/// interleaved pairs, docs/RESULTS.md). Transmission keeps a
 /// thread of its own: with all runtimes on one thread, forwarded 0.5-MB
 /// puts with `CongestionControl::Block` over QUIC stalled a link
 /// (`tests/cluster.rs`), most likely because forwarding waits on the
@@ -126,19 +126,39 @@ pub enum Role {
     Connect,
 }
 
-/// Builds the zenoh config for `role` on `endpoint`.
-pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
-    let mut c = match &net.zenoh_config {
+/// Sets one zenoh config key, naming it on error.
+fn set(c: &mut Config, key: &str, value: &str) -> Result<()> {
+    c.insert_json5(key, value)
+        .zerr()
+        .with_context(|| format!("cannot set zenoh `{key}` to {value}"))
+}
+
+/// The user's zenoh config file, or zenoh's defaults.
+fn base(net: &NetConfig) -> Result<Config> {
+    match &net.zenoh_config {
         Some(path) => Config::from_file(path)
             .zerr()
-            .with_context(|| format!("cannot read the zenoh config file {path}"))?,
-        None => Config::default(),
-    };
-    let set = |c: &mut Config, key: &str, value: &str| -> Result<()> {
-        c.insert_json5(key, value)
-            .zerr()
-            .with_context(|| format!("cannot set zenoh `{key}` to {value}"))
-    };
+            .with_context(|| format!("cannot read the zenoh config file {path}")),
+        None => Ok(Config::default()),
+    }
+}
+
+/// Connects to `endpoints` and keeps retrying, also while nothing listens
+/// there yet and after the other side restarts.
+fn connect_to(c: &mut Config, endpoints: &str) -> Result<()> {
+    set(c, "connect/endpoints", endpoints)?;
+    set(c, "connect/exit_on_failure", "false")?;
+    set(c, "connect/timeout_ms", "0")?;
+    set(
+        c,
+        "connect/retry",
+        r#"{"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}"#,
+    )
+}
+
+/// Builds the zenoh config for `role` on `endpoint`.
+pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
+    let mut c = base(net)?;
     let ep = serde_quote(endpoint);
     match role {
         Role::Listen => {
@@ -147,21 +167,64 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         }
         Role::Connect => {
             set(&mut c, "mode", "\"client\"")?;
-            set(&mut c, "connect/endpoints", &format!("[{ep}]"))?;
-            // do not fail while the server is not up yet; keep retrying
-            // (also after it restarts)
-            set(&mut c, "connect/exit_on_failure", "false")?;
-            set(&mut c, "connect/timeout_ms", "0")?;
-            set(
-                &mut c,
-                "connect/retry",
-                r#"{"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}"#,
-            )?;
+            connect_to(&mut c, &format!("[{ep}]"))?;
         }
     }
-    set(&mut c, "scouting/multicast/enabled", "false")?;
+    transport(&mut c, net)?;
+    if role == Role::Listen {
+        check_listener(&c, net, endpoint, "param-server")?;
+    }
+    Ok(c)
+}
+
+/// The zenoh config of a router (`biped router`): zenoh's own router, in
+/// router mode, listening on `listen` for the workers and watchers of its
+/// host and connected to the param-server (or another router) at
+/// `connect`, with the same transport settings as every other session.
+/// `login`, when given, is the router's own `user:password` toward the
+/// server (zenoh's usrpwd, the `router` role of deploy/zenoh/server.json5);
+/// the zenoh config file gives its dictionary and access control for its
+/// own clients. A router that listens beyond loopback needs passwords and
+/// access control (or `require_auth`'s encryption) as the server does.
+pub fn router_config(
+    net: &NetConfig,
+    listen: &str,
+    connect: &str,
+    login: Option<(&str, &str)>,
+) -> Result<Config> {
+    let mut c = base(net)?;
+    set(&mut c, "mode", "\"router\"")?;
     set(
         &mut c,
+        "listen/endpoints",
+        &format!("[{}]", serde_quote(listen)),
+    )?;
+    connect_to(&mut c, &format!("[{}]", serde_quote(connect)))?;
+    // a router outlives the server's restarts and may start first: it
+    // retries its connection for ever (zenoh's 0 would try once: a client
+    // session gets its retries from `open`)
+    set(&mut c, "connect/timeout_ms", "-1")?;
+    // explicit endpoints only: no gossip of other routers' addresses
+    set(&mut c, "scouting/gossip/enabled", "false")?;
+    if let Some((user, password)) = login {
+        set(&mut c, "transport/auth/usrpwd/user", &serde_quote(user))?;
+        set(
+            &mut c,
+            "transport/auth/usrpwd/password",
+            &serde_quote(password),
+        )?;
+    }
+    transport(&mut c, net)?;
+    check_listener(&c, net, listen, "router")?;
+    Ok(c)
+}
+
+/// What every session sets, whatever its role: scouting off, shared memory
+/// as `net.shared_memory`, the transmit queue, the largest message taken.
+fn transport(c: &mut Config, net: &NetConfig) -> Result<()> {
+    set(c, "scouting/multicast/enabled", "false")?;
+    set(
+        c,
         "transport/shared_memory/enabled",
         if net.shared_memory { "true" } else { "false" },
     )?;
@@ -174,35 +237,48 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
     // at 4 and 16 workers, docs/RESULTS.md). A zenoh config file that sets
     // another size than zenoh's default keeps it.
     if c.get_json(DATA_QUEUE).ok().as_deref() == Some("2") {
-        set(&mut c, DATA_QUEUE, &DATA_QUEUE_BATCHES.to_string())?;
+        set(c, DATA_QUEUE, &DATA_QUEUE_BATCHES.to_string())?;
     }
     // zenoh reassembles messages up to 1 GiB by default: nothing larger
     // than the protocol's limit is ever sent, so nothing larger is taken
     set(
-        &mut c,
+        c,
         "transport/link/rx/max_message_size",
         &proto::MAX_MESSAGE_BYTES.to_string(),
     )?;
-    if role == Role::Listen {
-        if net.require_auth {
-            require_auth(&c, net, endpoint)?;
-        } else if !net.insecure && !is_loopback(endpoint) {
-            if passwords_and_acl(&c) {
-                // authenticated and authorised, not encrypted: zenoh's
-                // encrypted links are unusable in 1.10 for a cluster (tls/
-                // corrupts memory, zenoh#2557; a quic/ listener stops taking
-                // new sessions while one handshake hangs, zenoh#2719)
-                tracing::warn!(
-                    "listening on `{endpoint}` with passwords and access control but without encryption: the traffic can be read on the network it crosses"
-                );
-                return Ok(c);
-            }
-            anyhow::bail!(
-                "the param-server would listen on `{endpoint}`, beyond this host, without authentication: anyone who reaches it could stop or steer the run. Set up passwords and roles (deploy/zenoh/make-certs, then --zenoh-config deploy/zenoh/server.json5; with a quic/ endpoint and require_auth = true in [net] also mTLS; see deploy/zenoh/README.md), listen on 127.0.0.1, or pass --insecure to accept the risk"
+    Ok(())
+}
+
+/// A listener beyond loopback needs passwords and access control (or, with
+/// `net.require_auth`, encryption and client certificates too), unless
+/// `net.insecure`.
+fn check_listener(c: &Config, net: &NetConfig, endpoint: &str, who: &str) -> Result<()> {
+    if net.require_auth {
+        return require_auth(c, net, endpoint);
+    }
+    if net.insecure || is_loopback(endpoint) {
+        return Ok(());
+    }
+    if passwords_and_acl(c) {
+        // authenticated and authorised, not encrypted: zenoh's encrypted
+        // links are unusable in 1.10 for a cluster (tls/ corrupts memory,
+        // zenoh#2557; a quic/ listener stops taking new sessions while one
+        // handshake hangs, zenoh#2719)
+        if !endpoint.starts_with("quic/") {
+            tracing::warn!(
+                "listening on `{endpoint}` with passwords and access control but without encryption: the traffic can be read on the network it crosses"
             );
         }
+        return Ok(());
     }
-    Ok(c)
+    let example = if who == "router" {
+        "deploy/zenoh/router.json5"
+    } else {
+        "deploy/zenoh/server.json5"
+    };
+    anyhow::bail!(
+        "the {who} would listen on `{endpoint}`, beyond this host, without authentication: anyone who reaches it could stop or steer the run. Set up passwords and roles (deploy/zenoh/make-certs, then --zenoh-config {example}; with a quic/ endpoint and require_auth = true in [net] also mTLS; see deploy/zenoh/README.md), listen on 127.0.0.1, or pass --insecure to accept the risk"
+    )
 }
 
 /// The zenoh key of the data priority's transmit queue (batches).
@@ -488,6 +564,43 @@ mod tests {
             ..NetConfig::default()
         };
         assert!(config(&insecure, Role::Listen, "tcp/0.0.0.0:7447").is_ok());
+    }
+
+    #[test]
+    fn a_router_routes_retries_for_ever_logs_in_and_is_held_to_the_listeners_rule() {
+        let net = NetConfig::default();
+        let r = router_config(
+            &net,
+            "tcp/127.0.0.1:7448",
+            "quic/10.0.0.1:7447",
+            Some(("router", "s3cret")),
+        )
+        .unwrap();
+        assert_eq!(get(&r, "mode"), "\"router\"");
+        assert_eq!(get(&r, "listen/endpoints"), "[\"tcp/127.0.0.1:7448\"]");
+        assert_eq!(get(&r, "connect/endpoints"), "[\"quic/10.0.0.1:7447\"]");
+        assert_eq!(get(&r, "connect/timeout_ms"), "-1");
+        assert_eq!(get(&r, "connect/exit_on_failure"), "false");
+        assert_eq!(get(&r, "scouting/multicast/enabled"), "false");
+        assert_eq!(get(&r, "scouting/gossip/enabled"), "false");
+        assert_eq!(get(&r, "transport/auth/usrpwd/user"), "\"router\"");
+        assert_eq!(get(&r, "transport/auth/usrpwd/password"), "\"s3cret\"");
+        assert_eq!(get(&r, DATA_QUEUE), DATA_QUEUE_BATCHES.to_string());
+        // beyond loopback without passwords and access control: refused,
+        // pointing at the router's example config
+        let e = format!(
+            "{:#}",
+            router_config(&net, "tcp/0.0.0.0:7448", "tcp/127.0.0.1:7447", None).unwrap_err()
+        );
+        assert!(
+            e.contains("the router would listen") && e.contains("router.json5"),
+            "{e}"
+        );
+        let insecure = NetConfig {
+            insecure: true,
+            ..NetConfig::default()
+        };
+        assert!(router_config(&insecure, "tcp/0.0.0.0:7448", "tcp/127.0.0.1:7447", None).is_ok());
     }
 
     #[test]

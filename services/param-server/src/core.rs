@@ -479,6 +479,7 @@ impl ServerState {
             judged_steps: self.record.judged_steps,
             solved_at: self.record.solved_at,
             rejected: self.rejections(),
+            weights_sent: self.broadcast.sent,
             weights_superseded: self.broadcast.superseded,
             weights_stalled: self.broadcast.stalled,
             losses: self.losses.take(),

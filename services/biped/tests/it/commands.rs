@@ -127,3 +127,54 @@ fn train_in_process_leaves_a_typed_run_directory_that_report_reads() {
     .unwrap();
     assert!(dir.path().join("report/curves.svg").exists());
 }
+
+#[test]
+fn a_routers_login_file_is_one_user_password_line_and_a_bad_one_is_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = tmp.path().join("router.user");
+    std::fs::write(&good, "router:abc123\n").unwrap();
+    assert_eq!(
+        biped::router::read_login(&good).unwrap(),
+        ("router".to_string(), "abc123".to_string())
+    );
+    for (name, text) in [
+        ("empty", ""),
+        ("no-colon", "router"),
+        ("no-password", "router:\n"),
+    ] {
+        let p = tmp.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let e = format!("{:#}", biped::router::read_login(&p).unwrap_err());
+        assert!(
+            e.contains(&p.display().to_string()) && e.contains("user:password"),
+            "{name}: {e}"
+        );
+    }
+    let missing = tmp.path().join("absent.user");
+    let e = format!("{:#}", biped::router::read_login(&missing).unwrap_err());
+    assert!(e.contains("absent.user"), "{e}");
+    // the login reaches the router's zenoh config
+    let a = match Cli::try_parse_from([
+        "biped",
+        "router",
+        "--connect",
+        "quic/127.0.0.1:7447",
+        "--login-file",
+        good.to_str().unwrap(),
+    ])
+    .unwrap()
+    .command
+    {
+        Command::Router(a) => a,
+        other => panic!("parsed as {other:?}"),
+    };
+    let c = biped::router::config(&a).unwrap();
+    assert_eq!(
+        c.get_json("transport/auth/usrpwd/user").unwrap(),
+        "\"router\""
+    );
+    assert_eq!(
+        c.get_json("listen/endpoints").unwrap(),
+        "[\"tcp/127.0.0.1:7448\"]"
+    );
+}
