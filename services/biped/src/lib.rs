@@ -119,8 +119,12 @@ pub fn load_config(path: &std::path::Path) -> Result<runs::RunConfig> {
 /// error printed as `error: …` with its causes.
 pub fn main() -> ExitCode {
     process::one_compute_thread();
-    net::few_zenoh_threads();
+    // parsing starts no thread, so the choice of zenoh's threads can wait
+    // for the command
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Router(_)) {
+        net::few_zenoh_threads();
+    }
     process::init_tracing();
     process::exit(run(cli))
 }

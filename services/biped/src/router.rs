@@ -5,6 +5,14 @@
 //! own clients' passwords and applies its own default-deny access control
 //! (deploy/zenoh/router.json5), and logs in to the server as the `router`
 //! role, which may carry only what a worker or a watcher may.
+//!
+//! It runs on zenoh's default runtimes, not on the two threads of
+//! [`net::few_zenoh_threads`]: a router forwards its workers' gradients
+//! (`CongestionControl::Block`) from its receiving thread into the server
+//! link's queue, and with every runtime but transmission on one thread that
+//! wait held up the QUIC link's own tasks until zenoh closed it ("Unable to
+//! push non droppable network message … Closing transport", every 5 s in
+//! deploy/hosts/test with 2 workers per router).
 
 use std::path::PathBuf;
 
