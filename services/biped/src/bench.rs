@@ -372,7 +372,7 @@ pub fn tcp_echo_ms(bytes: usize) -> Result<f64> {
 /// CPU seconds (user + system) of this process, and of its threads whose
 /// name starts with `thread`, from /proc (0 where /proc is absent).
 fn cpu_seconds(thread: &str) -> (f64, f64) {
-    let process = cpu_seconds_in(std::path::Path::new("/proc/self/stat"));
+    let process = process_cpu_seconds();
     let mut named = 0.0;
     if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
         for t in tasks.flatten() {
@@ -383,6 +383,11 @@ fn cpu_seconds(thread: &str) -> (f64, f64) {
         }
     }
     (process, named)
+}
+
+/// CPU seconds (user + system) of this process (0 where /proc is absent).
+fn process_cpu_seconds() -> f64 {
+    cpu_seconds_in(std::path::Path::new("/proc/self/stat"))
 }
 
 /// CPU seconds (user + system) in a /proc `stat` file of a process or a
@@ -484,7 +489,7 @@ pub fn zenoh_ceiling(spec: &Spec, bytes: usize) -> Result<(f64, f64)> {
         }
         let deadline = Duration::from_secs_f64(spec.seconds);
         let r0 = received.load(Ordering::Relaxed);
-        let cpu0 = cpu_seconds_in(std::path::Path::new("/proc/self/stat"));
+        let cpu0 = process_cpu_seconds();
         let t0 = Instant::now();
         let mut tasks = Vec::new();
         for s in &sessions {
@@ -508,8 +513,7 @@ pub fn zenoh_ceiling(spec: &Spec, bytes: usize) -> Result<(f64, f64)> {
         }
         let got = received.load(Ordering::Relaxed) - r0;
         let rate = got as f64 / t0.elapsed().as_secs_f64();
-        let cpu_ms = (cpu_seconds_in(std::path::Path::new("/proc/self/stat")) - cpu0) * 1e3
-            / got.max(1) as f64;
+        let cpu_ms = (process_cpu_seconds() - cpu0) * 1e3 / got.max(1) as f64;
         for s in sessions {
             let _ = s.close().await;
         }

@@ -144,11 +144,12 @@ fn base(net: &NetConfig) -> Result<Config> {
 }
 
 /// Connects to `endpoints` and keeps retrying, also while nothing listens
-/// there yet and after the other side restarts.
-fn connect_to(c: &mut Config, endpoints: &str) -> Result<()> {
+/// there yet and after the other side restarts. `timeout_ms` is zenoh's
+/// wait for the first connection at open (0: try once, -1: for ever).
+fn connect_to(c: &mut Config, endpoints: &str, timeout_ms: &str) -> Result<()> {
     set(c, "connect/endpoints", endpoints)?;
     set(c, "connect/exit_on_failure", "false")?;
-    set(c, "connect/timeout_ms", "0")?;
+    set(c, "connect/timeout_ms", timeout_ms)?;
     set(
         c,
         "connect/retry",
@@ -167,7 +168,8 @@ pub fn config(net: &NetConfig, role: Role, endpoint: &str) -> Result<Config> {
         }
         Role::Connect => {
             set(&mut c, "mode", "\"client\"")?;
-            connect_to(&mut c, &format!("[{ep}]"))?;
+            // `open` retries itself, for up to CONNECT_WAIT
+            connect_to(&mut c, &format!("[{ep}]"), "0")?;
         }
     }
     transport(&mut c, net)?;
@@ -199,11 +201,10 @@ pub fn router_config(
         "listen/endpoints",
         &format!("[{}]", serde_quote(listen)),
     )?;
-    connect_to(&mut c, &format!("[{}]", serde_quote(connect)))?;
     // a router outlives the server's restarts and may start first: it
     // retries its connection for ever (zenoh's 0 would try once: a client
     // session gets its retries from `open`)
-    set(&mut c, "connect/timeout_ms", "-1")?;
+    connect_to(&mut c, &format!("[{}]", serde_quote(connect)), "-1")?;
     // explicit endpoints only: no gossip of other routers' addresses
     set(&mut c, "scouting/gossip/enabled", "false")?;
     if let Some((user, password)) = login {
