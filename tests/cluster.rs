@@ -82,6 +82,57 @@ fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
 }
 
 #[test]
+fn one_worker_in_lock_step_writes_the_metrics_of_the_in_process_driver() {
+    let _g = lock();
+    // 1 worker × 1 walker, max_policy_lag = 1: the worker computes each
+    // round on the weights that include its previous one, and sends the
+    // round's episode reports before its gradient, so that the server
+    // counts each at the same version whatever the timing; a sync timeout
+    // that never expires (zenoh's timing then cannot move a round onto
+    // other weights)
+    let mut c = Cluster::new(
+        "episodes = 150\nworkers = 1\nwalkers_per_worker = 1\nmax_policy_lag = 1\nsync_timeout_ms = 600000\nstop_when_solved = false\nwait_for_workers = 1",
+    );
+    c.server();
+    c.worker("w0");
+    let s = c.wait_summary(240);
+    assert!(s.completed, "{s:?}");
+    let cfg = c.dir().read_config().unwrap();
+    let served = c.dir().read_metrics().unwrap();
+    let mut local = Vec::new();
+    let out = a3c::train_local(&cfg, |e| {
+        if let a3c::local::Event::Episode(l) = e {
+            local.push(l.clone());
+        }
+    })
+    .unwrap();
+    // every field but the wall clock (`t`, seconds since the server
+    // started), bit for bit: f64 compared by its bits
+    let fields = |v: &[runs::MetricLine]| {
+        v.iter()
+            .map(|l| {
+                (
+                    l.episode,
+                    l.worker.clone(),
+                    l.reward.to_bits(),
+                    l.steps,
+                    l.end,
+                    l.mean_step_time.to_bits(),
+                    l.version,
+                    l.period,
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(served.len(), 150);
+    assert_eq!(fields(&served), fields(&local));
+    // the learner moved: the lines are not those of a run that learnt
+    // nothing (each version is a gradient applied)
+    assert!(served.last().unwrap().version > 100, "{:?}", served.last());
+    assert_eq!(out.summary.episodes, s.episodes);
+}
+
+#[test]
 fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
     let _g = lock();
     let mut c =

@@ -193,14 +193,7 @@ impl Cluster {
 
     /// (version, episodes) of the newest checkpoint that decodes.
     pub fn newest_checkpoint(&self) -> Option<(u64, u64)> {
-        let mut files: Vec<PathBuf> = fs::read_dir(self.dir().checkpoints())
-            .ok()?
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| p.extension().is_some_and(|e| e == "bin"))
-            .collect();
-        files.sort();
-        let bytes = fs::read(files.last()?).ok()?;
+        let bytes = fs::read(self.dir().checkpoint_files().last()?).ok()?;
         let ck = agent::checkpoint::Checkpoint::decode(&bytes).ok()?;
         Some((ck.version, ck.episodes))
     }

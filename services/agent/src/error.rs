@@ -42,3 +42,12 @@ pub enum AgentError {
     #[error(transparent)]
     Walker(#[from] walker::WalkerError),
 }
+
+impl From<runs::ConfigError> for AgentError {
+    fn from(e: runs::ConfigError) -> Self {
+        AgentError::Config {
+            key: e.key,
+            reason: e.reason,
+        }
+    }
+}

@@ -1,5 +1,5 @@
-//! The one judging rule, used by the in-process trainer and by the
-//! parameter server alike: every `every` episodes the deterministic policy
+//! The one judging rule, used by the A3C core's server in the service and
+//! in process alike: every `every` episodes the deterministic policy
 //! (σ = 0) walks up to `steps` steps from `θ̇₀`; the best judged weights
 //! (the latest among equals) become the model; the first episode count at
 //! which a judged policy walked `steps` is `solved_at`; the first episode
@@ -12,38 +12,28 @@ use crate::error::AgentError;
 use crate::policy::Policy;
 
 /// When the deterministic policy is judged and what counts as solved (the
-/// `judge_*` and `stop_when_solved` keys of `[train]`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct JudgeRule {
-    /// Judge every this many episodes (0: never).
-    pub every: u64,
-    /// Steps a judged policy must walk to count as solved.
-    pub steps: u64,
-    /// `θ̇₀` of a judged run.
-    pub theta_dot0: f64,
-    /// End training as soon as a judged policy walks `steps`.
-    pub stop_when_solved: bool,
-}
+/// `judge_*` and `stop_when_solved` keys of `[train]`), held by `runs`.
+pub use runs::agent::JudgeRule;
 
-impl Default for JudgeRule {
-    /// Every 5 episodes, 5,500 steps from `θ̇₀ = 1.25`, stop once solved.
-    fn default() -> Self {
-        Self {
-            every: 5,
-            steps: 5500,
-            theta_dot0: 1.25,
-            stop_when_solved: true,
-        }
-    }
-}
-
-impl JudgeRule {
+/// Judging by a [`JudgeRule`].
+pub trait Evaluate {
     /// Judges `weights` (version `version`, after `episodes` episodes) with
     /// `judge`, a policy of the run's shape whose weights it overwrites:
     /// the deterministic policy walks up to `steps` steps from `θ̇₀`.
     /// Records nothing (see [`Record::note`]), so that it can run on
     /// another thread than the learner.
-    pub fn evaluate(
+    fn evaluate(
+        &self,
+        judge: &Policy,
+        walker: &WalkerConfig,
+        weights: &[f32],
+        version: u64,
+        episodes: u64,
+    ) -> Result<Judgement, AgentError>;
+}
+
+impl Evaluate for JudgeRule {
+    fn evaluate(
         &self,
         judge: &Policy,
         walker: &WalkerConfig,

@@ -7,78 +7,7 @@ use wide::{f32x8, CmpLt};
 
 use crate::error::AgentError;
 
-/// Which optimizer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum OptimizerKind {
-    /// `g ← α g + (1−α) ∇²`, `θ ← θ − lr ∇ / √(g + ε)`.
-    Rmsprop,
-    /// Adam with bias correction.
-    Adam,
-}
-
-/// Hyper-parameters of the optimizer.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct OptimizerConfig {
-    /// `rmsprop` or `adam`.
-    pub kind: OptimizerKind,
-    /// Learning rate of the actor's parameters.
-    pub actor_lr: f64,
-    /// Learning rate of the critic's parameters.
-    pub critic_lr: f64,
-    /// Clip the actor's and the critic's gradient to this L2 norm each
-    /// (0 turns clipping off).
-    pub max_grad_norm: f64,
-    /// RMSProp's decay α, or Adam's β₂.
-    pub decay: f64,
-    /// Adam's β₁ (unused by RMSProp).
-    pub momentum: f64,
-    /// ε in the denominator.
-    pub eps: f64,
-}
-
-impl Default for OptimizerConfig {
-    fn default() -> Self {
-        Self {
-            kind: OptimizerKind::Adam,
-            actor_lr: 1e-4,
-            critic_lr: 1e-3,
-            max_grad_norm: 0.0,
-            decay: 0.999,
-            momentum: 0.9,
-            eps: 1e-8,
-        }
-    }
-}
-
-impl OptimizerConfig {
-    /// Checks every field; the error names it.
-    pub fn validate(&self, prefix: &str) -> Result<(), AgentError> {
-        let bad = |k: &str, r: &str| AgentError::Config {
-            key: format!("{prefix}.{k}"),
-            reason: r.into(),
-        };
-        for (k, v) in [
-            ("actor_lr", self.actor_lr),
-            ("critic_lr", self.critic_lr),
-            ("eps", self.eps),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(k, &format!("must be a finite number > 0, got {v}")));
-            }
-        }
-        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
-            return Err(bad("max_grad_norm", "must be a finite number >= 0"));
-        }
-        for (k, v) in [("decay", self.decay), ("momentum", self.momentum)] {
-            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
-                return Err(bad(k, &format!("must be in [0, 1), got {v}")));
-            }
-        }
-        Ok(())
-    }
-}
+pub use runs::agent::{OptimizerConfig, OptimizerKind};
 
 /// The optimizer and its moments; serializable for checkpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

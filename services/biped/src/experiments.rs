@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use lab::experiments::{self as ex, ExperimentOpts, Table};
 
 /// Arguments of `biped experiments`.
@@ -26,6 +26,13 @@ pub struct ExperimentsArgs {
     /// Cap of a first-passage time (steps).
     #[arg(long = "passage-cap", value_parser = crate::args::count, default_value_t = ex::PASSAGE_CAP)]
     pub passage_cap: u64,
+    /// Run each seed on real processes (a param-server and
+    /// `train.workers` workers over zenoh on loopback) instead of in
+    /// process; the table goes to <out>/<table>-distributed/, with
+    /// agreement.md: Welch's test of each row against the in-process table
+    /// in <out>/<table>/, when it is there.
+    #[arg(long)]
+    pub distributed: bool,
     /// Print the results as JSON instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -40,18 +47,28 @@ pub fn run(a: ExperimentsArgs) -> Result<()> {
         out: a.out,
         passage_seeds: a.passage_seeds,
         passage_cap: a.passage_cap,
+        distributed: if a.distributed {
+            Some(std::env::current_exe().context("cannot find the biped executable")?)
+        } else {
+            None
+        },
     };
     let rs = ex::run(&opts)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rs)?);
     } else {
         print!("{}", ex::markdown(a.table, &rs));
-        let root = opts.out.join(format!("{:?}", a.table).to_lowercase());
+        let root = opts.root();
         println!(
             "table: {}, plot: {}",
             root.join("table.md").display(),
             root.join("curves.svg").display()
         );
+        let agreement = root.join("agreement.md");
+        if opts.distributed.is_some() && agreement.exists() {
+            print!("{}", std::fs::read_to_string(&agreement)?);
+            println!("agreement with the in-process table: {}", agreement.display());
+        }
     }
     Ok(())
 }

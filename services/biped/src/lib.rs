@@ -1,27 +1,24 @@
 //! `biped`, the command line of biped-a3c, as a library: [`Cli`] parses,
 //! [`run`] dispatches each subcommand to its module's `run(args)`, which
 //! tests call without the binary. The science is in `lab`, the processes in
-//! `cluster`, the services in `param_server` and `worker`.
+//! `cluster`, the services in `param_server` and `worker`, the harnesses
+//! and the watch client in `harness`.
 
 use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
-pub mod args;
-pub mod bench;
-pub mod bench_train;
 pub mod eval;
 pub mod experiments;
-pub mod flood;
 pub mod health;
 pub mod render;
 pub mod report;
 pub mod router;
 pub mod simulate;
-pub mod soak;
 pub mod train;
-pub mod watch;
+
+pub use harness::{args, bench, bench_train, flood, soak, watch};
 
 /// The command line.
 #[derive(Debug, Parser)]
@@ -101,19 +98,7 @@ pub fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// The default config file of `train` and `soak`.
-pub const DEFAULT_CONFIG: &str = param_server::cli::DEFAULT_CONFIG;
-
-/// Loads a config file; the default one, when absent from the current
-/// directory, is the built-in default (so that `biped train` works from
-/// anywhere).
-pub fn load_config(path: &std::path::Path) -> Result<runs::RunConfig> {
-    if path == std::path::Path::new(DEFAULT_CONFIG) && !path.exists() {
-        eprintln!("note: {DEFAULT_CONFIG} not found here; using the built-in defaults");
-        return Ok(runs::RunConfig::default());
-    }
-    Ok(runs::load_config(path)?)
-}
+pub use harness::load_config;
 
 /// `main` of the binary: one compute thread, logging, parse, run, and an
 /// error printed as `error: …` with its causes.

@@ -14,9 +14,10 @@ use crate::watch::{self, View};
 /// Arguments of `biped train`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
-    /// The run's TOML config.
-    #[arg(long, default_value = crate::DEFAULT_CONFIG)]
-    pub config: PathBuf,
+    /// The run's TOML config (default: configs/default.toml when it exists,
+    /// else the built-in defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Worker processes (overrides train.workers).
     #[arg(long, value_parser = crate::args::count)]
     pub workers: Option<u64>,
@@ -41,21 +42,17 @@ pub struct TrainArgs {
 impl TrainArgs {
     /// The configuration these arguments select.
     pub fn config(&self) -> Result<RunConfig> {
-        let mut cfg = crate::load_config(&self.config)?;
-        if let Some(w) = self.workers {
-            cfg.train.workers = w as usize;
+        let mut cfg = crate::load_config(self.config.as_deref())?;
+        runs::Overrides {
+            workers: self.workers.map(|w| w as usize),
+            run: self.run.clone(),
+            listen: self.listen.clone(),
+            listen_is_connect: true,
+            insecure: self.insecure,
+            ..Default::default()
         }
-        if let Some(r) = &self.run {
-            cfg.run.name = r.clone();
-        }
-        if let Some(l) = &self.listen {
-            cfg.net.listen = l.clone();
-            cfg.net.connect = l.clone();
-        }
-        if self.insecure {
-            cfg.net.insecure = true;
-        }
-        cfg.validate().context("invalid options")?;
+        .apply(&mut cfg)
+        .context("invalid options")?;
         Ok(cfg)
     }
 }
@@ -185,10 +182,11 @@ fn in_process(cfg: &RunConfig, dir: &RunDir) -> Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let t0 = Instant::now();
-    let out = lab::learn::learn(cfg, dir, |r| {
-        bar.set_position(r.episode);
-        bar.set_message(format!("reward {:.0}", r.report.reward));
+    let out = lab::learn::learn(cfg, dir, |line| {
+        bar.set_position(line.episode);
+        bar.set_message(format!("reward {:.0}", line.reward));
     })?;
+    let out = out.summary;
     bar.finish();
     let judged = match (out.solved_at, out.model_judged_steps) {
         (Some(e), _) => format!(
@@ -204,8 +202,8 @@ fn in_process(cfg: &RunConfig, dir: &RunDir) -> Result<()> {
     println!(
         "in-process run finished after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; {judged}",
         t0.elapsed().as_secs_f64(),
-        out.history.len(),
-        out.updates,
+        out.episodes,
+        out.version,
         cfg.agent.target_reward,
         out.first_at_target
             .map(|e| e.to_string())

@@ -6,14 +6,16 @@ fn main() {
     let mut a = std::env::args().skip(1);
     let path = a.next().expect("config path");
     let seed: u64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(1);
-    let cfg = runs::load_config(std::path::Path::new(&path)).unwrap();
-    let mut run = agent::InProcess {
-        seed,
-        ..cfg.in_process()
-    };
-    run.judge.stop_when_solved = false;
-    let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |_| {}).unwrap();
-    let rs: Vec<u64> = out.history.iter().map(|r| r.report.reward as u64).collect();
+    let mut cfg = runs::load_config(std::path::Path::new(&path)).unwrap();
+    cfg.run.seed = seed;
+    cfg.train.stop_when_solved = false;
+    let mut rs: Vec<u64> = Vec::new();
+    let out = a3c::train_local(&cfg, |e| {
+        if let a3c::local::Event::Episode(l) = e {
+            rs.push(l.reward as u64);
+        }
+    })
+    .unwrap();
     println!("rewards {:?}", rs.iter().step_by(10).collect::<Vec<_>>());
     for j in out.judgements.iter().step_by(8) {
         println!(
@@ -21,9 +23,14 @@ fn main() {
             j.episode, j.steps_walked, j.mean_action_at_reset
         );
     }
-    let fin = out.policy.deep_clone().unwrap();
-    fin.net.set_weights(&out.final_weights).unwrap();
-    for (name, p) in [("best", &out.policy), ("final", &fin)] {
+    let s = &out.server;
+    let best = s.policy.deep_clone().unwrap();
+    best.net
+        .set_weights(s.record.model_weights(&s.learner.weights))
+        .unwrap();
+    let fin = s.policy.deep_clone().unwrap();
+    fin.net.set_weights(&s.learner.weights).unwrap();
+    for (name, p) in [("best", &best), ("final", &fin)] {
         for thd in [1.1, 1.25, 1.4, 1.6, 1.8] {
             for ts in [0.4, 0.6, 0.8] {
                 let o = p.observe(

@@ -5,17 +5,20 @@ fn main() {
     let mut a = std::env::args().skip(1);
     let path = a.next().expect("config path");
     let seeds: u64 = a.next().map(|s| s.parse().unwrap()).unwrap_or(6);
-    let cfg = runs::load_config(std::path::Path::new(&path)).unwrap();
-    let tv = cfg.agent.target_reward;
+    let base = runs::load_config(std::path::Path::new(&path)).unwrap();
+    let tv = base.agent.target_reward;
     let (mut lm, mut solved, mut late_eps) = (Vec::new(), 0, Vec::new());
     for seed in 1..=seeds {
-        let mut run = agent::InProcess {
-            seed,
-            ..cfg.in_process()
-        };
-        run.judge.stop_when_solved = false;
-        let out = agent::train_in_process(&cfg.agent, &cfg.walker, &run, |_| {}).unwrap();
-        let rs: Vec<f64> = out.history.iter().map(|r| r.report.reward).collect();
+        let mut cfg = base.clone();
+        cfg.run.seed = seed;
+        cfg.train.stop_when_solved = false;
+        let mut rs = Vec::new();
+        let out = a3c::train_local(&cfg, |e| {
+            if let a3c::local::Event::Episode(l) = e {
+                rs.push(l.reward);
+            }
+        })
+        .unwrap();
         let from = rs.iter().position(|r| *r >= 0.7 * tv);
         let m = from
             .map(|i| rs[i..].iter().sum::<f64>() / (rs.len() - i) as f64)
@@ -24,11 +27,11 @@ fn main() {
             rs[rs.len().saturating_sub(50)..].iter().sum::<f64>() / 50f64.min(rs.len() as f64);
         println!(
             "seed {seed}: late from {from:?} mean {m:.1}; last-50 mean {last50:.1}; solved {:?}",
-            out.solved_at
+            out.summary.solved_at
         );
         lm.push(m);
         late_eps.push(from.map(|i| i as f64 + 1.0).unwrap_or(f64::NAN));
-        if out.solved_at.is_some() {
+        if out.summary.solved_at.is_some() {
             solved += 1;
         }
     }

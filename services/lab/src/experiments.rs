@@ -93,6 +93,23 @@ pub struct ExperimentOpts {
     pub passage_seeds: u64,
     /// Their cap (steps).
     pub passage_cap: u64,
+    /// Run each seed on real processes instead of in process: a
+    /// param-server and `train.workers` workers of this executable (`biped`),
+    /// over zenoh on loopback. The table then goes to
+    /// `<out>/<table>-distributed/`, beside an `agreement.md` that tests
+    /// each row against the in-process table of `<out>/<table>/`, when it
+    /// is there.
+    pub distributed: Option<PathBuf>,
+}
+
+impl ExperimentOpts {
+    /// Where the table and its runs go.
+    pub fn root(&self) -> PathBuf {
+        match self.distributed {
+            Some(_) => self.out.join(format!("{}-distributed", self.table.name())),
+            None => self.out.join(self.table.name()),
+        }
+    }
 }
 
 /// One seed of one experiment.
@@ -396,7 +413,7 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
     if o.seeds == 0 {
         anyhow::bail!("--seeds must be at least 1");
     }
-    let root = o.out.join(o.table.name());
+    let root = o.root();
     fs::create_dir_all(&root).with_context(|| format!("cannot create {}", root.display()))?;
     let mut cfgs = Vec::new();
     for (name, paper) in o.table.experiments() {
@@ -414,9 +431,14 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
     );
     let mut results = Vec::new();
     let done = std::sync::atomic::AtomicU64::new(0);
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .clamp(1, 2);
+    // in process, two seeds at a time (one per core); distributed, one:
+    // its server and workers are processes of their own
+    let threads = match o.distributed {
+        Some(_) => 1,
+        None => std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, 2),
+    };
     for (name, paper, base) in cfgs {
         let next = std::sync::atomic::AtomicU64::new(1);
         let seeds = std::sync::Mutex::new(Vec::new());
@@ -429,7 +451,7 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
                         if seed > o.seeds {
                             return Ok(());
                         }
-                        let r = one_seed(&root, name, &base, seed, &bar, &done)?;
+                        let r = one_seed(&root, name, &base, seed, &bar, &done, o.distributed.as_deref())?;
                         seeds
                             .lock()
                             .map_err(|_| anyhow::anyhow!("a seed thread panicked"))?
@@ -498,7 +520,92 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
         serde_json::to_string_pretty(&comparisons(o.table, &results))?,
     )?;
     curves(&root, o.table, &results)?;
+    if o.distributed.is_some() {
+        let local = o.out.join(o.table.name()).join("results.json");
+        if let Ok(text) = fs::read_to_string(&local) {
+            let theirs: Vec<ExperimentResult> = serde_json::from_str::<serde_json::Value>(&text)
+                .map(|v| of_json(&v))
+                .with_context(|| format!("cannot read {}", local.display()))?;
+            fs::write(root.join("agreement.md"), agreement(&theirs, &results))?;
+        }
+    }
     Ok(results)
+}
+
+/// The per-seed statistics [`agreement`] reads, from a `results.json`.
+fn of_json(v: &serde_json::Value) -> Vec<ExperimentResult> {
+    let f = |x: &serde_json::Value, k: &str| x.get(k).and_then(serde_json::Value::as_f64);
+    v.as_array()
+        .into_iter()
+        .flatten()
+        .map(|e| ExperimentResult {
+            name: e["name"].as_str().unwrap_or_default().to_string(),
+            target_reward: f(e, "target_reward").unwrap_or(0.0),
+            eval_steps: 0,
+            paper: (0.0, 0.0, 0.0, 0.0),
+            seeds: e["seeds"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|s| SeedResult {
+                    seed: s["seed"].as_u64().unwrap_or(0),
+                    report: RunReport {
+                        late_reward_mean: f(&s["report"], "late_reward_mean"),
+                        late_running_mean: f(&s["report"], "late_running_mean"),
+                        ..RunReport::default()
+                    },
+                    solved_at: s["solved_at"].as_u64(),
+                    walked_none: 0,
+                    walked_light: 0,
+                    walked_heavy: 0,
+                    heavy_score: 0,
+                    model: String::new(),
+                })
+                .collect(),
+            best_seed: 0,
+            passage: Vec::new(),
+            passage_cap: 0,
+        })
+        .collect()
+}
+
+/// Each experiment in process (`local`) against on real processes
+/// (`served`): per row, the late mean reward, the late mean of the running
+/// reward and the episode at which a judged policy first walked, with
+/// Welch's test of equal means. A small p says the two ways differ.
+pub fn agreement(local: &[ExperimentResult], served: &[ExperimentResult]) -> String {
+    let mut md = String::from(
+        "| experiment | statistic | in process | real processes | Welch t | df | p |\n|---|---|---|---|---|---|---|\n",
+    );
+    for s in served {
+        let Some(l) = local.iter().find(|l| l.name == s.name) else {
+            continue;
+        };
+        let rows: [(&str, fn(&SeedResult) -> Option<f64>); 3] = [
+            ("late mean reward", |x| x.report.late_reward_mean),
+            ("late running reward", |x| x.report.late_running_mean),
+            ("episode solved", |x| x.solved_at.map(|e| e as f64)),
+        ];
+        for (what, f) in rows {
+            let a: Vec<f64> = l.seeds.iter().filter_map(f).collect();
+            let b: Vec<f64> = s.seeds.iter().filter_map(f).collect();
+            let cell = |xs: &[f64]| match mean_sd(xs) {
+                Some((m, sd)) => format!("{m:.1} ± {sd:.1} (n {})", xs.len()),
+                None => "–".into(),
+            };
+            let w = match stats::welch(&a, &b) {
+                Some(w) => format!("{:.2} | {:.1} | {:.3}", w.t, w.df, w.p),
+                None => "– | – | –".into(),
+            };
+            md.push_str(&format!(
+                "| {} | {what} | {} | {} | {w} |\n",
+                s.name.to_uppercase(),
+                cell(&a),
+                cell(&b)
+            ));
+        }
+    }
+    md
 }
 
 /// Trains, reports and evaluates one seed of one experiment.
@@ -509,6 +616,7 @@ fn one_seed(
     seed: u64,
     bar: &indicatif::ProgressBar,
     done: &std::sync::atomic::AtomicU64,
+    distributed: Option<&Path>,
 ) -> Result<SeedResult> {
     use std::sync::atomic::Ordering;
     let mut cfg = base.clone();
@@ -518,12 +626,25 @@ fn one_seed(
     let run = runs::RunDir::of(&cfg);
     let dir = run.path().to_path_buf();
     bar.set_message(format!("{name} seed {seed}"));
-    let out = crate::learn::learn(&cfg, &run, |_| {
-        bar.set_position(done.fetch_add(1, Ordering::SeqCst) + 1);
-    })?;
+    let summary = match distributed {
+        None => {
+            crate::learn::learn(&cfg, &run, |_| {
+                bar.set_position(done.fetch_add(1, Ordering::SeqCst) + 1);
+            })?
+            .summary
+        }
+        Some(exe) => on_processes(exe, &mut cfg, &run, |n| {
+            bar.set_position(done.load(Ordering::SeqCst) + n);
+        })?,
+    };
     // a run that stopped early still counts its whole budget
-    let short = cfg.train.episodes.saturating_sub(out.history.len() as u64);
-    bar.set_position(done.fetch_add(short, Ordering::SeqCst) + short);
+    let counted = if distributed.is_some() {
+        cfg.train.episodes
+    } else {
+        cfg.train.episodes.saturating_sub(summary.episodes)
+    };
+    bar.set_position(done.fetch_add(counted, Ordering::SeqCst) + counted);
+    let out = summary;
     let report = report::of_run(&dir)?;
     let model = run.model_path();
     let walked_seed = |d: Disturbance, seed: u64, steps: u64| -> Result<u64> {
@@ -551,6 +672,63 @@ fn one_seed(
         heavy_score,
         model: model.display().to_string(),
     })
+}
+
+/// Runs `cfg` on real processes: a param-server and `train.workers`
+/// workers of `exe` (`biped`) on a free loopback port, until the server
+/// ends the cycle (at most an hour); `progress` sees the episodes counted
+/// so far. Returns the server's summary.
+fn on_processes(
+    exe: &Path,
+    cfg: &mut runs::RunConfig,
+    run: &runs::RunDir,
+    progress: impl Fn(u64),
+) -> Result<runs::Summary> {
+    use std::time::{Duration, Instant};
+    let port = cluster::free_port()?;
+    cfg.net.listen = format!("tcp/127.0.0.1:{port}");
+    cfg.net.connect = cfg.net.listen.clone();
+    // every worker takes part from the first episode
+    cfg.train.wait_for_workers = cfg.train.workers;
+    cfg.validate().context("invalid config")?;
+    if run.path().exists() {
+        // a seed starts afresh (a run directory with checkpoints resumes)
+        fs::remove_dir_all(run.path())
+            .with_context(|| format!("cannot remove {}", run.path().display()))?;
+    }
+    run.write_config(cfg)?;
+    let sup = cluster::Supervisor::new(exe, run.clone());
+    let mut server = sup.server("param-server", &[])?;
+    let mut workers = Vec::new();
+    for i in 0..cfg.train.workers {
+        let id = format!("w{i}");
+        workers.push(sup.worker(&id, &id, &[])?);
+    }
+    let t0 = Instant::now();
+    while server.running() && t0.elapsed() < Duration::from_secs(3600) {
+        progress(run.count_metrics());
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    if server.running() {
+        server.terminate();
+    }
+    server.wait_or_kill(Duration::from_secs(20));
+    for w in &mut workers {
+        // told to stop by the server; any that did not is stopped here
+        if !w.wait_or_kill(Duration::from_secs(10)) {
+            w.terminate();
+        }
+    }
+    let s = run
+        .read_summary()
+        .with_context(|| format!("the server left no summary: see {}", server.log.display()))?;
+    anyhow::ensure!(
+        s.completed,
+        "the run did not complete its {} episodes within an hour: see {}",
+        cfg.train.episodes,
+        server.log.display()
+    );
+    Ok(s)
 }
 
 /// Mean reward per episode over the seeds, smoothed over 10 episodes, one

@@ -8,7 +8,7 @@ use runs::RunDir;
 use serde::Serialize;
 
 /// One run's statistics.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct RunReport {
     /// The run directory.
     pub run: String,

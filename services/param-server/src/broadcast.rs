@@ -12,22 +12,11 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use serde::{Deserialize, Serialize};
 
 /// A publish slower than this counts as stalled.
 pub const STALL: Duration = Duration::from_secs(1);
 
-/// What the broadcaster has done (shown in the progress).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BroadcastStats {
-    /// Messages published.
-    pub sent: u64,
-    /// Messages replaced by a newer one before they were sent.
-    pub superseded: u64,
-    /// Publishes that took longer than [`STALL`] or failed.
-    pub stalled: u64,
-}
+pub use a3c::BroadcastStats;
 
 #[derive(Debug)]
 struct Slot<T> {

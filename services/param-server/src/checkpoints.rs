@@ -2,42 +2,17 @@
 //! directory), loaded newest-valid-first, corrupt ones named and skipped.
 
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use agent::checkpoint::Checkpoint;
 use anyhow::{Context, Result};
+use runs::RunDir;
 
-fn name(version: u64) -> String {
-    format!("ckpt-{version:012}.bin")
-}
-
-/// Writes `ck` into `dir` atomically and keeps the newest `keep` files.
-pub fn save(dir: &Path, ck: &Checkpoint, keep: usize) -> Result<PathBuf> {
-    fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+/// Writes `ck` into the run's `checkpoints/` atomically and keeps the
+/// newest `keep` files.
+pub fn save(dir: &RunDir, ck: &Checkpoint, keep: usize) -> Result<PathBuf> {
     let bytes = ck.encode().context("cannot encode checkpoint")?;
-    let path = dir.join(name(ck.version));
-    runs::write_atomic(&path, &bytes)?;
-    let mut all = list(dir);
-    all.sort();
-    while all.len() > keep {
-        let old = all.remove(0);
-        let _ = fs::remove_file(old);
-    }
-    Ok(path)
-}
-
-fn list(dir: &Path) -> Vec<PathBuf> {
-    let Ok(rd) = fs::read_dir(dir) else {
-        return Vec::new();
-    };
-    rd.flatten()
-        .map(|e| e.path())
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("ckpt-") && n.ends_with(".bin"))
-        })
-        .collect()
+    Ok(dir.save_checkpoint(ck.version, &bytes, keep)?)
 }
 
 /// What [`load_newest`] found.
@@ -45,9 +20,8 @@ pub type Found = (Option<(PathBuf, Checkpoint)>, Vec<(PathBuf, String)>);
 
 /// The newest checkpoint in `dir` that decodes, with every newer one that
 /// did not (path and reason).
-pub fn load_newest(dir: &Path) -> Found {
-    let mut all = list(dir);
-    all.sort();
+pub fn load_newest(dir: &RunDir) -> Found {
+    let mut all = dir.checkpoint_files();
     let mut skipped = Vec::new();
     while let Some(p) = all.pop() {
         match fs::read(&p) {
@@ -86,9 +60,10 @@ mod tests {
 
     #[test]
     fn a_corrupt_newest_checkpoint_is_named_and_the_previous_one_used() {
-        let dir = tempfile::tempdir().unwrap();
-        save(dir.path(), &ck(10), 5).unwrap();
-        let newest = save(dir.path(), &ck(20), 5).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = RunDir::new(tmp.path());
+        save(&dir, &ck(10), 5).unwrap();
+        let newest = save(&dir, &ck(20), 5).unwrap();
         let good = fs::read(&newest).unwrap();
         for (what, bytes) in [
             ("truncated", good[..good.len() / 3].to_vec()),
@@ -101,7 +76,7 @@ mod tests {
             ("emptied", Vec::new()),
         ] {
             fs::write(&newest, &bytes).unwrap();
-            let (found, skipped) = load_newest(dir.path());
+            let (found, skipped) = load_newest(&dir);
             let (path, c) = found.unwrap_or_else(|| panic!("{what}: nothing loaded"));
             assert_eq!(c.version, 10, "{what}: the previous good one is used");
             assert_ne!(path, newest);
@@ -111,6 +86,6 @@ mod tests {
         }
         // intact again: the newest wins
         fs::write(&newest, &good).unwrap();
-        assert_eq!(load_newest(dir.path()).0.unwrap().1.version, 20);
+        assert_eq!(load_newest(&dir).0.unwrap().1.version, 20);
     }
 }

@@ -14,7 +14,8 @@ use runs::{RunConfig, RunDir};
 #[command(name = "biped-param-server", about = "The A3C parameter server")]
 pub struct Args {
     /// The run's TOML config (default: the run directory's config.toml when
-    /// --run-dir names one that has it, else configs/default.toml).
+    /// --run-dir names one that has it, else configs/default.toml when it
+    /// exists, else the built-in defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// zenoh endpoint to listen on (overrides net.listen).
@@ -35,41 +36,24 @@ pub struct Args {
     pub insecure: bool,
 }
 
-/// The default config file.
-pub const DEFAULT_CONFIG: &str = "configs/default.toml";
-
-/// The configuration `args` select, and whether it came from the run
-/// directory (which then holds it already).
+/// The configuration `args` select (`runs::select_config`, then the
+/// flags), and whether it came from the run directory unchanged (which
+/// then holds it already).
 fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
-    let (mut cfg, from_dir) = match (&args.config, &args.run_dir) {
-        (Some(path), _) => (runs::load_config(path)?, false),
-        (None, Some(d)) if RunDir::new(d).config_path().exists() => {
-            (RunDir::new(d).read_config()?, true)
-        }
-        (None, _) => (
-            runs::load_config(std::path::Path::new(DEFAULT_CONFIG))?,
-            false,
-        ),
-    };
-    let mut changed = false;
-    if let Some(l) = &args.listen {
-        cfg.net.listen = l.clone();
-        changed = true;
+    let (mut cfg, source) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
+    if source == runs::ConfigSource::BuiltIn {
+        tracing::info!("{} not found here; using the built-in defaults", runs::DEFAULT_CONFIG);
     }
-    if let Some(r) = &args.run {
-        cfg.run.name = r.clone();
-        changed = true;
+    let changed = runs::Overrides {
+        listen: args.listen.clone(),
+        run: args.run.clone(),
+        zenoh_config: args.zenoh_config.clone(),
+        insecure: args.insecure,
+        ..Default::default()
     }
-    if let Some(z) = &args.zenoh_config {
-        cfg.net.zenoh_config = Some(z.clone());
-        changed = true;
-    }
-    if args.insecure && !cfg.net.insecure {
-        cfg.net.insecure = true;
-        changed = true;
-    }
-    cfg.validate().context("invalid options")?;
-    Ok((cfg, from_dir && !changed))
+    .apply(&mut cfg)
+    .context("invalid options")?;
+    Ok((cfg, matches!(source, runs::ConfigSource::RunDir(_)) && !changed))
 }
 
 /// Runs the server with already-parsed arguments until done or signalled.

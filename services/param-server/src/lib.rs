@@ -10,9 +10,6 @@
 pub mod broadcast;
 pub mod checkpoints;
 pub mod cli;
-pub mod core;
-pub mod inbox;
-pub mod judging;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use net::ZResultExt;
-use proto::{keys, Control, Envelope, Weights};
+use proto::{keys, Control, Envelope};
 use runs::{JudgedLine, RunConfig, RunDir, Summary};
 use tokio::sync::watch;
 use zenoh::bytes::ZBytes;
@@ -29,14 +26,17 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
+use a3c::inbox::{self, Inbound, Inbox, Limits};
+use a3c::judging;
+use a3c::{GradOutcome, ServerState};
+
 use crate::broadcast::Latest;
-use crate::core::{GradOutcome, ServerState};
-use crate::inbox::{Inbound, Inbox, Limits};
 
 /// The share of a core the judge thread may keep busy. A third: with a
 /// fifth the runs to a walking model took about a fifth longer in wall
 /// time (the judgement that finds it waits longer for its turn), and a
-/// third costs a few percent of env steps/s (docs/RESULTS.md, session 10).
+/// third costs a few percent of env steps/s (docs/RESULTS.md, "The judge's
+/// share of a core").
 const JUDGE_SHARE: f64 = 1.0 / 3.0;
 
 /// Changed weights that no worker asked for (`Gradient::wants_weights`)
@@ -64,14 +64,70 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
 ) -> Result<Summary> {
     let cfg = opts.config.clone();
-    let run = cfg.run.name.clone();
     let dir = RunDir::new(&opts.run_dir);
-    // one server per run directory (an OS lock, gone with the process)
-    let _lock = dir.lock()?;
-    // and one per run on the network this session reaches
+    let _lock = claim(&session, &dir, &cfg.run.name).await?;
+    let resume = resume(&dir, &cfg);
+    let resumed_from = resume.as_ref().map(|c| (c.version, c.episodes));
+    trim_lines(&dir, resume.as_ref().map_or(0, |c| c.episodes), &mut shutdown).await?;
+    let incarnation: u64 = rand::random();
+    let core = ServerState::new(cfg.clone(), resume, incarnation)?;
+    let me = Envelope {
+        run: cfg.run.name.clone(),
+        sender: keys::server_sender(incarnation),
+    };
+    let inbox: Arc<Inbox<Wire>> = Arc::new(Inbox::new(Limits::for_gradients_of(
+        proto::max_binary_len(core.learner.weights.len()),
+        cfg.train.gradients_in_flight(),
+    )));
+    // weights are written once into shared memory when same-host peers can
+    // map it (one copy for every subscriber; zenoh's implicit optimization
+    // would copy per subscriber), else they are a plain buffer
+    let first = core.encode_weights(&me);
+    let shm = net::ShmPool::new(&cfg.net, first.len(), 8, "the weights");
+    // the encoded weights, shared by the publisher and the queryable
+    // (ZBytes clones share the buffer)
+    let current = Arc::new(Current::new(shm.wrap(&first)));
+    let keys = Declared::on(&session, &cfg.run.name, incarnation, &inbox, &current).await?;
+    // the weights go out from their own thread, newest only: a subscriber
+    // that stops reading holds up the broadcaster, never the learner
+    let weights_pub = keys.weights;
+    let (latest, broadcaster) = broadcast::spawn("param-server-broadcast", move |bytes: ZBytes| {
+        weights_pub.put(bytes).wait().zerr()
+    })
+    .context("cannot start the broadcast thread")?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut compute = Compute {
+        core,
+        inbox: inbox.clone(),
+        dir,
+        me,
+        current,
+        shm,
+        stop: stop.clone(),
+        resumed_from,
+        weights: latest.clone(),
+        progress: keys.progress,
+        control: keys.control,
+    };
+    let result = process::compute_thread("param-server-compute", stop, &mut shutdown, move || {
+        let completed = compute.run()?;
+        Ok(compute.core.summary(completed, resumed_from))
+    })
+    .await;
+    drop(keys.held);
+    inbox.close();
+    latest.close();
+    let _ = tokio::task::spawn_blocking(move || broadcaster.join()).await;
+    result
+}
+
+/// Takes the run: one server per run directory (an OS lock, gone with the
+/// process), and one per run on the network this session reaches.
+async fn claim(session: &Session, dir: &RunDir, run: &str) -> Result<runs::RunLock> {
+    let lock = dir.lock()?;
     let others = session
         .liveliness()
-        .get(keys::alive_all(&run, "server"))
+        .get(keys::alive_all(run, "server"))
         .timeout(Duration::from_millis(500))
         .await
         .zerr()?;
@@ -83,48 +139,54 @@ pub async fn run(
             );
         }
     }
+    Ok(lock)
+}
+
+/// The newest checkpoint that decodes (corrupt ones named and skipped),
+/// after removing what interrupted writes left; a config that changed
+/// since is named key by key.
+fn resume(dir: &RunDir, cfg: &RunConfig) -> Option<agent::checkpoint::Checkpoint> {
     for p in dir.remove_stale_tmp() {
         tracing::info!("removed {}, left by an interrupted write", p.display());
     }
-    let ck_dir = dir.checkpoints();
-    let (resume, skipped) = checkpoints::load_newest(&ck_dir);
+    let (resume, skipped) = checkpoints::load_newest(dir);
     for (p, why) in &skipped {
         tracing::warn!("skipping corrupt checkpoint {}: {why}", p.display());
     }
-    let resumed_from = resume.as_ref().map(|(_, c)| (c.version, c.episodes));
-    if let Some((p, c)) = &resume {
-        tracing::info!(
-            "resuming from {} (version {}, {} episodes)",
-            p.display(),
-            c.version,
-            c.episodes
-        );
-        if c.config_hash != cfg.hash() {
-            // the config is honoured (the optimizer's moments carry over,
-            // its settings are the config's); the differences are named
-            let diffs = cfg.differences(&c.config);
-            if c.config.is_empty() || diffs.is_empty() {
-                tracing::warn!(
-                    "checkpoint {} was written under another config (hash {} vs {}); resuming under this one",
-                    p.display(),
-                    c.config_hash,
-                    cfg.hash()
-                );
-            } else {
-                tracing::warn!(
-                    "checkpoint {} was written under another config; resuming under this one, which changes {}",
-                    p.display(),
-                    diffs.join(", ")
-                );
-            }
+    let (p, c) = resume?;
+    tracing::info!(
+        "resuming from {} (version {}, {} episodes)",
+        p.display(),
+        c.version,
+        c.episodes
+    );
+    if c.config_hash != cfg.hash() {
+        // the config is honoured (the optimizer's moments carry over,
+        // its settings are the config's); the differences are named
+        let diffs = cfg.differences(&c.config);
+        if c.config.is_empty() || diffs.is_empty() {
+            tracing::warn!(
+                "checkpoint {} was written under another config (hash {} vs {}); resuming under this one",
+                p.display(),
+                c.config_hash,
+                cfg.hash()
+            );
+        } else {
+            tracing::warn!(
+                "checkpoint {} was written under another config; resuming under this one, which changes {}",
+                p.display(),
+                diffs.join(", ")
+            );
         }
     }
-    // episode numbers never repeat: lines past the checkpoint (or every
-    // line, when there is none: a crash before the first one) belong to
-    // weights that are gone
-    let kept = resume.as_ref().map_or(0, |(_, c)| c.episodes);
-    // a full disk is waited out here (never a crash loop under a restart
-    // policy), logged once a minute
+    Some(c)
+}
+
+/// Episode numbers never repeat: lines past the checkpoint's `kept`
+/// episodes (or every line, when there is none: a crash before the first
+/// one) belong to weights that are gone. A full disk is waited out here
+/// (never a crash loop under a restart policy), logged once a minute.
+async fn trim_lines(dir: &RunDir, kept: u64, shutdown: &mut watch::Receiver<bool>) -> Result<()> {
     let mut disk = Disk::default();
     loop {
         match dir.trim_metrics(kept).and_then(|()| dir.trim_judged(kept)) {
@@ -133,167 +195,142 @@ pub async fn run(
                 disk.failed("the run's lines", &e);
                 tokio::select! {
                     _ = tokio::time::sleep(disk.backoff) => {}
-                    _ = process::wait_true(&mut shutdown) => anyhow::bail!("stopped while the disk refused writes: {e}"),
+                    _ = process::wait_true(shutdown) => anyhow::bail!("stopped while the disk refused writes: {e}"),
                 }
             }
         }
     }
     disk.ok();
-    let incarnation: u64 = rand::random();
-    let mut core = ServerState::new(cfg.clone(), resume.map(|(_, c)| c), incarnation)?;
-    let me = Envelope {
-        run: run.clone(),
-        sender: keys::server_sender(incarnation),
-    };
+    Ok(())
+}
 
-    let n_weights = core.learner.weights.len();
-    let inbox: Arc<Inbox<Wire>> = Arc::new(Inbox::new(Limits::for_gradients_of(
-        proto::max_binary_len(n_weights),
-        cfg.train.gradients_in_flight(),
-    )));
-    // weights are written once into shared memory when same-host peers can
-    // map it (one copy for every subscriber; zenoh's implicit optimization
-    // would copy per subscriber), else they are a plain buffer
-    let first = encode_weights(&me, &core);
-    let shm = net::ShmPool::new(&cfg.net, first.len(), 8, "the weights");
-    // the encoded weights, shared by the publisher and the queryable
-    // (ZBytes clones share the buffer)
-    let current = Arc::new(Current::new(shm.wrap(&first)));
+/// What the server declares on zenoh: the publishers the compute and
+/// broadcast threads use, and what only has to stay declared (`held`).
+struct Declared {
+    weights: zenoh::pubsub::Publisher<'static>,
+    progress: zenoh::pubsub::Publisher<'static>,
+    control: zenoh::pubsub::Publisher<'static>,
+    held: Held,
+}
 
-    // zenoh's callbacks only check the id and the size, copy, and queue:
-    // nothing is parsed on zenoh's threads
-    let on_message = |episode: bool| {
-        let inbox = inbox.clone();
-        move |s: zenoh::sample::Sample| {
-            let id = keys::last(s.key_expr().as_str());
-            if !inbox.admits(episode, s.payload().len()) {
-                inbox.shed_oversized();
-                return;
-            }
-            // zenoh's buffer itself (in shared memory when the sender is
-            // on this host): read in place by the learner, never copied here
-            let bytes = Wire(s.payload().clone());
-            inbox.push(if episode {
-                Inbound::Episode(id.to_string(), bytes)
-            } else {
-                Inbound::Grad(id.to_string(), bytes)
-            });
-        }
-    };
-    let _grad_sub = session
-        .declare_subscriber(keys::grad_all(&run))
-        .callback(on_message(false))
-        .await
-        .zerr()?;
-    let _ep_sub = session
-        .declare_subscriber(keys::episode_all(&run))
-        .callback(on_message(true))
-        .await
-        .zerr()?;
-    let inbox_m = inbox.clone();
-    let _alive_sub = session
-        .liveliness()
-        .declare_subscriber(keys::alive_all(&run, "worker"))
-        .history(true)
-        .callback(move |s| {
-            let id = keys::last(s.key_expr().as_str()).to_string();
-            inbox_m.push(Inbound::Member(id, s.kind() == SampleKind::Put));
-        })
-        .await
-        .zerr()?;
-    let cur_q = current.clone();
-    let replies = tokio::runtime::Handle::current();
-    let wkey = keys::weights(&run);
-    let wkey_q = wkey.clone();
-    let _queryable = session
-        .declare_queryable(&wkey)
-        .callback(move |q| {
-            // before the run starts (`train.wait_for_workers`) the query is
-            // dropped unanswered: the querier learns at once that there are
-            // no weights yet
-            if let Some(bytes) = cur_q.get() {
-                // replied from a task: a querier that stopped reading must
-                // not hold up a zenoh thread
-                let key = wkey_q.clone();
-                replies.spawn(async move {
-                    let _ = q.reply(&key, bytes).await;
+/// The subscribers, the queryable and the liveliness token: undeclared
+/// when dropped.
+#[allow(dead_code)]
+struct Held {
+    grads: zenoh::pubsub::Subscriber<()>,
+    episodes: zenoh::pubsub::Subscriber<()>,
+    members: zenoh::pubsub::Subscriber<()>,
+    queryable: zenoh::query::Queryable<()>,
+    token: zenoh::liveliness::LivelinessToken,
+}
+
+impl Declared {
+    async fn on(
+        session: &Session,
+        run: &str,
+        incarnation: u64,
+        inbox: &Arc<Inbox<Wire>>,
+        current: &Arc<Current>,
+    ) -> Result<Self> {
+        // zenoh's callbacks only check the id and the size, and queue:
+        // nothing is parsed on zenoh's threads
+        let on_message = |episode: bool| {
+            let inbox = inbox.clone();
+            move |s: zenoh::sample::Sample| {
+                let id = keys::last(s.key_expr().as_str());
+                if !inbox.admits(episode, s.payload().len()) {
+                    inbox.shed_oversized();
+                    return;
+                }
+                // zenoh's buffer itself (in shared memory when the sender is
+                // on this host): read in place by the learner, never copied here
+                let bytes = Wire(s.payload().clone());
+                inbox.push(if episode {
+                    Inbound::Episode(id.to_string(), bytes)
+                } else {
+                    Inbound::Grad(id.to_string(), bytes)
                 });
             }
+        };
+        let grads = session
+            .declare_subscriber(keys::grad_all(run))
+            .callback(on_message(false))
+            .await
+            .zerr()?;
+        let episodes = session
+            .declare_subscriber(keys::episode_all(run))
+            .callback(on_message(true))
+            .await
+            .zerr()?;
+        let inbox_m = inbox.clone();
+        let members = session
+            .liveliness()
+            .declare_subscriber(keys::alive_all(run, "worker"))
+            .history(true)
+            .callback(move |s| {
+                let id = keys::last(s.key_expr().as_str()).to_string();
+                inbox_m.push(Inbound::Member(id, s.kind() == SampleKind::Put));
+            })
+            .await
+            .zerr()?;
+        let cur_q = current.clone();
+        let replies = tokio::runtime::Handle::current();
+        let wkey = keys::weights(run);
+        let wkey_q = wkey.clone();
+        let queryable = session
+            .declare_queryable(&wkey)
+            .callback(move |q| {
+                // before the run starts (`train.wait_for_workers`) the query is
+                // dropped unanswered: the querier learns at once that there are
+                // no weights yet
+                if let Some(bytes) = cur_q.get() {
+                    // replied from a task: a querier that stopped reading must
+                    // not hold up a zenoh thread
+                    let key = wkey_q.clone();
+                    replies.spawn(async move {
+                        let _ = q.reply(&key, bytes).await;
+                    });
+                }
+            })
+            .await
+            .zerr()?;
+        // Drop, not Block: a subscriber that stopped reading (a worker killed
+        // behind a QUIC link, which no reset announces) must not hold a zenoh
+        // queue lock while zenoh closes its transport (eclipse-zenoh/zenoh#1876,
+        // #2709: with Block every new session then stalls); a worker that misses
+        // a broadcast fetches the weights by query after its sync timeout
+        let weights = session
+            .declare_publisher(wkey)
+            .congestion_control(CongestionControl::Drop)
+            .await
+            .zerr()?;
+        let progress = session
+            .declare_publisher(keys::progress(run))
+            .await
+            .zerr()?;
+        let control = session
+            .declare_publisher(keys::control(run))
+            .congestion_control(CongestionControl::Block)
+            .await
+            .zerr()?;
+        let token = session
+            .liveliness()
+            .declare_token(keys::alive(run, "server", &keys::incarnation_id(incarnation)))
+            .await
+            .zerr()?;
+        Ok(Self {
+            weights,
+            progress,
+            control,
+            held: Held {
+                grads,
+                episodes,
+                members,
+                queryable,
+                token,
+            },
         })
-        .await
-        .zerr()?;
-    // Drop, not Block: a subscriber that stopped reading (a worker killed
-    // behind a QUIC link, which no reset announces) must not hold a zenoh
-    // queue lock while zenoh closes its transport (eclipse-zenoh/zenoh#1876,
-    // #2709: with Block every new session then stalls); a worker that misses
-    // a broadcast fetches the weights by query after its sync timeout
-    let weights_pub = session
-        .declare_publisher(wkey)
-        .congestion_control(CongestionControl::Drop)
-        .await
-        .zerr()?;
-    let progress_pub = session
-        .declare_publisher(keys::progress(&run))
-        .await
-        .zerr()?;
-    let control_pub = session
-        .declare_publisher(keys::control(&run))
-        .congestion_control(CongestionControl::Block)
-        .await
-        .zerr()?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::alive(
-            &run,
-            "server",
-            &keys::incarnation_id(incarnation),
-        ))
-        .await
-        .zerr()?;
-
-    // the weights go out from their own thread, newest only: a subscriber
-    // that stops reading holds up the broadcaster, never the learner
-    let (latest, broadcaster) = broadcast::spawn("param-server-broadcast", move |bytes: ZBytes| {
-        weights_pub.put(bytes).wait().zerr()
-    })
-    .context("cannot start the broadcast thread")?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let inbox_c = inbox.clone();
-    let latest_c = latest.clone();
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    let thread = std::thread::Builder::new()
-        .name("param-server-compute".into())
-        .spawn(move || {
-            let r = compute_loop(
-                &mut core,
-                &inbox_c,
-                &dir,
-                &me,
-                &current,
-                &shm,
-                &stop2,
-                resumed_from,
-                &latest_c,
-                |bytes| progress_pub.put(bytes).wait().zerr(),
-                |bytes| control_pub.put(bytes).wait().zerr(),
-            );
-            let _ = done_tx.send(r.map(|completed| summary(&core, completed, resumed_from)));
-        })
-        .context("cannot start the compute thread")?;
-    let mut done_rx = done_rx;
-    let result = tokio::select! {
-        r = &mut done_rx => r,
-        _ = process::wait_true(&mut shutdown) => {
-            stop.store(true, Ordering::SeqCst);
-            (&mut done_rx).await
-        }
-    };
-    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
-    inbox.close();
-    latest.close();
-    let _ = tokio::task::spawn_blocking(move || broadcaster.join()).await;
-    result.map_err(|_| anyhow::anyhow!("the compute thread died"))?
+    }
 }
 
 /// The current weights message, shared by the broadcaster's source (the
@@ -345,46 +382,6 @@ impl inbox::Payload for Wire {
     }
 }
 
-fn summary(core: &ServerState, completed: bool, resumed_from: Option<(u64, u64)>) -> Summary {
-    Summary {
-        run: core.cfg.run.name.clone(),
-        in_process: false,
-        episodes: core.episodes,
-        version: core.learner.version,
-        steps: core.steps(),
-        solved_at: core.record.solved_at,
-        first_at_target: core.record.first_at_target,
-        model_judged_steps: core.record.model_judged_steps(),
-        completed,
-        resumed_from,
-        rejected: core.rejections(),
-        worker_dropped: core.worker_dropped.clone(),
-        wall_s: core.started.elapsed().as_secs_f64(),
-    }
-}
-
-/// The current weights message, as bytes.
-fn encode_weights(me: &Envelope, core: &ServerState) -> Vec<u8> {
-    proto::encode_weights_from(
-        me,
-        &weights_meta(core),
-        &core.learner.weights,
-        core.cfg.net.dtype(),
-    )
-}
-
-/// The current weights message's header (its vector is the learner's
-/// weights).
-fn weights_meta(core: &ServerState) -> Weights {
-    Weights {
-        version: core.learner.version,
-        incarnation: core.incarnation,
-        episodes: core.episodes,
-        acks: core.acks.clone(),
-        weights: Vec::new(),
-    }
-}
-
 /// The current weights message written once, straight into `shm` (or a
 /// plain buffer): the header, then the vector's bytes (`net.wire`; bf16
 /// roundings go through `scratch`, kept by the caller).
@@ -396,7 +393,7 @@ fn weights_message(
 ) -> ZBytes {
     let w = &core.learner.weights;
     let dtype = core.cfg.net.dtype();
-    let header = proto::weights_header(me, &weights_meta(core), w.len(), dtype);
+    let header = proto::weights_header(me, &core.weights_meta(), w.len(), dtype);
     shm.wrap_parts(&[&header, proto::vector_bytes(w, dtype, scratch)])
 }
 
@@ -457,95 +454,171 @@ impl Disk {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn compute_loop(
-    core: &mut ServerState,
-    inbox: &Inbox<Wire>,
-    dir: &RunDir,
-    me: &Envelope,
-    current: &Current,
-    shm: &net::ShmPool,
-    stop: &AtomicBool,
+/// The compute thread: the server's state and everything it feeds and
+/// is fed by, served in named steps (as mini-redis's `Handler`).
+struct Compute {
+    core: ServerState,
+    inbox: Arc<Inbox<Wire>>,
+    dir: RunDir,
+    me: Envelope,
+    current: Arc<Current>,
+    shm: net::ShmPool,
+    stop: Arc<AtomicBool>,
     resumed_from: Option<(u64, u64)>,
-    weights: &Latest<ZBytes>,
-    publish_progress: impl Fn(Vec<u8>) -> Result<()>,
-    publish_control: impl Fn(Vec<u8>) -> Result<()>,
-) -> Result<bool> {
-    let t = core.cfg.train.clone();
-    // one line per counted episode, one per judgement
-    let (mut metrics, mut judged) = dir.appenders()?;
-    // the TensorBoard curves: a view of those lines and of the progress;
-    // a disk that refuses them costs the curves, not the run
-    let mut curves = match runs::tensorboard::Curves::create(dir.path()) {
-        Ok(c) => Some(c),
-        Err(e) => {
-            tracing::warn!("no TensorBoard curves for this run: {e}");
-            None
-        }
-    };
-    let started = Instant::now();
-    let ck_dir = dir.checkpoints();
-    let progress_every = t.progress_every();
-    let ck_every = t.checkpoint_every();
-    let mut last_progress = Instant::now() - progress_every;
-    let mut last_ck = Instant::now();
-    let mut ck_version = core.learner.version;
-    let mut ck_episodes = core.episodes;
-    let mut last_judged = u64::MAX;
-    let mut judge_pending = false;
-    let mut judge = judging::Judge::spawn(
-        "param-server-judge",
-        core.record.rule,
-        agent::Policy::new(&core.cfg.agent, &core.cfg.walker, core.cfg.run.seed)?,
-        core.cfg.walker.clone(),
-        JUDGE_SHARE,
-    )
-    .context("cannot start the judge thread")?;
-    let mut disk = Disk::default();
-    let mut model_pending = false;
-    // a fresh run may wait for its workers (`train.wait_for_workers`); a
-    // resumed one starts at once
-    let wait_for = if resumed_from.is_some() {
-        0
-    } else {
-        t.wait_for_workers
-    };
-    let mut said_waiting = false;
-    let mut wire_scratch = Vec::new();
-    let mut last_broadcast = Instant::now();
-    core.dirty = false;
-    let completed = loop {
-        if stop.load(Ordering::SeqCst) {
-            break false;
-        }
-        if !current.is_open() {
-            if core.workers_alive() >= wait_for {
-                // publish the starting weights, for workers already waiting
-                // (`run` encoded them into `current` for the queryable)
-                current.open();
-                if let Some(w) = current.get() {
-                    weights.offer(w);
-                }
-                if said_waiting {
-                    tracing::info!("{wait_for} workers alive: training starts");
-                }
-            } else if !said_waiting {
-                said_waiting = true;
-                tracing::info!(
-                    "waiting for {wait_for} workers (train.wait_for_workers) before the first weights; {} alive",
-                    core.workers_alive()
-                );
+    weights: Arc<Latest<ZBytes>>,
+    progress: zenoh::pubsub::Publisher<'static>,
+    control: zenoh::pubsub::Publisher<'static>,
+}
+
+/// The run directory's writers: one line per counted episode, one per
+/// judgement, the TensorBoard curves (a view of those lines and of the
+/// progress: a disk that refuses them costs the curves, not the run), and
+/// what the disk refused.
+struct Files {
+    metrics: runs::dir::Appender,
+    judged: runs::dir::Appender,
+    curves: Option<runs::tensorboard::Curves>,
+    disk: Disk,
+    model_pending: bool,
+    started: Instant,
+}
+
+impl Files {
+    fn open(dir: &RunDir) -> Result<Self> {
+        let (metrics, judged) = dir.appenders()?;
+        let curves = match runs::tensorboard::Curves::create(dir.path()) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                tracing::warn!("no TensorBoard curves for this run: {e}");
+                None
             }
+        };
+        Ok(Self {
+            metrics,
+            judged,
+            curves,
+            disk: Disk::default(),
+            model_pending: false,
+            started: Instant::now(),
+        })
+    }
+
+    /// Writes to the curves; a refusal is the disk's.
+    fn curves(&mut self, write: impl FnOnce(&mut runs::tensorboard::Curves) -> Result<(), runs::RunError>) {
+        if let Some(Err(e)) = self.curves.as_mut().map(write) {
+            self.disk.failed("the TensorBoard event file", &e);
         }
-        // coalesce: apply up to 256 queued messages, one per worker in
-        // turn, then broadcast once
-        let batch = inbox.pop_batch(256, Duration::from_millis(20));
+    }
+}
+
+/// The judge thread, whether a judgement is due, and the steps the last
+/// one walked (for the log).
+struct Judging {
+    judge: judging::Judge,
+    pending: bool,
+    last_steps: u64,
+}
+
+/// When the periodic steps last ran.
+struct Clocks {
+    progress: Instant,
+    checkpoint: Instant,
+    broadcast: Instant,
+    /// The version and episodes of the last checkpoint.
+    checkpointed: (u64, u64),
+}
+
+impl Compute {
+    /// The loop: take a batch, apply it, judge, broadcast, publish the
+    /// progress, retry what the disk refused, checkpoint; returns whether
+    /// the training cycle completed (false: stopped).
+    fn run(&mut self) -> Result<bool> {
+        let t = self.core.cfg.train.clone();
+        let mut files = Files::open(&self.dir)?;
+        let mut judging = Judging {
+            judge: judging::Judge::spawn(
+                "param-server-judge",
+                self.core.record.rule,
+                agent::Policy::new(&self.core.cfg.agent, &self.core.cfg.walker, self.core.cfg.run.seed)?,
+                self.core.cfg.walker.clone(),
+                JUDGE_SHARE,
+            )
+            .context("cannot start the judge thread")?,
+            pending: false,
+            last_steps: u64::MAX,
+        };
+        let mut clocks = Clocks {
+            progress: Instant::now() - t.progress_every(),
+            checkpoint: Instant::now(),
+            broadcast: Instant::now(),
+            checkpointed: (self.core.learner.version, self.core.episodes),
+        };
+        // a fresh run may wait for its workers (`train.wait_for_workers`); a
+        // resumed one starts at once
+        let wait_for = if self.resumed_from.is_some() {
+            0
+        } else {
+            t.wait_for_workers
+        };
+        let mut said_waiting = false;
+        let mut wire_scratch = Vec::new();
+        self.core.dirty = false;
+        let completed = loop {
+            if self.stop.load(Ordering::SeqCst) {
+                break false;
+            }
+            self.open_when_ready(wait_for, &mut said_waiting);
+            let mut finished = self.take_batch(&mut files, &mut judging);
+            // `train.apply = "sum"`: the round's gradients as one step
+            self.core.flush();
+            finished |= self.judge(&mut files, &mut judging, finished)?;
+            self.broadcast_if_due(&mut clocks, &mut wire_scratch);
+            if finished {
+                break true;
+            }
+            self.progress_if_due(&mut files, &mut clocks, t.progress_every())?;
+            self.retry_refused(&mut files);
+            self.checkpoint_if_due(&mut files, &mut clocks, &t);
+        };
+        self.finish(&mut files, completed, &t)?;
+        Ok(completed)
+    }
+
+    /// Opens the weights to workers once `wait_for` of them are alive.
+    fn open_when_ready(&mut self, wait_for: usize, said_waiting: &mut bool) {
+        if self.current.is_open() {
+            return;
+        }
+        if self.core.workers_alive() >= wait_for {
+            // publish the starting weights, for workers already waiting
+            // (`run` encoded them into `current` for the queryable)
+            self.current.open();
+            if let Some(w) = self.current.get() {
+                self.weights.offer(w);
+            }
+            if *said_waiting {
+                tracing::info!("{wait_for} workers alive: training starts");
+            }
+        } else if !*said_waiting {
+            *said_waiting = true;
+            tracing::info!(
+                "waiting for {wait_for} workers (train.wait_for_workers) before the first weights; {} alive",
+                self.core.workers_alive()
+            );
+        }
+    }
+
+    /// Coalesces: applies up to 256 queued messages, one per worker in
+    /// turn; returns whether the cycle is finished (the episodes after
+    /// the last one are not counted).
+    fn take_batch(&mut self, files: &mut Files, judging: &mut Judging) -> bool {
+        let batch = self.inbox.pop_batch(256, Duration::from_millis(20));
         let mut finished = false;
         for m in batch {
             match m {
                 Inbound::Grad(w, bytes) => {
                     let parts: Vec<&[u8]> = bytes.0.slices().collect();
-                    if let GradOutcome::Dropped(why) = core.on_gradient_parts(&w, &parts) {
+                    if let GradOutcome::Dropped(why) = self.core.on_gradient_parts(&w, &parts) {
                         tracing::debug!("dropped a gradient from `{w}`: {why}");
                     }
                 }
@@ -553,210 +626,225 @@ fn compute_loop(
                     if finished {
                         continue;
                     }
-                    if let Some(line) = core.on_episode(&w, &bytes.0.to_bytes()) {
+                    if let Some(line) = self.core.on_episode(&w, &bytes.0.to_bytes()) {
                         // kept in memory while the disk refuses it
-                        if let Err(e) = metrics.push(&line) {
-                            disk.failed("metrics.jsonl", &e);
+                        if let Err(e) = files.metrics.push(&line) {
+                            files.disk.failed("metrics.jsonl", &e);
                         }
-                        if let Some(Err(e)) = curves.as_mut().map(|c| c.episode(&line)) {
-                            disk.failed("the TensorBoard event file", &e);
-                        }
-                        judge_pending |= core.judge_due();
-                        if core.finished() {
-                            finished = true;
-                        }
+                        files.curves(|c| c.episode(&line));
+                        judging.pending |= self.core.judge_due();
+                        finished |= self.core.finished();
                     }
                 }
-                Inbound::Member(id, up) => core.on_member(&id, up),
+                Inbound::Member(id, up) => self.core.on_member(&id, up),
             }
         }
-        // `train.apply = "sum"`: the round's gradients as one step
-        core.flush();
-        // judging runs on its own thread, at most a third of a core
-        // whatever the rate of episode reports: a judgement due meanwhile
-        // waits (several become one), none is skipped; the last one is
-        // never put off, and the run ends only once it is recorded
+        finished
+    }
+
+    /// Judging runs on its own thread, at most a third of a core whatever
+    /// the rate of episode reports: a judgement due meanwhile waits
+    /// (several become one), none is skipped; the last one is never put
+    /// off, and the run ends only once it is recorded. Returns whether the
+    /// cycle is finished (`stop_when_solved`).
+    fn judge(&mut self, files: &mut Files, judging: &mut Judging, finished: bool) -> Result<bool> {
+        let judge = &mut judging.judge;
         let mut results = Vec::new();
-        results.extend(if finished {
-            judge.wait()?
-        } else {
-            judge.poll()?
-        });
+        results.extend(if finished { judge.wait()? } else { judge.poll()? });
         let may_start = if finished {
             judge.idle()
         } else {
             judge.may_start(Instant::now())
         };
-        if judge_pending && may_start {
-            judge_pending = false;
-            judge.start(&core.learner.weights, core.learner.version, core.episodes)?;
+        if judging.pending && may_start {
+            judging.pending = false;
+            judge.start(&self.core.learner.weights, self.core.learner.version, self.core.episodes)?;
             if finished {
                 results.extend(judge.wait()?);
             }
         }
-        for done in results {
-            let j = &done.judgement;
-            let steps = j.steps_walked;
-            let best_before = core.record.model_judged_steps();
-            core.record.note(j, &done.weights);
-            if core.record.model_judged_steps() > best_before {
-                // a better model: on disk at once, so that a run that never
-                // ends still yields one
-                model_pending = match write_model(dir, core) {
-                    Ok(()) => false,
-                    Err(e) => {
-                        disk.failed("model.safetensors", &e);
-                        true
-                    }
-                };
-            }
-            let line = JudgedLine {
-                episode: j.episode,
-                version: j.version,
-                steps,
-                seconds: started.elapsed().as_secs_f64(),
+        let mut done = false;
+        for r in results {
+            self.record(files, judging, &r);
+            done |= self.core.finished();
+        }
+        Ok(done)
+    }
+
+    /// Records one judgement: a better model goes to disk at once (so that
+    /// a run that never ends still yields one), its line to `judged.jsonl`
+    /// and the curves.
+    fn record(&mut self, files: &mut Files, judging: &mut Judging, done: &judging::Done) {
+        let j = &done.judgement;
+        let steps = j.steps_walked;
+        let best_before = self.core.record.model_judged_steps();
+        self.core.record.note(j, &done.weights);
+        if self.core.record.model_judged_steps() > best_before {
+            files.model_pending = match write_model(&self.dir, &self.core) {
+                Ok(()) => false,
+                Err(e) => {
+                    files.disk.failed("model.safetensors", &e);
+                    true
+                }
             };
-            if let Err(e) = judged.push(&line) {
-                disk.failed("judged.jsonl", &e);
-            }
-            if let Some(Err(e)) = curves.as_mut().map(|c| c.judged(&line)) {
-                disk.failed("the TensorBoard event file", &e);
-            }
-            // every 100 episodes, and whenever it changes, at info
-            if steps != last_judged || j.episode.is_multiple_of(100) {
-                tracing::info!(
-                    "episode {}: the deterministic policy walks {steps} steps",
-                    j.episode
-                );
-            } else {
-                tracing::debug!(
-                    "episode {}: the deterministic policy walks {steps} steps",
-                    j.episode
-                );
-            }
-            last_judged = steps;
-            if core.finished() {
-                finished = true;
-            }
         }
-        // broadcast when a worker wants the weights (the last gradient of
-        // its round is in them), and otherwise at most every
-        // BROADCAST_EVERY: a gradient in the middle of a round is no
-        // worker's cue, and each broadcast goes to every worker
-        if core.dirty && (core.wanted || last_broadcast.elapsed() >= BROADCAST_EVERY) {
-            last_broadcast = Instant::now();
-            core.wanted = false;
-            let w = weights_message(me, core, shm, &mut wire_scratch);
-            current.set(w.clone());
-            if current.is_open() {
-                weights.offer(w);
-            }
-            core.dirty = false;
+        let line = JudgedLine {
+            episode: j.episode,
+            version: j.version,
+            steps,
+            seconds: files.started.elapsed().as_secs_f64(),
+        };
+        if let Err(e) = files.judged.push(&line) {
+            files.disk.failed("judged.jsonl", &e);
         }
-        if finished {
-            break true;
+        files.curves(|c| c.judged(&line));
+        // every 100 episodes, and whenever it changes, at info
+        if steps != judging.last_steps || j.episode.is_multiple_of(100) {
+            tracing::info!(
+                "episode {}: the deterministic policy walks {steps} steps",
+                j.episode
+            );
+        } else {
+            tracing::debug!(
+                "episode {}: the deterministic policy walks {steps} steps",
+                j.episode
+            );
         }
-        if last_progress.elapsed() >= progress_every {
-            last_progress = Instant::now();
-            core.shed = inbox.shed();
-            core.broadcast = weights.stats();
-            let p = core.progress(false);
-            if let Some(Err(e)) = curves.as_mut().map(|c| c.tick(p.episodes, &(&p).into())) {
-                disk.failed("the TensorBoard event file", &e);
-            }
-            publish_progress(proto::encode_json(me, &p))?;
+        judging.last_steps = steps;
+    }
+
+    /// Broadcasts when a worker wants the weights (the last gradient of its
+    /// round is in them), and otherwise at most every BROADCAST_EVERY: a
+    /// gradient in the middle of a round is no worker's cue, and each
+    /// broadcast goes to every worker.
+    fn broadcast_if_due(&mut self, clocks: &mut Clocks, scratch: &mut Vec<u8>) {
+        if !(self.core.dirty && (self.core.wanted || clocks.broadcast.elapsed() >= BROADCAST_EVERY)) {
+            return;
         }
-        if disk.troubled() && disk.due() {
-            let r = metrics
-                .retry()
-                .and_then(|()| judged.retry())
-                .map_err(anyhow::Error::from)
-                .and_then(|()| {
-                    if model_pending {
-                        write_model(dir, core)
-                    } else {
-                        Ok(())
-                    }
-                });
-            match r {
-                Ok(()) => {
-                    model_pending = false;
-                    disk.ok();
-                }
-                Err(e) => disk.failed("the run directory", &e),
-            }
+        clocks.broadcast = Instant::now();
+        self.core.wanted = false;
+        let w = weights_message(&self.me, &self.core, &self.shm, scratch);
+        self.current.set(w.clone());
+        if self.current.is_open() {
+            self.weights.offer(w);
         }
-        // a checkpoint only once every episode it counts is on disk
-        // (fsynced), so that a resume never leaves a gap in the numbering
-        if last_ck.elapsed() >= ck_every
-            && (core.learner.version != ck_version || core.episodes != ck_episodes)
-            && metrics.pending() == 0
-        {
-            last_ck = Instant::now();
-            let r = metrics
-                .sync()
-                .and_then(|()| judged.sync())
-                .map_err(anyhow::Error::from)
-                .and_then(|()| {
-                    checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints).map(|_| ())
-                });
-            match r {
-                Ok(()) => {
-                    ck_version = core.learner.version;
-                    ck_episodes = core.episodes;
-                }
-                Err(e) => disk.failed("a checkpoint", &e),
-            }
+        self.core.dirty = false;
+    }
+
+    /// The progress message, every `1 / progress_hz`.
+    fn progress_if_due(&mut self, files: &mut Files, clocks: &mut Clocks, every: Duration) -> Result<()> {
+        if clocks.progress.elapsed() < every {
+            return Ok(());
         }
-    };
-    weights.close();
-    core.shed = inbox.shed();
-    core.broadcast = weights.stats();
-    // the last writes: a few tries before giving up with the error
-    let mut tries = 0;
-    loop {
-        let r = metrics
+        clocks.progress = Instant::now();
+        self.core.shed = self.inbox.shed();
+        self.core.broadcast = self.weights.stats();
+        let p = self.core.progress(false);
+        files.curves(|c| c.tick(p.episodes, &(&p).into()));
+        self.progress.put(proto::encode_json(&self.me, &p)).wait().zerr()
+    }
+
+    /// Retries what the disk refused, with its backoff.
+    fn retry_refused(&mut self, files: &mut Files) {
+        if !(files.disk.troubled() && files.disk.due()) {
+            return;
+        }
+        let r = files
+            .metrics
             .retry()
-            .and_then(|()| judged.retry())
-            .and_then(|()| metrics.sync())
-            .and_then(|()| judged.sync())
+            .and_then(|()| files.judged.retry())
             .map_err(anyhow::Error::from)
             .and_then(|()| {
-                checkpoints::save(&ck_dir, &core.checkpoint(), t.keep_checkpoints).map(|_| ())
-            })
-            .and_then(|()| {
-                if completed || model_pending {
-                    write_model(dir, core)
+                if files.model_pending {
+                    write_model(&self.dir, &self.core)
                 } else {
                     Ok(())
                 }
-            })
-            .and_then(|()| Ok(dir.write_summary(&summary(core, completed, resumed_from))?));
+            });
         match r {
-            Ok(()) => break,
-            Err(e) if tries < 5 => {
-                tries += 1;
-                disk.failed("the run's last files", &e);
-                std::thread::sleep(Duration::from_secs(1));
+            Ok(()) => {
+                files.model_pending = false;
+                files.disk.ok();
             }
-            Err(e) => return Err(e.context("cannot write the run's last files")),
+            Err(e) => files.disk.failed("the run directory", &e),
         }
     }
-    if completed {
-        publish_control(proto::encode_json(me, &Control::Stop))?;
+
+    /// A checkpoint every `checkpoint_every_s`, only once every episode it
+    /// counts is on disk (fsynced), so that a resume never leaves a gap in
+    /// the numbering.
+    fn checkpoint_if_due(&mut self, files: &mut Files, clocks: &mut Clocks, t: &runs::TrainConfig) {
+        let now = (self.core.learner.version, self.core.episodes);
+        if clocks.checkpoint.elapsed() < t.checkpoint_every()
+            || now == clocks.checkpointed
+            || files.metrics.pending() != 0
+        {
+            return;
+        }
+        clocks.checkpoint = Instant::now();
+        let r = files
+            .metrics
+            .sync()
+            .and_then(|()| files.judged.sync())
+            .map_err(anyhow::Error::from)
+            .and_then(|()| checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints).map(|_| ()));
+        match r {
+            Ok(()) => clocks.checkpointed = now,
+            Err(e) => files.disk.failed("a checkpoint", &e),
+        }
     }
-    let last = core.progress(completed);
-    if let Some(Err(e)) = curves
-        .as_mut()
-        .map(|c| c.tick(last.episodes, &(&last).into()))
-    {
-        tracing::warn!("the last TensorBoard tick was not written: {e}");
+
+    /// The last writes (a few tries before giving up with the error), the
+    /// stop to the workers when the cycle completed, and the last progress.
+    fn finish(&mut self, files: &mut Files, completed: bool, t: &runs::TrainConfig) -> Result<()> {
+        self.weights.close();
+        self.core.shed = self.inbox.shed();
+        self.core.broadcast = self.weights.stats();
+        let mut tries = 0;
+        loop {
+            let r = files
+                .metrics
+                .retry()
+                .and_then(|()| files.judged.retry())
+                .and_then(|()| files.metrics.sync())
+                .and_then(|()| files.judged.sync())
+                .map_err(anyhow::Error::from)
+                .and_then(|()| checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints).map(|_| ()))
+                .and_then(|()| {
+                    if completed || files.model_pending {
+                        write_model(&self.dir, &self.core)
+                    } else {
+                        Ok(())
+                    }
+                })
+                .and_then(|()| Ok(self.dir.write_summary(&self.core.summary(completed, self.resumed_from))?));
+            match r {
+                Ok(()) => break,
+                Err(e) if tries < 5 => {
+                    tries += 1;
+                    files.disk.failed("the run's last files", &e);
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+                Err(e) => return Err(e.context("cannot write the run's last files")),
+            }
+        }
+        if completed {
+            self.control.put(proto::encode_json(&self.me, &Control::Stop)).wait().zerr()?;
+        }
+        let last = self.core.progress(completed);
+        if let Some(Err(e)) = files
+            .curves
+            .as_mut()
+            .map(|c| c.tick(last.episodes, &(&last).into()))
+        {
+            tracing::warn!("the last TensorBoard tick was not written: {e}");
+        }
+        // the last progress, a few times so that every watcher sees it
+        let last = proto::encode_json(&self.me, &last);
+        for _ in 0..3 {
+            self.progress.put(last.clone()).wait().zerr()?;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Ok(())
     }
-    // the last progress, a few times so that every watcher sees it
-    let last = proto::encode_json(me, &last);
-    for _ in 0..3 {
-        publish_progress(last.clone())?;
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Ok(completed)
 }

@@ -88,6 +88,35 @@ pub async fn wait_true(rx: &mut watch::Receiver<bool>) {
     }
 }
 
+/// Runs `work` on a thread of its own named `name` (not a tokio or zenoh
+/// thread: a service's compute loop) until it returns, or until
+/// `shutdown` turns true: then `stop` is set, for `work` to see at its next
+/// turn, and its result is still waited for. The thread is joined before
+/// this returns.
+pub async fn compute_thread<T: Send + 'static>(
+    name: &str,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    shutdown: &mut watch::Receiver<bool>,
+    work: impl FnOnce() -> Result<T> + Send + 'static,
+) -> Result<T> {
+    let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || {
+            let _ = done_tx.send(work());
+        })
+        .with_context(|| format!("cannot start the {name} thread"))?;
+    let result = tokio::select! {
+        r = &mut done_rx => r,
+        _ = wait_true(shutdown) => {
+            stop.store(true, std::sync::atomic::Ordering::SeqCst);
+            (&mut done_rx).await
+        }
+    };
+    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+    result.map_err(|_| anyhow::anyhow!("the {name} thread died"))?
+}
+
 /// `error: …` and its causes, one per line: what a user sees of an error.
 pub fn describe(e: &anyhow::Error) -> String {
     let mut s = format!("error: {e}");
@@ -126,6 +155,42 @@ mod tests {
             describe(&e),
             "error: cannot write runs/a/summary.json\n  caused by: disk on fire"
         );
+    }
+
+    #[tokio::test]
+    async fn a_compute_thread_returns_its_result_or_is_stopped_by_the_shutdown() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        let (_tx, mut rx) = watch::channel(false);
+        let stop = Arc::new(AtomicBool::new(false));
+        let r = compute_thread("t", stop.clone(), &mut rx, || Ok(7)).await;
+        assert_eq!(r.unwrap(), 7);
+        // a loop that runs until told: the shutdown sets `stop`, and its
+        // result comes back
+        let (tx, mut rx) = watch::channel(false);
+        let s2 = stop.clone();
+        let h = tokio::spawn(async move {
+            compute_thread("t", s2.clone(), &mut rx, move || {
+                let mut turns = 0u64;
+                while !s2.load(Ordering::SeqCst) {
+                    turns += 1;
+                    std::thread::yield_now();
+                }
+                Ok(turns)
+            })
+            .await
+        });
+        tx.send(true).unwrap();
+        assert!(h.await.unwrap().is_ok());
+        assert!(stop.load(Ordering::SeqCst));
+        // a thread that panics is an error, not a hang
+        let (_tx, mut rx) = watch::channel(false);
+        let e = compute_thread::<()>("boom", Arc::new(AtomicBool::new(false)), &mut rx, || {
+            panic!("on purpose")
+        })
+        .await
+        .unwrap_err();
+        assert!(e.to_string().contains("boom thread died"), "{e}");
     }
 
     #[tokio::test]

@@ -1,6 +1,7 @@
-//! A run's configuration: one TOML file, composed of each crate's own
-//! section (`[walker]` from `walker`, `[agent]` from `agent`, `[net]` from
-//! `net`) and the run's own `[run]` and `[train]` tables.
+//! A run's configuration: one TOML file, composed of its sections
+//! (`[walker]` from `walker`; `[agent]` and `[net]`, held in this crate's
+//! [`crate::agent`] and [`crate::net`] so that no candle or zenoh is built
+//! to read them) and the run's own `[run]` and `[train]` tables.
 
 use serde::{Deserialize, Serialize};
 
@@ -162,11 +163,11 @@ pub struct RunConfig {
     /// `[walker]`: the simulator.
     pub walker: walker::WalkerConfig,
     /// `[agent]`: networks, losses, optimizer.
-    pub agent: agent::AgentConfig,
+    pub agent: crate::agent::AgentConfig,
     /// `[train]`: the training cycle and the server's duties.
     pub train: TrainConfig,
     /// `[net]`: endpoints.
-    pub net: net::NetConfig,
+    pub net: crate::net::NetConfig,
 }
 
 impl RunConfig {
@@ -286,10 +287,7 @@ impl RunConfig {
             }
             other => bad("walker", other.to_string()),
         })?;
-        self.agent.validate().map_err(|e| match e {
-            agent::AgentError::Config { key, reason } => ConfigError { key, reason },
-            other => bad("agent", other.to_string()),
-        })?;
+        self.agent.validate()?;
         let t = &self.train;
         if t.episodes == 0 {
             return Err(bad("train.episodes", "must be at least 1".into()));
@@ -414,26 +412,12 @@ impl TrainConfig {
     }
 
     /// The judging rule these keys describe.
-    pub fn judge_rule(&self) -> agent::JudgeRule {
-        agent::JudgeRule {
+    pub fn judge_rule(&self) -> crate::agent::JudgeRule {
+        crate::agent::JudgeRule {
             every: self.judge_every,
             steps: self.judge_steps,
             theta_dot0: self.judge_theta_dot0,
             stop_when_solved: self.stop_when_solved,
-        }
-    }
-}
-
-impl RunConfig {
-    /// The in-process run this config describes (`[train]`, the seed and
-    /// the target reward).
-    pub fn in_process(&self) -> agent::InProcess {
-        agent::InProcess {
-            workers: self.train.workers,
-            episodes: self.train.episodes,
-            seed: self.run.seed,
-            judge: self.train.judge_rule(),
-            target_reward: self.agent.target_reward,
         }
     }
 }

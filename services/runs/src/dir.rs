@@ -302,6 +302,46 @@ impl RunDir {
         write_atomic(&self.model_path(), bytes)
     }
 
+    /// Writes checkpoint `bytes` of weights `version` into `checkpoints/`
+    /// (`ckpt-<version>.bin`, atomically) and removes all but the newest
+    /// `keep` checkpoint files.
+    pub fn save_checkpoint(
+        &self,
+        version: u64,
+        bytes: &[u8],
+        keep: usize,
+    ) -> Result<PathBuf, RunError> {
+        let dir = self.checkpoints();
+        fs::create_dir_all(&dir).map_err(io("create", &dir))?;
+        let path = dir.join(format!("ckpt-{version:012}.bin"));
+        write_atomic(&path, bytes)?;
+        let mut all = self.checkpoint_files();
+        while all.len() > keep {
+            let old = all.remove(0);
+            let _ = fs::remove_file(old);
+        }
+        Ok(path)
+    }
+
+    /// The checkpoint files in `checkpoints/`, oldest first (none when
+    /// the folder is missing).
+    pub fn checkpoint_files(&self) -> Vec<PathBuf> {
+        let Ok(rd) = fs::read_dir(self.checkpoints()) else {
+            return Vec::new();
+        };
+        let mut all: Vec<PathBuf> = rd
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("ckpt-") && n.ends_with(".bin"))
+            })
+            .collect();
+        all.sort();
+        all
+    }
+
     /// Writes the whole of `metrics.jsonl` and `judged.jsonl` (in-process
     /// runs, which write them once at the end).
     pub fn write_lines(

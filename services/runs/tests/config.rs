@@ -95,8 +95,8 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
 /// The experiment configs are the paper's Table 2 and section 4.2.
 #[test]
 fn experiment_configs_are_the_papers() {
-    use agent::period::PeriodMode;
-    use agent::Variant;
+    use runs::agent::PeriodMode;
+    use walker::Variant;
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
     let load = |name: &str| {
         let text = std::fs::read_to_string(format!("{dir}/{name}.toml")).unwrap();

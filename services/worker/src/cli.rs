@@ -11,8 +11,9 @@ use clap::Parser;
 #[derive(Debug, Clone, Parser)]
 #[command(name = "biped-worker", about = "An A3C worker: one simulated biped")]
 pub struct Args {
-    /// The run's TOML config (default: configs/default.toml, or with
-    /// --run-dir the config.toml of that run directory).
+    /// The run's TOML config (default: the run directory's config.toml when
+    /// --run-dir names one that has it, else configs/default.toml when it
+    /// exists, else the built-in defaults: the server's rule).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// A run directory on this host whose config.toml to use (what
@@ -36,21 +37,18 @@ pub struct Args {
 
 /// Runs a worker with already-parsed arguments until told to stop or signalled.
 pub fn main_with(args: Args) -> Result<()> {
-    let mut cfg = match (&args.config, &args.run_dir) {
-        (_, Some(d)) => runs::RunDir::new(d).read_config()?,
-        (Some(p), None) => runs::load_config(p)?,
-        (None, None) => runs::load_config(std::path::Path::new("configs/default.toml"))?,
-    };
-    if let Some(c) = args.connect {
-        cfg.net.connect = c;
+    let (mut cfg, source) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
+    if source == runs::ConfigSource::BuiltIn {
+        tracing::info!("{} not found here; using the built-in defaults", runs::DEFAULT_CONFIG);
     }
-    if let Some(r) = args.run {
-        cfg.run.name = r;
+    runs::Overrides {
+        connect: args.connect.clone(),
+        run: args.run.clone(),
+        zenoh_config: args.zenoh_config.clone(),
+        ..Default::default()
     }
-    if let Some(z) = args.zenoh_config {
-        cfg.net.zenoh_config = Some(z);
-    }
-    cfg.validate().context("invalid options")?;
+    .apply(&mut cfg)
+    .context("invalid options")?;
     let id = args.id.unwrap_or_else(default_id);
     if !proto::keys::valid_id(&id) {
         anyhow::bail!("--id `{id}` must be 1–64 characters of [A-Za-z0-9_.-]");

@@ -4,20 +4,19 @@
 //! server is alive (and refetches when one is back), stops when told.
 
 pub mod cli;
-pub mod core;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use net::ZResultExt;
 use proto::{keys, Control};
 use runs::RunConfig;
-use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
-use crate::core::{LiveServers, Mailbox, WorkerState};
+use a3c::worker::{LiveServers, Mailbox, Message, WorkerState};
+pub use a3c::WorkerSummary;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
@@ -30,21 +29,6 @@ pub struct WorkerOptions {
     pub config: RunConfig,
     /// This worker's id (a key chunk).
     pub id: String,
-}
-
-/// What a worker did.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct WorkerSummary {
-    /// Gradients published.
-    pub gradients: u64,
-    /// Episodes finished.
-    pub episodes: u64,
-    /// Weight messages loaded.
-    pub weight_updates: u64,
-    /// Weight messages refused.
-    pub weights_rejected: u64,
-    /// Whether the server told it to stop.
-    pub told_to_stop: bool,
 }
 
 /// The largest control message a worker parses.
@@ -171,24 +155,13 @@ pub async fn run(
 
     let stop3 = stop.clone();
     let s2 = session.clone();
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    let thread = std::thread::Builder::new()
-        .name(format!("worker-{}", opts.id))
-        .spawn(move || {
-            let r = compute_loop(&s2, &opts, &latest, &stop3, &signals, &grad_pub, &ep_pub);
-            let _ = done_tx.send(r);
-        })
-        .context("cannot start the compute thread")?;
-    let mut done_rx = done_rx;
-    let result = tokio::select! {
-        r = &mut done_rx => r,
-        _ = process::wait_true(&mut shutdown) => {
-            stop.store(true, Ordering::SeqCst);
-            (&mut done_rx).await
-        }
-    };
-    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
-    let mut s = result.map_err(|_| anyhow::anyhow!("the compute thread died"))??;
+    let mut s = process::compute_thread(
+        &format!("worker-{}", opts.id),
+        stop.clone(),
+        &mut shutdown,
+        move || compute_loop(&s2, &opts, &latest, &stop3, &signals, &grad_pub, &ep_pub),
+    )
+    .await?;
     s.told_to_stop = told.load(Ordering::SeqCst);
     Ok(s)
 }
@@ -282,9 +255,14 @@ fn compute_loop(
         // each gradient goes out as soon as it is computed, written once
         // into this worker's shared memory (same-host server) or sent
         // over the link
-        let send =
-            |parts: &[&[u8]]| -> Result<()> { grad_pub.put(pool.wrap_parts(parts)).wait().zerr() };
-        let Some(mut out) = w.segment::<anyhow::Error>(dropped, send)? else {
+        // a round's episode reports go first (tiny, over the link)
+        let send = |m: Message<'_>| -> Result<()> {
+            match m {
+                Message::Episode(e) => ep_pub.put(e.to_vec()).wait().zerr(),
+                Message::Gradient(parts) => grad_pub.put(pool.wrap_parts(parts)).wait().zerr(),
+            }
+        };
+        let Some(out) = w.segment::<anyhow::Error>(dropped, send)? else {
             std::thread::sleep(Duration::from_millis(20));
             was_alive = false;
             continue;
@@ -296,9 +274,6 @@ fn compute_loop(
                 w.summary.episodes,
                 out.base_version
             );
-        }
-        for ep in std::mem::take(&mut out.episodes) {
-            ep_pub.put(ep).wait().zerr()?;
         }
         // the bounded policy lag: go on at once while fewer than
         // `max_policy_lag` of this worker's rounds are not wholly in the

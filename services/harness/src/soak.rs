@@ -28,8 +28,8 @@ use serde::Serialize;
 #[derive(Debug, Clone, clap::Args)]
 pub struct SoakArgs {
     /// The run's TOML config (its [net] gets a free loopback port).
-    #[arg(long, default_value = crate::DEFAULT_CONFIG)]
-    pub config: PathBuf,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Run id (a fresh run directory is required).
     #[arg(long, default_value = "soak")]
     pub run: String,
@@ -75,7 +75,7 @@ impl SoakArgs {
                 self.max_growth
             );
         }
-        let mut cfg = crate::load_config(&self.config)?;
+        let mut cfg = crate::load_config(self.config.as_deref())?;
         cfg.run.name = self.run.clone();
         cfg.validate()?;
         Ok(SoakOpts {
@@ -318,20 +318,14 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     }
     let summary = run.read_summary().context("the server left no summary")?;
     let (lines, contiguous) = metrics_lines(&run)?;
-    let ck_dir = run.checkpoints();
     let mut cks = (0usize, 0usize);
-    for e in fs::read_dir(&ck_dir)
-        .with_context(|| format!("cannot list {}", ck_dir.display()))?
-        .flatten()
-    {
-        if e.path().extension().is_some_and(|x| x == "bin") {
-            cks.0 += 1;
-            let ok = fs::read(e.path())
-                .ok()
-                .is_some_and(|b| agent::checkpoint::Checkpoint::decode(&b).is_ok());
-            if ok {
-                cks.1 += 1;
-            }
+    for p in run.checkpoint_files() {
+        cks.0 += 1;
+        let ok = fs::read(&p)
+            .ok()
+            .is_some_and(|b| agent::checkpoint::Checkpoint::decode(&b).is_ok());
+        if ok {
+            cks.1 += 1;
         }
     }
     let grown = |to: fn(&(u64, u64, u64)) -> u64| {

@@ -5,16 +5,18 @@
 //! it. The learner now hands the judge a copy of the weights and goes on;
 //! the judgement comes back with the weights it judged, and the learner
 //! records it ([`agent::Record::note`]). One judgement at a time, paced
-//! ([`crate::core::Pace`]) by the judge thread's CPU time.
+//! ([`crate::server::Pace`]) by the judge thread's CPU time.
 
 use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use agent::judge::Evaluate;
 use agent::{AgentError, JudgeRule, Judgement, Policy};
 use walker::WalkerConfig;
 
-use crate::core::Pace;
+use crate::server::Pace;
+use crate::A3cError;
 
 /// A judgement made on the judge thread.
 #[derive(Debug)]
@@ -44,6 +46,10 @@ fn thread_cpu() -> Option<Duration> {
     {
         None
     }
+}
+
+fn died() -> A3cError {
+    A3cError::Thread("the judge thread died".into())
 }
 
 struct Request {
@@ -120,8 +126,10 @@ impl Judge {
     /// Starts judging a copy of `weights` (version `version`, after
     /// `episodes` episodes). Only when [`Judge::idle`]; otherwise, or when
     /// the thread is gone, it refuses.
-    pub fn start(&mut self, weights: &[f32], version: u64, episodes: u64) -> anyhow::Result<()> {
-        anyhow::ensure!(!self.busy, "a judgement is already in flight");
+    pub fn start(&mut self, weights: &[f32], version: u64, episodes: u64) -> Result<(), A3cError> {
+        if self.busy {
+            return Err(A3cError::Thread("a judgement is already in flight".into()));
+        }
         let req = Request {
             weights: weights.to_vec(),
             version,
@@ -130,38 +138,38 @@ impl Judge {
         self.tx
             .as_ref()
             .and_then(|tx| tx.send(req).ok())
-            .ok_or_else(|| anyhow::anyhow!("the judge thread died"))?;
+            .ok_or_else(died)?;
         self.busy = true;
         Ok(())
     }
 
     /// The judgement in flight, if it has finished.
-    pub fn poll(&mut self) -> anyhow::Result<Option<Done>> {
+    pub fn poll(&mut self) -> Result<Option<Done>, A3cError> {
         if !self.busy {
             return Ok(None);
         }
         match self.rx.try_recv() {
             Ok(r) => self.finished(r),
             Err(TryRecvError::Empty) => Ok(None),
-            Err(TryRecvError::Disconnected) => anyhow::bail!("the judge thread died"),
+            Err(TryRecvError::Disconnected) => Err(died()),
         }
     }
 
     /// The judgement in flight, waited for; `None` when there is none.
-    pub fn wait(&mut self) -> anyhow::Result<Option<Done>> {
+    pub fn wait(&mut self) -> Result<Option<Done>, A3cError> {
         if !self.busy {
             return Ok(None);
         }
         let r = self
             .rx
             .recv()
-            .map_err(|_| anyhow::anyhow!("the judge thread died"))?;
+            .map_err(|_| died())?;
         self.finished(r)
     }
 
     /// The judgement in flight came back: the pace counts it at once, so
     /// that no other can start before its pause is over.
-    fn finished(&mut self, r: Result<Done, AgentError>) -> anyhow::Result<Option<Done>> {
+    fn finished(&mut self, r: Result<Done, AgentError>) -> Result<Option<Done>, A3cError> {
         self.busy = false;
         let done = r?;
         self.pace.took(done.ended, done.busy);

@@ -1,4 +1,6 @@
 //! The server's state machine, free of zenoh: decode, apply, count, judge.
+//! `param-server` feeds it what zenoh delivers; [`crate::local`] feeds it
+//! the workers' messages in a fixed order.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
@@ -8,8 +10,22 @@ use agent::{Learner, Policy, Record};
 use proto::{DecodeError, EpisodeReport, Progress, Rejections};
 use runs::{MetricLine, RunConfig};
 
-use crate::broadcast::BroadcastStats;
 use crate::inbox::Shed;
+use crate::A3cError;
+
+/// What the weights' broadcaster did (the service's publisher thread
+/// counts it; the progress shows it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BroadcastStats {
+    /// Messages published.
+    pub sent: u64,
+    /// Messages replaced by a newer one before they were sent.
+    pub superseded: u64,
+    /// Publishes that took longer than the broadcaster's stall bound or
+    /// failed.
+    pub stalled: u64,
+}
 
 /// At most this many distinct worker ids are tracked (acks, periods,
 /// liveliness), so that a peer inventing ids cannot grow the server's memory
@@ -56,7 +72,8 @@ impl Pace {
     }
 }
 
-/// What the server knows: the zenoh-free state machine of [`crate::run`].
+/// What the server knows: the zenoh-free state machine of the parameter
+/// server.
 #[derive(Debug)]
 pub struct ServerState {
     /// Run configuration.
@@ -125,25 +142,25 @@ impl ServerState {
         cfg: RunConfig,
         resume: Option<Checkpoint>,
         incarnation: u64,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self, A3cError> {
         let policy = Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?;
         let mut learner = Learner::new(&cfg.agent, &policy)?;
         let mut episodes = 0;
         let mut record = Record::new(cfg.train.judge_rule(), cfg.agent.target_reward);
         if let Some(ck) = resume {
             if ck.weights.len() != learner.weights.len() {
-                anyhow::bail!(
+                return Err(A3cError::Checkpoint(format!(
                     "the checkpoint has {} weights but the config's networks have {}: it belongs to another configuration",
                     ck.weights.len(),
                     learner.weights.len()
-                );
+                )));
             }
             if ck.optimizer.config.kind != cfg.agent.optimizer.kind {
-                anyhow::bail!(
+                return Err(A3cError::Checkpoint(format!(
                     "the checkpoint's optimizer is {:?} but the config's agent.optimizer.kind is {:?}: their moments do not carry over; resume with the checkpoint's kind, or start a new run (another run.name or run directory)",
                     ck.optimizer.config.kind,
                     cfg.agent.optimizer.kind
-                );
+                )));
             }
             learner.weights = ck.weights;
             learner.version = ck.version;
@@ -432,6 +449,49 @@ impl ServerState {
             learnt: self.record.learnt(),
             config: self.cfg.to_toml(),
         }
+    }
+
+    /// The run's summary (`summary.json`) now: `completed` when the cycle
+    /// ended, `resumed_from` the checkpoint's version and episodes.
+    pub fn summary(&self, completed: bool, resumed_from: Option<(u64, u64)>) -> runs::Summary {
+        runs::Summary {
+            run: self.cfg.run.name.clone(),
+            in_process: false,
+            episodes: self.episodes,
+            version: self.learner.version,
+            steps: self.steps(),
+            solved_at: self.record.solved_at,
+            first_at_target: self.record.first_at_target,
+            model_judged_steps: self.record.model_judged_steps(),
+            completed,
+            resumed_from,
+            rejected: self.rejections(),
+            worker_dropped: self.worker_dropped.clone(),
+            wall_s: self.started.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// The current weights message's header (its vector is the learner's
+    /// weights).
+    pub fn weights_meta(&self) -> proto::Weights {
+        proto::Weights {
+            version: self.learner.version,
+            incarnation: self.incarnation,
+            episodes: self.episodes,
+            acks: self.acks.clone(),
+            weights: Vec::new(),
+        }
+    }
+
+    /// The current weights message, as bytes (`net.wire`), sent as
+    /// `sender`.
+    pub fn encode_weights(&self, sender: &proto::Envelope) -> Vec<u8> {
+        proto::encode_weights_from(
+            sender,
+            &self.weights_meta(),
+            &self.learner.weights,
+            self.cfg.net.dtype(),
+        )
     }
 
     /// The progress message now.
@@ -747,7 +807,7 @@ mod tests {
             run: "r".into(),
             sender: "server".into(),
         };
-        let bytes = crate::encode_weights(&me, &c);
+        let bytes = c.encode_weights(&me);
         let (_, w) = proto::decode_weights(&bytes, "r", Some(c.learner.weights.len())).unwrap();
         assert_eq!(w.acks, c.acks);
     }

@@ -1,4 +1,5 @@
-//! The worker's state machine, free of zenoh (as the server's `core`):
+//! The worker's state machine, free of zenoh (as the server's, in
+//! [`crate::server`]):
 //! the newest weights message handed from the subscriber to the walker
 //! thread ([`Mailbox`]), which weights are held ([`HeldWeights`]), loading
 //! them, seeding, and turning a segment into the gradient and episode
@@ -13,8 +14,22 @@ use agent::rollout::{self, Rollout};
 use agent::Policy;
 use proto::{Envelope, EpisodeReport, Gradient};
 use runs::RunConfig;
+use serde::{Deserialize, Serialize};
 
-use crate::WorkerSummary;
+/// What a worker did.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct WorkerSummary {
+    /// Gradients published.
+    pub gradients: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Weight messages loaded.
+    pub weight_updates: u64,
+    /// Weight messages refused.
+    pub weights_rejected: u64,
+    /// Whether the server told it to stop.
+    pub told_to_stop: bool,
+}
 
 /// The walker's seed: FNV-1a of the worker id, mixed with the run seed, so
 /// that every worker of a run explores differently and a restarted worker
@@ -182,12 +197,40 @@ pub struct WorkerState {
     wire_scratch: Vec<u8>,
 }
 
-/// What a round leaves to send once its gradients are sent.
+/// A message of a round, handed to the sender in the order to send it.
+#[derive(Debug, Clone, Copy)]
+pub enum Message<'a> {
+    /// An encoded episode report.
+    Episode(&'a [u8]),
+    /// An encoded gradient, in parts to be sent one after the other.
+    Gradient(&'a [&'a [u8]]),
+}
+
+/// The gradient message's fields but its vector.
+fn gradient_meta(
+    h: HeldWeights,
+    seq: u64,
+    (steps, period): (usize, usize),
+    reward: f64,
+    loss: LossParts,
+    wants_weights: bool,
+) -> Gradient {
+    Gradient {
+        base_version: h.version,
+        incarnation: h.incarnation,
+        seq,
+        steps: steps as u32,
+        period: period as u32,
+        episode_reward: reward,
+        losses: loss.per_step(steps),
+        grad: Vec::new(),
+        wants_weights,
+    }
+}
+
+/// What a round sent, for the policy lag.
 #[derive(Debug, Clone)]
 pub struct Outgoing {
-    /// The encoded episode reports of the episodes that ended (at most
-    /// one per walker).
-    pub episodes: Vec<Vec<u8>>,
     /// The last gradient's sequence number.
     pub seq: u64,
     /// The incarnation whose weights it was computed on.
@@ -336,72 +379,59 @@ impl WorkerState {
     }
 
     /// Runs one round (a segment of each walker) on the weights held,
-    /// handing each gradient message to `send` as soon as it is computed
-    /// (`train.walker_gradients = "each"`: one per walker, in walker order;
-    /// `"sum"`: one of their summed loss), as parts to be sent one after
-    /// the other (the header, then the vector's bytes, so that the vector
-    /// is copied once, into the outgoing buffer); returns what else to
-    /// send (`dropped`: messages refused so far, for the episode reports);
+    /// handing its messages to `send` in the order they are to be sent:
+    /// first the reports of the episodes that ended (at most one per
+    /// walker; `dropped`: messages refused so far), then each gradient as
+    /// soon as it is computed (`train.walker_gradients = "each"`: one per
+    /// walker, in walker order; `"sum"`: one of their summed loss), as
+    /// parts to be sent one after the other (the header, then the vector's
+    /// bytes, so that the vector is copied once, into the outgoing
+    /// buffer). A round's reports go first so that the server counts them
+    /// at the version before the round's gradients, whatever the timing.
     /// `None` while no weights are held. Each gradient is computed into a
     /// buffer kept from round to round.
     pub fn segment<E: From<agent::AgentError>>(
         &mut self,
         dropped: u64,
-        mut send: impl FnMut(&[&[u8]]) -> Result<(), E>,
+        mut send: impl FnMut(Message<'_>) -> Result<(), E>,
     ) -> Result<Option<Outgoing>, E> {
         let Some(h) = self.held else {
             return Ok(None);
         };
-        let mut ended = Vec::new();
         let first_seq = self.seq;
         let dtype = self.wire;
-        let mut one = |me: &Envelope,
-                       seq: &mut u64,
-                       grad: &[f32],
-                       scratch: &mut Vec<u8>,
-                       wants_weights: bool,
-                       (steps, period, reward, loss): (usize, usize, f64, LossParts)|
-         -> Result<(), E> {
-            *seq += 1;
-            let g = Gradient {
-                base_version: h.version,
-                incarnation: h.incarnation,
-                seq: *seq,
-                steps: steps as u32,
-                period: period as u32,
-                episode_reward: reward,
-                losses: loss.per_step(steps),
-                grad: Vec::new(),
-                wants_weights,
-            };
-            let header = proto::gradient_header(me, &g, grad.len(), dtype);
-            send(&[&header, proto::vector_bytes(grad, dtype, scratch)])
-        };
         if self.per_round > 1 {
             // `walker_gradients = "each"`: each walker's segment its own
             // gradient, in walker order (one walker: the joint segment
             // below is its segment)
             let segments = rollout::collect_lockstep(&mut self.rollouts, &self.policy)?;
+            let ended: Vec<EpisodeReport> =
+                segments.iter().filter_map(|c| c.episode.clone()).collect();
+            let episodes = self.reports(ended, h.version, dropped);
+            for e in &episodes {
+                send(Message::Episode(e))?;
+            }
             let last = segments.len().saturating_sub(1);
             for (k, (r, c)) in self.rollouts.iter().zip(segments).enumerate() {
                 let loss =
                     self.policy
                         .gradient_fast_into(&c.batch, r.loss_weights(), &mut self.grad)?;
-                let what = (c.batch.len(), c.period, r.episode_reward(), loss);
-                one(
-                    &self.me,
-                    &mut self.seq,
-                    &self.grad,
-                    &mut self.wire_scratch,
-                    // the round's last: the worker takes weights after it
-                    k == last,
-                    what,
-                )?;
-                ended.extend(c.episode);
+                self.seq += 1;
+                let g = gradient_meta(h, self.seq, (c.batch.len(), c.period), r.episode_reward(), loss, k == last);
+                let header = proto::gradient_header(&self.me, &g, self.grad.len(), dtype);
+                // the round's last asks for the weights that include it
+                send(Message::Gradient(&[
+                    &header,
+                    proto::vector_bytes(&self.grad, dtype, &mut self.wire_scratch),
+                ]))?;
             }
         } else {
             let terms = self.rollouts[0].loss_weights();
             let joint = rollout::joint_collect(&mut self.rollouts, &self.policy)?;
+            let episodes = self.reports(joint.episodes, h.version, dropped);
+            for e in &episodes {
+                send(Message::Episode(e))?;
+            }
             let loss = self
                 .policy
                 .gradient_fast_into(&joint.batch, terms, &mut self.grad)?;
@@ -410,36 +440,37 @@ impl WorkerState {
                 .iter()
                 .map(Rollout::episode_reward)
                 .fold(0.0, f64::max);
-            let what = (joint.batch.len(), joint.period, reward, loss);
-            one(
-                &self.me,
-                &mut self.seq,
-                &self.grad,
-                &mut self.wire_scratch,
-                true,
-                what,
-            )?;
-            ended = joint.episodes;
+            self.seq += 1;
+            let g = gradient_meta(h, self.seq, (joint.batch.len(), joint.period), reward, loss, true);
+            let header = proto::gradient_header(&self.me, &g, self.grad.len(), dtype);
+            send(Message::Gradient(&[
+                &header,
+                proto::vector_bytes(&self.grad, dtype, &mut self.wire_scratch),
+            ]))?;
         }
         self.summary.gradients += self.seq - first_seq;
+        Ok(Some(Outgoing {
+            seq: self.seq,
+            incarnation: h.incarnation,
+            base_version: h.version,
+        }))
+    }
+
+    /// The encoded reports of the episodes that ended, numbered per worker
+    /// over all its walkers.
+    fn reports(&mut self, ended: Vec<EpisodeReport>, version: u64, dropped: u64) -> Vec<Vec<u8>> {
         let mut episodes = Vec::with_capacity(ended.len());
         for ep in ended {
-            // numbered per worker, over all its walkers
             let rep = EpisodeReport {
                 index: self.summary.episodes,
-                version: h.version,
+                version,
                 dropped: self.summary.weights_rejected + dropped,
                 ..ep
             };
             self.summary.episodes += 1;
             episodes.push(proto::encode_json(&self.me, &rep));
         }
-        Ok(Some(Outgoing {
-            episodes,
-            seq: self.seq,
-            incarnation: h.incarnation,
-            base_version: h.version,
-        }))
+        episodes
     }
 
     /// Whether the weights held include the gradient `sent` (or come from
@@ -468,16 +499,23 @@ mod tests {
 
     use super::*;
 
-    /// One round, and the gradient messages it sent.
-    fn round(s: &mut WorkerState, dropped: u64) -> Option<(Outgoing, Vec<Vec<u8>>)> {
-        let mut sent = Vec::new();
+    /// One round, the gradient messages it sent, and its episode reports
+    /// (which came before every gradient).
+    fn round(s: &mut WorkerState, dropped: u64) -> Option<(Outgoing, Vec<Vec<u8>>, Vec<Vec<u8>>)> {
+        let (mut sent, mut episodes) = (Vec::new(), Vec::new());
         let out = s
-            .segment::<agent::AgentError>(dropped, |parts| {
-                sent.push(parts.concat());
+            .segment::<agent::AgentError>(dropped, |m| {
+                match m {
+                    Message::Episode(e) => {
+                        assert!(sent.is_empty(), "a report after a gradient");
+                        episodes.push(e.to_vec());
+                    }
+                    Message::Gradient(parts) => sent.push(parts.concat()),
+                }
                 Ok(())
             })
             .unwrap()?;
-        Some((out, sent))
+        Some((out, sent, episodes))
     }
 
     fn cfg() -> RunConfig {
@@ -617,7 +655,7 @@ mod tests {
         assert!(s.load_fetched(&weights(&s, 7, 42, 0, 0.01), &l, t));
         let n = s.policy.net.len();
         for r in 0..4u64 {
-            let (out, sent) = round(&mut s, 0).unwrap();
+            let (out, sent, _) = round(&mut s, 0).unwrap();
             assert_eq!((sent.len(), out.seq), (3, 3 * r + 3));
             for (k, bytes) in sent.iter().enumerate() {
                 let (_, g) = proto::decode_gradient(bytes, "r", Some(n)).unwrap();
@@ -634,7 +672,6 @@ mod tests {
         // lag 2 rounds: with gradients up to 12 sent, go on while at most
         // the last round's 3 are unacknowledged
         let out = Outgoing {
-            episodes: Vec::new(),
             seq: 12,
             incarnation: 42,
             base_version: 7,
@@ -655,7 +692,7 @@ mod tests {
         let (l, t) = (live(&[42]), Instant::now());
         assert!(s.load_fetched(&weights(&s, 7, 42, 0, 0.01), &l, t));
         let mut twin = s.rollouts.clone();
-        let (out, sent) = round(&mut s, 0).unwrap();
+        let (out, sent, first) = round(&mut s, 0).unwrap();
         assert_eq!(sent.len(), 1, "one gradient of the summed loss");
         let n = s.policy.net.len();
         let (env, g) = proto::decode_gradient(&sent[0], "r", Some(n)).unwrap();
@@ -670,10 +707,10 @@ mod tests {
         assert!(s.load(&weights(&s, 8, 42, 1, 0.01), &l, t));
         assert!(s.synced(&out));
         // episodes end sooner or later; their reports carry the version held
-        let mut reports = out.episodes.len() as u64;
+        let mut reports = first.len() as u64;
         for _ in 0..2000 {
-            let (o, _) = round(&mut s, 3).unwrap();
-            for e in o.episodes {
+            let (_, _, episodes) = round(&mut s, 3).unwrap();
+            for e in episodes {
                 let (_, rep): (_, EpisodeReport) = proto::decode_json(&e, "r").unwrap();
                 assert_eq!((rep.version, rep.dropped), (8, 3));
                 reports += 1;
@@ -690,7 +727,7 @@ mod tests {
         c.train.walker_gradients = runs::WalkerGradients::Sum;
         let (l, t) = (live(&[42]), Instant::now());
         let mut exact = WorkerState::new(&c, "w0").unwrap();
-        c.net.wire = net::Wire::Bf16;
+        c.net.wire = runs::Wire::Bf16;
         let mut s = WorkerState::new(&c, "w0").unwrap();
         // weights sent as bf16 load as their roundings
         let n = s.policy.net.len();
@@ -718,8 +755,8 @@ mod tests {
         // gradient, which the bf16 worker sends rounded, in half the bytes
         let f = proto::encode_weights_from(&env, &meta, &rounded, proto::Dtype::F32);
         assert!(exact.load_fetched(&f, &l, t));
-        let (_, sent) = round(&mut s, 0).unwrap();
-        let (_, twin) = round(&mut exact, 0).unwrap();
+        let (_, sent, _) = round(&mut s, 0).unwrap();
+        let (_, twin, _) = round(&mut exact, 0).unwrap();
         assert_eq!(twin[0].len() - sent[0].len(), 2 * n);
         let (_, g) = proto::decode_gradient(&sent[0], "r", Some(n)).unwrap();
         let (_, g32) = proto::decode_gradient(&twin[0], "r", Some(n)).unwrap();

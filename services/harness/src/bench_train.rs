@@ -25,8 +25,8 @@ use runs::{RunConfig, RunDir};
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchTrainArgs {
     /// The run's TOML config (its [train] and [agent] tables are used).
-    #[arg(long, default_value = crate::DEFAULT_CONFIG)]
-    pub config: PathBuf,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Worker processes, e.g. --workers 1,2,4,8.
     #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
     pub workers: Vec<usize>,
@@ -92,7 +92,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
         a.workers.iter().all(|&w| (1..=64).contains(&w)),
         "--workers: each count must be in 1..=64"
     );
-    let base = crate::load_config(&a.config)?;
+    let base = crate::load_config(a.config.as_deref())?;
     let tmp = std::env::temp_dir().join(format!("biped-bench-train-{}", std::process::id()));
     let result = (|| {
         if let Some(k) = a.solve {
