@@ -125,7 +125,15 @@ fn one_worker_in_lock_step_writes_the_metrics_of_the_in_process_driver() {
             .collect::<Vec<_>>()
     };
     assert_eq!(served.len(), 150);
-    assert_eq!(fields(&served), fields(&local));
+    let (a, b) = (fields(&served), fields(&local));
+    if let Some(i) = (0..a.len().max(b.len())).find(|&i| a.get(i) != b.get(i)) {
+        panic!(
+            "line {} differs: served {:?}, in process {:?}",
+            i + 1,
+            a.get(i),
+            b.get(i)
+        );
+    }
     // the learner moved: the lines are not those of a run that learnt
     // nothing (each version is a gradient applied)
     assert!(served.last().unwrap().version > 100, "{:?}", served.last());

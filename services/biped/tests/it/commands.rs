@@ -85,7 +85,14 @@ fn train_in_process_leaves_a_typed_run_directory_that_report_reads() {
         .iter()
         .all(|m| m.period >= 10 && (m.worker == "w0" || m.worker == "w1")));
     let judged = dir.read_judged().unwrap().expect("judged.jsonl");
-    assert_eq!(judged.len(), 6, "30 episodes judged every 5");
+    // judged every 5 episodes: a round of 8 walkers that makes several
+    // judgements due makes one, after it (as the server does); the last
+    // at the end of the cycle
+    let at: Vec<u64> = judged.iter().map(|j| j.episode).collect();
+    // (a multiple of 5 passed since the one before, none twice)
+    assert!(!at.is_empty() && at[0] >= 5, "{at:?}");
+    assert!(at.windows(2).all(|w| w[1] / 5 > w[0] / 5), "{at:?}");
+    assert_eq!(at.last(), Some(&30), "{at:?}");
     assert_eq!(
         s.model_judged_steps,
         judged.iter().map(|j| j.steps).max(),
@@ -118,8 +125,8 @@ fn train_in_process_leaves_a_typed_run_directory_that_report_reads() {
         "{sigma:?}"
     );
     assert!(!of("loss/critic").is_empty() && !of("train/env_steps_per_s").is_empty());
-    // in process, staleness is not tracked, so not drawn
-    assert!(of("train/staleness").is_empty());
+    // in process too the server's state counts each gradient's staleness
+    assert!(!of("train/staleness").is_empty());
     biped::report::run(biped::report::ReportArgs {
         runs: vec![dir.path().to_path_buf()],
         json: true,

@@ -184,6 +184,59 @@ fn experiments_table4_reports_each_runs_own_statistics() {
 }
 
 #[test]
+fn experiments_distributed_run_each_seed_on_real_processes_beside_the_agreement() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfgs = tmp.path().join("configs");
+    std::fs::create_dir_all(&cfgs).unwrap();
+    small_configs(&cfgs);
+    let out = tmp.path().join("out");
+    let (c, o) = (cfgs.display().to_string(), out.display().to_string());
+    let args = |distributed: bool| {
+        let mut a = vec![
+            "experiments", "table4", "--seeds", "2", "--configs", &c, "--out", &o,
+            "--passage-seeds", "2", "--passage-cap", "40", "--json",
+        ];
+        if distributed {
+            a.push("--distributed");
+        }
+        a.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let run = |a: Vec<String>| {
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        let r = biped(&a);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        serde_json::from_slice::<serde_json::Value>(&r.stdout).unwrap()
+    };
+    run(args(false));
+    let v = run(args(true));
+    for e in v.as_array().unwrap() {
+        let seeds = e["seeds"].as_array().unwrap();
+        assert_eq!(seeds.len(), 2);
+        for s in seeds {
+            let dir = runs::RunDir::new(s["report"]["run"].as_str().unwrap());
+            assert!(dir.path().starts_with(out.join("table4-distributed")));
+            // a param-server's summary, not an in-process one, of the
+            // whole cycle, with both workers' processes' logs beside it
+            let summary = dir.read_summary().unwrap();
+            assert!(!summary.in_process && summary.completed, "{summary:?}");
+            assert_eq!(summary.episodes, 30);
+            assert_eq!(dir.read_metrics().unwrap().len(), 30);
+            for log in ["param-server", "w0", "w1"] {
+                assert!(dir.logs().join(format!("{log}.log")).exists(), "no {log} log");
+            }
+            let workers: std::collections::BTreeSet<String> =
+                dir.read_metrics().unwrap().into_iter().map(|m| m.worker).collect();
+            assert_eq!(workers.into_iter().collect::<Vec<_>>(), ["w0", "w1"]);
+        }
+    }
+    // each row tested against the in-process table
+    let md = std::fs::read_to_string(out.join("table4-distributed").join("agreement.md")).unwrap();
+    for row in ["| A | late mean reward |", "| B | late mean reward |", "| A | episode solved |"] {
+        assert!(md.contains(row), "no `{row}` in\n{md}");
+    }
+}
+
+#[test]
 fn experiments_name_a_missing_or_bad_config() {
     let tmp = tempfile::tempdir().unwrap();
     let c = tmp.path().display().to_string();
