@@ -160,10 +160,7 @@ impl Judge {
         if !self.busy {
             return Ok(None);
         }
-        let r = self
-            .rx
-            .recv()
-            .map_err(|_| died())?;
+        let r = self.rx.recv().map_err(|_| died())?;
         self.finished(r)
     }
 

@@ -222,7 +222,10 @@ pub fn train_local(
                         steps: j.steps_walked,
                         seconds: started.elapsed().as_secs_f64(),
                     };
-                    on(Event::Judged(&line, server.record.model_judged_steps() > before));
+                    on(Event::Judged(
+                        &line,
+                        server.record.model_judged_steps() > before,
+                    ));
                     judgements.push(j);
                     finished |= server.finished();
                 }

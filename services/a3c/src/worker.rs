@@ -417,7 +417,14 @@ impl WorkerState {
                     self.policy
                         .gradient_fast_into(&c.batch, r.loss_weights(), &mut self.grad)?;
                 self.seq += 1;
-                let g = gradient_meta(h, self.seq, (c.batch.len(), c.period), r.episode_reward(), loss, k == last);
+                let g = gradient_meta(
+                    h,
+                    self.seq,
+                    (c.batch.len(), c.period),
+                    r.episode_reward(),
+                    loss,
+                    k == last,
+                );
                 let header = proto::gradient_header(&self.me, &g, self.grad.len(), dtype);
                 // the round's last asks for the weights that include it
                 send(Message::Gradient(&[
@@ -441,7 +448,14 @@ impl WorkerState {
                 .map(Rollout::episode_reward)
                 .fold(0.0, f64::max);
             self.seq += 1;
-            let g = gradient_meta(h, self.seq, (joint.batch.len(), joint.period), reward, loss, true);
+            let g = gradient_meta(
+                h,
+                self.seq,
+                (joint.batch.len(), joint.period),
+                reward,
+                loss,
+                true,
+            );
             let header = proto::gradient_header(&self.me, &g, self.grad.len(), dtype);
             send(Message::Gradient(&[
                 &header,
@@ -499,9 +513,13 @@ mod tests {
 
     use super::*;
 
+    /// What a round sent: its lag record, its gradients, its episode
+    /// reports.
+    type Sent = (Outgoing, Vec<Vec<u8>>, Vec<Vec<u8>>);
+
     /// One round, the gradient messages it sent, and its episode reports
     /// (which came before every gradient).
-    fn round(s: &mut WorkerState, dropped: u64) -> Option<(Outgoing, Vec<Vec<u8>>, Vec<Vec<u8>>)> {
+    fn round(s: &mut WorkerState, dropped: u64) -> Option<Sent> {
         let (mut sent, mut episodes) = (Vec::new(), Vec::new());
         let out = s
             .segment::<agent::AgentError>(dropped, |m| {

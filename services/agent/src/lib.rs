@@ -25,7 +25,7 @@ pub use config::AgentConfig;
 pub use error::AgentError;
 pub use eval::{evaluate, EvalResult};
 pub use judge::{JudgeRule, Judgement, Record};
-pub use policy::Policy;
 pub use learner::Learner;
+pub use policy::Policy;
 /// The walker's decision-process interface, re-exported (`walker::mdp`).
 pub use walker::{ActionRanges, ObsScaling, Variant};

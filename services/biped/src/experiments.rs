@@ -67,7 +67,10 @@ pub fn run(a: ExperimentsArgs) -> Result<()> {
         let agreement = root.join("agreement.md");
         if opts.distributed.is_some() && agreement.exists() {
             print!("{}", std::fs::read_to_string(&agreement)?);
-            println!("agreement with the in-process table: {}", agreement.display());
+            println!(
+                "agreement with the in-process table: {}",
+                agreement.display()
+            );
         }
     }
     Ok(())

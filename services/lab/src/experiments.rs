@@ -451,7 +451,15 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
                         if seed > o.seeds {
                             return Ok(());
                         }
-                        let r = one_seed(&root, name, &base, seed, &bar, &done, o.distributed.as_deref())?;
+                        let r = one_seed(
+                            &root,
+                            name,
+                            &base,
+                            seed,
+                            &bar,
+                            &done,
+                            o.distributed.as_deref(),
+                        )?;
                         seeds
                             .lock()
                             .map_err(|_| anyhow::anyhow!("a seed thread panicked"))?
@@ -532,6 +540,9 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
     Ok(results)
 }
 
+/// A per-seed statistic of [`agreement`]'s rows.
+type Statistic = fn(&SeedResult) -> Option<f64>;
+
 /// The per-seed statistics [`agreement`] reads, from a `results.json`.
 fn of_json(v: &serde_json::Value) -> Vec<ExperimentResult> {
     let f = |x: &serde_json::Value, k: &str| x.get(k).and_then(serde_json::Value::as_f64);
@@ -581,7 +592,7 @@ pub fn agreement(local: &[ExperimentResult], served: &[ExperimentResult]) -> Str
         let Some(l) = local.iter().find(|l| l.name == s.name) else {
             continue;
         };
-        let rows: [(&str, fn(&SeedResult) -> Option<f64>); 3] = [
+        let rows: [(&str, Statistic); 3] = [
             ("late mean reward", |x| x.report.late_reward_mean),
             ("late running reward", |x| x.report.late_running_mean),
             ("episode solved", |x| x.solved_at.map(|e| e as f64)),

@@ -27,7 +27,11 @@ fn write_curves(
 /// TensorBoard curves (`events.out.tfevents.*`: every episode, the
 /// progress every `1 / train.progress_hz` seconds, every judgement). `tick`
 /// sees every episode's line as it is counted.
-pub fn learn(cfg: &RunConfig, dir: &RunDir, mut tick: impl FnMut(&MetricLine)) -> Result<LocalOutcome> {
+pub fn learn(
+    cfg: &RunConfig,
+    dir: &RunDir,
+    mut tick: impl FnMut(&MetricLine),
+) -> Result<LocalOutcome> {
     dir.write_config(cfg)?;
     let mut metrics = Vec::new();
     let mut judged: Vec<JudgedLine> = Vec::new();
@@ -52,10 +56,9 @@ pub fn learn(cfg: &RunConfig, dir: &RunDir, mut tick: impl FnMut(&MetricLine)) -
             write_curves(&mut curves, |c| c.tick(p.episodes, &p.into()));
         }
         Event::Checkpoint(ck) => {
-            let r = ck
-                .encode()
-                .map_err(anyhow::Error::from)
-                .and_then(|b| Ok(dir.save_checkpoint(ck.version, &b, cfg.train.keep_checkpoints)?));
+            let r = ck.encode().map_err(anyhow::Error::from).and_then(|b| {
+                Ok(dir.save_checkpoint(ck.version, &b, cfg.train.keep_checkpoints)?)
+            });
             if let Err(e) = r {
                 failed.get_or_insert(e.context("cannot write a checkpoint"));
             }

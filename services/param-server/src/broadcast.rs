@@ -12,7 +12,6 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-
 /// A publish slower than this counts as stalled.
 pub const STALL: Duration = Duration::from_secs(1);
 

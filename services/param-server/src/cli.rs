@@ -42,7 +42,10 @@ pub struct Args {
 fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
     let (mut cfg, source) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
     if source == runs::ConfigSource::BuiltIn {
-        tracing::info!("{} not found here; using the built-in defaults", runs::DEFAULT_CONFIG);
+        tracing::info!(
+            "{} not found here; using the built-in defaults",
+            runs::DEFAULT_CONFIG
+        );
     }
     let changed = runs::Overrides {
         listen: args.listen.clone(),
@@ -53,7 +56,10 @@ fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
     }
     .apply(&mut cfg)
     .context("invalid options")?;
-    Ok((cfg, matches!(source, runs::ConfigSource::RunDir(_)) && !changed))
+    Ok((
+        cfg,
+        matches!(source, runs::ConfigSource::RunDir(_)) && !changed,
+    ))
 }
 
 /// Runs the server with already-parsed arguments until done or signalled.

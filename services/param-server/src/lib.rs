@@ -68,7 +68,12 @@ pub async fn run(
     let _lock = claim(&session, &dir, &cfg.run.name).await?;
     let resume = resume(&dir, &cfg);
     let resumed_from = resume.as_ref().map(|c| (c.version, c.episodes));
-    trim_lines(&dir, resume.as_ref().map_or(0, |c| c.episodes), &mut shutdown).await?;
+    trim_lines(
+        &dir,
+        resume.as_ref().map_or(0, |c| c.episodes),
+        &mut shutdown,
+    )
+    .await?;
     let incarnation: u64 = rand::random();
     let core = ServerState::new(cfg.clone(), resume, incarnation)?;
     let me = Envelope {
@@ -315,7 +320,11 @@ impl Declared {
             .zerr()?;
         let token = session
             .liveliness()
-            .declare_token(keys::alive(run, "server", &keys::incarnation_id(incarnation)))
+            .declare_token(keys::alive(
+                run,
+                "server",
+                &keys::incarnation_id(incarnation),
+            ))
             .await
             .zerr()?;
         Ok(Self {
@@ -504,7 +513,10 @@ impl Files {
     }
 
     /// Writes to the curves; a refusal is the disk's.
-    fn curves(&mut self, write: impl FnOnce(&mut runs::tensorboard::Curves) -> Result<(), runs::RunError>) {
+    fn curves(
+        &mut self,
+        write: impl FnOnce(&mut runs::tensorboard::Curves) -> Result<(), runs::RunError>,
+    ) {
         if let Some(Err(e)) = self.curves.as_mut().map(write) {
             self.disk.failed("the TensorBoard event file", &e);
         }
@@ -539,7 +551,11 @@ impl Compute {
             judge: judging::Judge::spawn(
                 "param-server-judge",
                 self.core.record.rule,
-                agent::Policy::new(&self.core.cfg.agent, &self.core.cfg.walker, self.core.cfg.run.seed)?,
+                agent::Policy::new(
+                    &self.core.cfg.agent,
+                    &self.core.cfg.walker,
+                    self.core.cfg.run.seed,
+                )?,
                 self.core.cfg.walker.clone(),
                 JUDGE_SHARE,
             )
@@ -650,7 +666,11 @@ impl Compute {
     fn judge(&mut self, files: &mut Files, judging: &mut Judging, finished: bool) -> Result<bool> {
         let judge = &mut judging.judge;
         let mut results = Vec::new();
-        results.extend(if finished { judge.wait()? } else { judge.poll()? });
+        results.extend(if finished {
+            judge.wait()?
+        } else {
+            judge.poll()?
+        });
         let may_start = if finished {
             judge.idle()
         } else {
@@ -658,7 +678,11 @@ impl Compute {
         };
         if judging.pending && may_start {
             judging.pending = false;
-            judge.start(&self.core.learner.weights, self.core.learner.version, self.core.episodes)?;
+            judge.start(
+                &self.core.learner.weights,
+                self.core.learner.version,
+                self.core.episodes,
+            )?;
             if finished {
                 results.extend(judge.wait()?);
             }
@@ -718,7 +742,8 @@ impl Compute {
     /// gradient in the middle of a round is no worker's cue, and each
     /// broadcast goes to every worker.
     fn broadcast_if_due(&mut self, clocks: &mut Clocks, scratch: &mut Vec<u8>) {
-        if !(self.core.dirty && (self.core.wanted || clocks.broadcast.elapsed() >= BROADCAST_EVERY)) {
+        if !(self.core.dirty && (self.core.wanted || clocks.broadcast.elapsed() >= BROADCAST_EVERY))
+        {
             return;
         }
         clocks.broadcast = Instant::now();
@@ -732,7 +757,12 @@ impl Compute {
     }
 
     /// The progress message, every `1 / progress_hz`.
-    fn progress_if_due(&mut self, files: &mut Files, clocks: &mut Clocks, every: Duration) -> Result<()> {
+    fn progress_if_due(
+        &mut self,
+        files: &mut Files,
+        clocks: &mut Clocks,
+        every: Duration,
+    ) -> Result<()> {
         if clocks.progress.elapsed() < every {
             return Ok(());
         }
@@ -741,7 +771,10 @@ impl Compute {
         self.core.broadcast = self.weights.stats();
         let p = self.core.progress(false);
         files.curves(|c| c.tick(p.episodes, &(&p).into()));
-        self.progress.put(proto::encode_json(&self.me, &p)).wait().zerr()
+        self.progress
+            .put(proto::encode_json(&self.me, &p))
+            .wait()
+            .zerr()
     }
 
     /// Retries what the disk refused, with its backoff.
@@ -787,7 +820,10 @@ impl Compute {
             .sync()
             .and_then(|()| files.judged.sync())
             .map_err(anyhow::Error::from)
-            .and_then(|()| checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints).map(|_| ()));
+            .and_then(|()| {
+                checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints)
+                    .map(|_| ())
+            });
         match r {
             Ok(()) => clocks.checkpointed = now,
             Err(e) => files.disk.failed("a checkpoint", &e),
@@ -809,7 +845,10 @@ impl Compute {
                 .and_then(|()| files.metrics.sync())
                 .and_then(|()| files.judged.sync())
                 .map_err(anyhow::Error::from)
-                .and_then(|()| checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints).map(|_| ()))
+                .and_then(|()| {
+                    checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints)
+                        .map(|_| ())
+                })
                 .and_then(|()| {
                     if completed || files.model_pending {
                         write_model(&self.dir, &self.core)
@@ -817,7 +856,11 @@ impl Compute {
                         Ok(())
                     }
                 })
-                .and_then(|()| Ok(self.dir.write_summary(&self.core.summary(completed, self.resumed_from))?));
+                .and_then(|()| {
+                    Ok(self
+                        .dir
+                        .write_summary(&self.core.summary(completed, self.resumed_from))?)
+                });
             match r {
                 Ok(()) => break,
                 Err(e) if tries < 5 => {
@@ -829,7 +872,10 @@ impl Compute {
             }
         }
         if completed {
-            self.control.put(proto::encode_json(&self.me, &Control::Stop)).wait().zerr()?;
+            self.control
+                .put(proto::encode_json(&self.me, &Control::Stop))
+                .wait()
+                .zerr()?;
         }
         let last = self.core.progress(completed);
         if let Some(Err(e)) = files

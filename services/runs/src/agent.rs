@@ -180,11 +180,7 @@ impl AgentConfig {
                 format!("must be a finite number >= 0, got {}", self.period.factor),
             ));
         }
-        let params = param_count(
-            self.variant.obs_dim(),
-            self.variant.act_dim(),
-            &self.hidden,
-        );
+        let params = param_count(self.variant.obs_dim(), self.variant.act_dim(), &self.hidden);
         if params > MAX_PARAMS {
             return Err(bad(
                 "agent.hidden",

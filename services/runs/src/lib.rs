@@ -11,8 +11,8 @@
 pub mod agent;
 pub mod config;
 pub mod dir;
-pub mod net;
 mod error;
+pub mod net;
 pub mod tensorboard;
 
 pub use config::{ApplyMode, RunConfig, RunSection, TrainConfig, WalkerGradients};

@@ -39,7 +39,10 @@ pub struct Args {
 pub fn main_with(args: Args) -> Result<()> {
     let (mut cfg, source) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
     if source == runs::ConfigSource::BuiltIn {
-        tracing::info!("{} not found here; using the built-in defaults", runs::DEFAULT_CONFIG);
+        tracing::info!(
+            "{} not found here; using the built-in defaults",
+            runs::DEFAULT_CONFIG
+        );
     }
     runs::Overrides {
         connect: args.connect.clone(),

@@ -23,7 +23,10 @@ fn run(cfg: &RunConfig) -> (LocalOutcome, Vec<MetricLine>) {
     let mut lines = Vec::new();
     let out = train_local(cfg, |e| {
         if let Event::Episode(l) = e {
-            lines.push(MetricLine { t: 0.0, ..l.clone() });
+            lines.push(MetricLine {
+                t: 0.0,
+                ..l.clone()
+            });
         }
     })
     .unwrap();
@@ -140,9 +143,19 @@ fn progress_checkpoints_and_judgements_come_on_their_schedules() {
     let (progress, done, checkpoints, _, wall_s) = events(&cfg);
     assert!(done);
     let most = (wall_s / 0.01).floor() as usize + 1;
-    assert!(progress <= most + 1, "{progress} progress messages in {wall_s} s");
-    assert!(checkpoints.len() <= most, "{} checkpoints in {wall_s} s", checkpoints.len());
-    assert!(checkpoints.windows(2).all(|w| w[0] <= w[1]), "{checkpoints:?}");
+    assert!(
+        progress <= most + 1,
+        "{progress} progress messages in {wall_s} s"
+    );
+    assert!(
+        checkpoints.len() <= most,
+        "{} checkpoints in {wall_s} s",
+        checkpoints.len()
+    );
+    assert!(
+        checkpoints.windows(2).all(|w| w[0] <= w[1]),
+        "{checkpoints:?}"
+    );
     assert!(checkpoints.iter().all(|&(_, e)| e <= 200));
 }
 
@@ -173,5 +186,9 @@ fn the_default_robot_learns_a_policy_that_walks_5500_steps() {
     // the untrained network does not walk: the assertion is not vacuous
     let fresh = agent::Policy::new(&cfg.agent, &cfg.walker, 3).unwrap();
     let r0 = agent::evaluate(&fresh, &cfg.walker, 1.25, 5500, 0, None).unwrap();
-    assert!(r0.steps_walked < 100, "untrained policy walked {}", r0.steps_walked);
+    assert!(
+        r0.steps_walked < 100,
+        "untrained policy walked {}",
+        r0.steps_walked
+    );
 }

@@ -193,8 +193,19 @@ fn experiments_distributed_run_each_seed_on_real_processes_beside_the_agreement(
     let (c, o) = (cfgs.display().to_string(), out.display().to_string());
     let args = |distributed: bool| {
         let mut a = vec![
-            "experiments", "table4", "--seeds", "2", "--configs", &c, "--out", &o,
-            "--passage-seeds", "2", "--passage-cap", "40", "--json",
+            "experiments",
+            "table4",
+            "--seeds",
+            "2",
+            "--configs",
+            &c,
+            "--out",
+            &o,
+            "--passage-seeds",
+            "2",
+            "--passage-cap",
+            "40",
+            "--json",
         ];
         if distributed {
             a.push("--distributed");
@@ -222,16 +233,27 @@ fn experiments_distributed_run_each_seed_on_real_processes_beside_the_agreement(
             assert_eq!(summary.episodes, 30);
             assert_eq!(dir.read_metrics().unwrap().len(), 30);
             for log in ["param-server", "w0", "w1"] {
-                assert!(dir.logs().join(format!("{log}.log")).exists(), "no {log} log");
+                assert!(
+                    dir.logs().join(format!("{log}.log")).exists(),
+                    "no {log} log"
+                );
             }
-            let workers: std::collections::BTreeSet<String> =
-                dir.read_metrics().unwrap().into_iter().map(|m| m.worker).collect();
+            let workers: std::collections::BTreeSet<String> = dir
+                .read_metrics()
+                .unwrap()
+                .into_iter()
+                .map(|m| m.worker)
+                .collect();
             assert_eq!(workers.into_iter().collect::<Vec<_>>(), ["w0", "w1"]);
         }
     }
     // each row tested against the in-process table
     let md = std::fs::read_to_string(out.join("table4-distributed").join("agreement.md")).unwrap();
-    for row in ["| A | late mean reward |", "| B | late mean reward |", "| A | episode solved |"] {
+    for row in [
+        "| A | late mean reward |",
+        "| B | late mean reward |",
+        "| A | episode solved |",
+    ] {
         assert!(md.contains(row), "no `{row}` in\n{md}");
     }
 }
