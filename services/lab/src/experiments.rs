@@ -685,16 +685,51 @@ fn one_seed(
     })
 }
 
+/// How long a seed's processes may count no episode before they are
+/// started again: a start that stalls (the workers see the server alive
+/// but never receive the weights, which this machine showed about once in
+/// a few hundred starts; the cause is not found) would otherwise hold the
+/// table for its hour.
+const START_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
 /// Runs `cfg` on real processes: a param-server and `train.workers`
 /// workers of `exe` (`biped`) on a free loopback port, until the server
-/// ends the cycle (at most an hour); `progress` sees the episodes counted
-/// so far. Returns the server's summary.
+/// ends the cycle (at most an hour); a start that counts no episode within
+/// [`START_WAIT`] is stopped and started afresh, at most twice, and said on
+/// stderr. `progress` sees the episodes counted so far. Returns the
+/// server's summary.
 fn on_processes(
     exe: &Path,
     cfg: &mut runs::RunConfig,
     run: &runs::RunDir,
     progress: impl Fn(u64),
 ) -> Result<runs::Summary> {
+    for attempt in 1..=3 {
+        if let Some(s) = start_processes(exe, cfg, run, &progress)? {
+            return Ok(s);
+        }
+        eprintln!(
+            "{}: no episode within {} s of the start (attempt {attempt} of 3): started again",
+            cfg.run.name,
+            START_WAIT.as_secs()
+        );
+    }
+    anyhow::bail!(
+        "{}: three starts counted no episode within {} s: see the logs in {}",
+        cfg.run.name,
+        START_WAIT.as_secs(),
+        run.logs().display()
+    )
+}
+
+/// One start of [`on_processes`]: `None` when it counted no episode within
+/// [`START_WAIT`] (then stopped, its run directory removed).
+fn start_processes(
+    exe: &Path,
+    cfg: &mut runs::RunConfig,
+    run: &runs::RunDir,
+    progress: &impl Fn(u64),
+) -> Result<Option<runs::Summary>> {
     use std::time::{Duration, Instant};
     let port = cluster::free_port()?;
     cfg.net.listen = format!("tcp/127.0.0.1:{port}");
@@ -716,8 +751,14 @@ fn on_processes(
         workers.push(sup.worker(&id, &id, &[])?);
     }
     let t0 = Instant::now();
+    let mut stalled = false;
     while server.running() && t0.elapsed() < Duration::from_secs(3600) {
-        progress(run.count_metrics());
+        let n = run.count_metrics();
+        if n == 0 && t0.elapsed() > START_WAIT {
+            stalled = true;
+            break;
+        }
+        progress(n);
         std::thread::sleep(Duration::from_millis(200));
     }
     if server.running() {
@@ -726,9 +767,13 @@ fn on_processes(
     server.wait_or_kill(Duration::from_secs(20));
     for w in &mut workers {
         // told to stop by the server; any that did not is stopped here
-        if !w.wait_or_kill(Duration::from_secs(10)) {
+        if stalled {
             w.terminate();
         }
+        w.wait_or_kill(Duration::from_secs(10));
+    }
+    if stalled {
+        return Ok(None);
     }
     let s = run
         .read_summary()
@@ -739,7 +784,7 @@ fn on_processes(
         cfg.train.episodes,
         server.log.display()
     );
-    Ok(s)
+    Ok(Some(s))
 }
 
 /// Mean reward per episode over the seeds, smoothed over 10 episodes, one
