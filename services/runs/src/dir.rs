@@ -3,11 +3,11 @@
 //! | file | written by | type |
 //! |---|---|---|
 //! | `config.toml` | whoever creates the run (`biped train`, a param-server given `--config`) | [`RunConfig`] |
-//! | `metrics.jsonl` | the param-server or the in-process trainer, one line per counted episode | [`MetricLine`] |
+//! | `metrics.jsonl` | the param-server or the in-process driver (`a3c::local`, through `lab::learn`), one line per counted episode | [`MetricLine`] |
 //! | `judged.jsonl` | the same, one line per judgement | [`JudgedLine`] |
 //! | `summary.json` | the same, at the end | [`Summary`] |
 //! | `model.safetensors` | the same, when the cycle completes | `agent::model` |
-//! | `checkpoints/` | the param-server | `agent::checkpoint` |
+//! | `checkpoints/` | the param-server and the in-process driver ([`RunDir::save_checkpoint`]) | `agent::checkpoint` |
 //! | `logs/` | `biped train`'s supervisor | text |
 
 use std::fs;
