@@ -67,7 +67,8 @@ def test_tensorboard_reads_every_episode_and_tick(biped_bin, tmp_path, mode):
         assert tag in tags, (tag, sorted(tags))
     # s4 (the default) has no Sa
     assert "policy/sigma_sa" not in tags
-    assert ("train/staleness" in tags) == (mode == "workers")
+    # both ways the server's state counts each gradient's staleness
+    assert "train/staleness" in tags
     assert curve(acc, "episode/reward") == [(m["episode"], pytest.approx(m["reward"])) for m in metrics]
     assert curve(acc, "episode/steps") == [(m["episode"], m["steps"]) for m in metrics]
     assert curve(acc, "judge/steps") == [(j["episode"], j["steps"]) for j in judged]

@@ -170,6 +170,7 @@ impl ServerState {
             episodes = ck.episodes;
             record.restore(ck.learnt);
         }
+        let version0 = learner.version;
         Ok(Self {
             record,
             cfg,
@@ -189,7 +190,9 @@ impl ServerState {
             sum: Vec::new(),
             summed: Vec::new(),
             losses: proto::LossesMean::default(),
-            rate: VecDeque::new(),
+            // the first progress's rates count from the start (an
+            // in-process run may end before a second one)
+            rate: VecDeque::from([(Instant::now(), version0, 0)]),
             steps_total: 0,
             started: Instant::now(),
             dirty: true,
