@@ -1,5 +1,12 @@
 //! Key expressions under `biped/<run>/`.
 
+/// The id of the `i`-th worker a supervisor starts (`w0`, `w1`, …): how
+/// `biped train` names its worker processes and the in-process driver its
+/// worker threads, so that a worker explores the same way in both.
+pub fn worker_id(i: usize) -> String {
+    format!("w{i}")
+}
+
 /// Checks that a run or member id is usable inside a key expression:
 /// 1–64 characters of `[A-Za-z0-9_.-]`.
 pub fn valid_id(id: &str) -> bool {

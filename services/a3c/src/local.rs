@@ -33,7 +33,6 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use agent::checkpoint::Checkpoint;
-use agent::judge::Evaluate;
 use agent::{Judgement, Policy};
 use proto::{Envelope, Progress};
 use runs::{JudgedLine, MetricLine, RunConfig, Summary};
@@ -44,12 +43,6 @@ use crate::{A3cError, ServerState};
 /// The incarnation of an in-process server: fixed, so that its messages
 /// are the same every run.
 pub const LOCAL_INCARNATION: u64 = 0x0123_4567_89ab_cdef;
-
-/// The id of worker `i`, as `biped train` names its worker processes (so
-/// that a worker explores the same way in process and as a process).
-pub fn worker_id(i: usize) -> String {
-    format!("w{i}")
-}
 
 /// What the driver reports as it goes.
 #[derive(Debug)]
@@ -92,31 +85,21 @@ pub fn train_local(
 ) -> Result<LocalOutcome, A3cError> {
     cfg.validate()?;
     let t = &cfg.train;
-    let config = |key: &str, reason: String| {
-        A3cError::Config(runs::ConfigError {
-            key: key.into(),
-            reason,
-        })
-    };
-    if t.workers == 0 {
-        return Err(config("train.workers", "must be at least 1".into()));
-    }
     if t.wait_for_workers > t.workers {
-        return Err(config(
-            "train.wait_for_workers",
-            format!(
+        return Err(A3cError::Config(runs::ConfigError {
+            key: "train.wait_for_workers".into(),
+            reason: format!(
                 "is {} but an in-process run has {} workers (train.workers): it would never start",
                 t.wait_for_workers, t.workers
             ),
-        ));
+        }));
     }
-    let started = Instant::now();
     let mut server = ServerState::new(cfg.clone(), None, LOCAL_INCARNATION)?;
     let me = Envelope {
         run: cfg.run.name.clone(),
         sender: proto::keys::server_sender(LOCAL_INCARNATION),
     };
-    let ids: Vec<String> = (0..t.workers).map(worker_id).collect();
+    let ids: Vec<String> = (0..t.workers).map(proto::keys::worker_id).collect();
     for id in &ids {
         server.on_member(id, true);
     }
@@ -202,11 +185,11 @@ pub fn train_local(
                 }
                 server.flush();
                 if due {
-                    let weights = server.learner.weights.clone();
-                    let j = server.record.rule.evaluate(
+                    let before = server.record.model_judged_steps();
+                    let j = server.record.judge(
                         &judge,
                         &cfg.walker,
-                        &weights,
+                        &server.learner.weights,
                         server.learner.version,
                         server.episodes,
                     );
@@ -214,13 +197,11 @@ pub fn train_local(
                         Ok(j) => j,
                         Err(e) => break 'run Err(e.into()),
                     };
-                    let before = server.record.model_judged_steps();
-                    server.record.note(&j, &weights);
                     let line = JudgedLine {
                         episode: j.episode,
                         version: j.version,
                         steps: j.steps_walked,
-                        seconds: started.elapsed().as_secs_f64(),
+                        seconds: server.started.elapsed().as_secs_f64(),
                     };
                     on(Event::Judged(
                         &line,
@@ -254,7 +235,6 @@ pub fn train_local(
     on(Event::Progress(&server.progress(true)));
     let mut summary = server.summary(true, None);
     summary.in_process = true;
-    summary.wall_s = started.elapsed().as_secs_f64();
     Ok(LocalOutcome {
         server,
         judgements,

@@ -76,11 +76,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let sup = Supervisor::new(exe, dir.clone());
     let t0 = Instant::now();
     let mut server = sup.server("param-server", &[])?;
-    let mut workers = Vec::new();
-    for i in 0..cfg.train.workers {
-        let id = format!("w{i}");
-        workers.push(sup.worker(&id, &id, &[])?);
-    }
+    let mut workers = sup.workers(cfg.train.workers)?;
     eprintln!(
         "run `{}`: param-server and {} workers on {} (logs in {})",
         cfg.run.name,

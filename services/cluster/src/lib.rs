@@ -23,6 +23,15 @@ pub fn free_port() -> Result<u16> {
         .context("no free port on 127.0.0.1")
 }
 
+/// Points `cfg`'s `[net]` at a free loopback port: the server listens
+/// there and the workers connect there. Returns the port.
+pub fn on_free_port(cfg: &mut runs::RunConfig) -> Result<u16> {
+    let port = free_port()?;
+    cfg.net.listen = format!("tcp/127.0.0.1:{port}");
+    cfg.net.connect = cfg.net.listen.clone();
+    Ok(port)
+}
+
 /// One child process and its log; killed (SIGKILL) when dropped while still
 /// running.
 #[derive(Debug)]
@@ -177,6 +186,17 @@ impl Supervisor {
         let mut args = vec!["param-server", "--run-dir", &dir];
         args.extend_from_slice(extra);
         self.spawn("server", log, &args)
+    }
+
+    /// `n` workers, `w0` … (`proto::keys::worker_id`, each logging to
+    /// `<id>.log`): what `biped train` starts.
+    pub fn workers(&self, n: usize) -> Result<Vec<Proc>> {
+        (0..n)
+            .map(|i| {
+                let id = proto::keys::worker_id(i);
+                self.worker(&id, &id, &[])
+            })
+            .collect()
     }
 
     /// `biped worker --run-dir <run> --id <id>` (plus `extra`), logging to

@@ -173,9 +173,7 @@ fn config(
     c.run.name = name.to_string();
     c.run.dir = tmp.display().to_string();
     c.train.workers = workers;
-    let port = cluster::free_port()?;
-    c.net.listen = format!("tcp/127.0.0.1:{port}");
-    c.net.connect = c.net.listen.clone();
+    cluster::on_free_port(&mut c)?;
     c.validate().context("invalid config")?;
     Ok(c)
 }
@@ -192,11 +190,7 @@ fn start(c: &RunConfig) -> Result<Cluster> {
     let exe = std::env::current_exe().context("cannot find the biped executable")?;
     let sup = Supervisor::new(exe, dir.clone());
     let server = sup.server("param-server", &[])?;
-    let mut workers = Vec::new();
-    for i in 0..c.train.workers {
-        let id = format!("w{i}");
-        workers.push(sup.worker(&id, &id, &[])?);
-    }
+    let workers = sup.workers(c.train.workers)?;
     Ok(Cluster {
         server,
         workers,

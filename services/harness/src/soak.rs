@@ -213,9 +213,7 @@ impl Server {
 /// Runs the soak; returns its report.
 pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     let mut cfg = o.config.clone();
-    let port = cluster::free_port()?;
-    cfg.net.listen = format!("tcp/127.0.0.1:{port}");
-    cfg.net.connect = cfg.net.listen.clone();
+    cluster::on_free_port(&mut cfg)?;
     cfg.train.stop_when_solved = false;
     cfg.train.episodes = u64::MAX / 4;
     let run = RunDir::of(&cfg);

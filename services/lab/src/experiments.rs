@@ -731,9 +731,7 @@ fn start_processes(
     progress: &impl Fn(u64),
 ) -> Result<Option<runs::Summary>> {
     use std::time::{Duration, Instant};
-    let port = cluster::free_port()?;
-    cfg.net.listen = format!("tcp/127.0.0.1:{port}");
-    cfg.net.connect = cfg.net.listen.clone();
+    cluster::on_free_port(cfg)?;
     // every worker takes part from the first episode
     cfg.train.wait_for_workers = cfg.train.workers;
     cfg.validate().context("invalid config")?;
@@ -745,11 +743,7 @@ fn start_processes(
     run.write_config(cfg)?;
     let sup = cluster::Supervisor::new(exe, run.clone());
     let mut server = sup.server("param-server", &[])?;
-    let mut workers = Vec::new();
-    for i in 0..cfg.train.workers {
-        let id = format!("w{i}");
-        workers.push(sup.worker(&id, &id, &[])?);
-    }
+    let mut workers = sup.workers(cfg.train.workers)?;
     let t0 = Instant::now();
     let mut stalled = false;
     while server.running() && t0.elapsed() < Duration::from_secs(3600) {
