@@ -50,9 +50,8 @@ pub enum Event<'a> {
     /// An episode was counted: the line the service writes to
     /// `metrics.jsonl`.
     Episode(&'a MetricLine),
-    /// A judgement was recorded: the line of `judged.jsonl`; `better` when
-    /// it gave a new model (the service then writes `model.safetensors`).
-    Judged(&'a JudgedLine, bool),
+    /// A judgement was recorded: the line of `judged.jsonl`.
+    Judged(&'a JudgedLine),
     /// The progress message, every `1 / progress_hz` seconds and at the end
     /// (`done`).
     Progress(&'a Progress),
@@ -185,7 +184,6 @@ pub fn train_local(
                 }
                 server.flush();
                 if due {
-                    let before = server.record.model_judged_steps();
                     let j = server.record.judge(
                         &judge,
                         &cfg.walker,
@@ -203,10 +201,7 @@ pub fn train_local(
                         steps: j.steps_walked,
                         seconds: server.started.elapsed().as_secs_f64(),
                     };
-                    on(Event::Judged(
-                        &line,
-                        server.record.model_judged_steps() > before,
-                    ));
+                    on(Event::Judged(&line));
                     judgements.push(j);
                     finished |= server.finished();
                 }

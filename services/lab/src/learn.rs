@@ -48,7 +48,7 @@ pub fn learn(
             write_curves(&mut curves, |c| c.episode(line));
             metrics.push(line.clone());
         }
-        Event::Judged(line, _) => {
+        Event::Judged(line) => {
             write_curves(&mut curves, |c| c.judged(line));
             judged.push(line.clone());
         }

@@ -5,8 +5,8 @@
 //! `judged.jsonl`, `summary.json`, the model file and the checkpoint files,
 //! through [`RunDir`]), and its TensorBoard curves ([`tensorboard`]).
 //!
-//! The libraries below it (`proto`, `walker`, `agent`, `a3c`) encode to and
-//! decode from bytes; this crate, `lab` and the services touch files.
+//! The libraries `proto`, `walker`, `agent` and `a3c` encode to and decode
+//! from bytes; this crate, `lab` and the services touch files.
 
 pub mod agent;
 pub mod config;

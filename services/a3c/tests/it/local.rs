@@ -117,7 +117,7 @@ fn events(cfg: &RunConfig) -> (usize, bool, Vec<(u64, u64)>, Vec<u64>, f64) {
             last_done = p.done;
         }
         Event::Checkpoint(ck) => checkpoints.push((ck.version, ck.episodes)),
-        Event::Judged(l, _) => judged.push(l.episode),
+        Event::Judged(l) => judged.push(l.episode),
         Event::Episode(_) => {}
     })
     .unwrap();
