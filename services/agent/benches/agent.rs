@@ -25,7 +25,7 @@ fn bench(c: &mut Criterion) {
     });
     // the first acts on new weights (a worker's: its weights change every
     // segment), before the policy packs the actor, and the packing itself
-    let kernel = agent::kernel::Kernel::new(p.net.shape(), p.net.sigma_min());
+    let kernel = agent::kernel::Kernel::new(p.net.shape(), p.net.sigma_min(), p.net.policy());
     let flat = p.net.weights().expect("weights");
     c.bench_function("act_batch1_unpacked", |b| {
         b.iter(|| {
@@ -64,6 +64,8 @@ fn bench(c: &mut Criterion) {
         policy: 1.0,
         entropy: cfg.entropy_beta,
         critic: cfg.critic_weight,
+        mu_penalty: 0.0,
+        mu_bound: 0.0,
     };
     c.bench_function("gradient_10_step_segment", |b| {
         b.iter(|| {

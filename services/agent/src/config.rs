@@ -2,4 +2,4 @@
 //! the optimizer. It lives in `runs` (which builds no candle), with the
 //! run's other sections; re-exported here, where it is used.
 
-pub use runs::agent::{AgentConfig, MAX_PARAMS};
+pub use runs::agent::{AgentConfig, PolicyKind, MAX_PARAMS};

@@ -14,6 +14,7 @@
 
 use wide::f32x8;
 
+use crate::config::PolicyKind;
 use crate::error::AgentError;
 use crate::loss::{Batch, LossParts, LossWeights, LN_2PI};
 use crate::networks::NetShape;
@@ -38,6 +39,7 @@ pub struct Kernel {
     act: usize,
     len: usize,
     sigma_min: f64,
+    policy: PolicyKind,
 }
 
 /// `y[r][j] = Σ_i x[r][i]·w[j][i]` for `R` rows of `x` and `J` rows of `w`
@@ -508,6 +510,11 @@ fn softplus(x: f64) -> f64 {
     x.max(0.0) + (-x.abs()).exp().ln_1p()
 }
 
+/// `log(1 − tanh² x) = 2·(ln 2 − x − softplus(−2x))`, stable for any `x`.
+pub(crate) fn ln_one_minus_tanh_sq(x: f64) -> f64 {
+    2.0 * (std::f64::consts::LN_2 - x - softplus(-2.0 * x))
+}
+
 fn sigmoid(x: f64) -> f64 {
     if x >= 0.0 {
         1.0 / (1.0 + (-x).exp())
@@ -518,8 +525,9 @@ fn sigmoid(x: f64) -> f64 {
 }
 
 impl Kernel {
-    /// The layout of `shape` with the σ floor `sigma_min`.
-    pub fn new(shape: &NetShape, sigma_min: f64) -> Self {
+    /// The layout of `shape` with the σ floor `sigma_min`, for the
+    /// distribution `policy`.
+    pub fn new(shape: &NetShape, sigma_min: f64, policy: PolicyKind) -> Self {
         let mut off = 0usize;
         let mut net = |head_out: usize| {
             let mut v = Vec::new();
@@ -545,6 +553,7 @@ impl Kernel {
             act: shape.act_dim,
             len: off,
             sigma_min,
+            policy,
         }
     }
 
@@ -665,13 +674,22 @@ impl Kernel {
         Ok(self.heads(&x, 1))
     }
 
+    /// μ of a head output `m`: `tanh m` for the paper's Gaussian, `m` for
+    /// the squashed one.
+    fn mean(&self, m: f64) -> f64 {
+        match self.policy {
+            PolicyKind::Gaussian => m.tanh(),
+            PolicyKind::Squashed => m,
+        }
+    }
+
     /// `(μ, σ)` of the actor's last layer for `n` rows.
     fn heads(&self, out: &[f32], n: usize) -> (Vec<f64>, Vec<f64>) {
         let a = self.act;
         let mut mu = Vec::with_capacity(n * a);
         let mut sigma = Vec::with_capacity(n * a);
         for row in out.chunks_exact(2 * a).take(n) {
-            mu.extend(row[..a].iter().map(|&v| f64::from(v).tanh()));
+            mu.extend(row[..a].iter().map(|&v| self.mean(f64::from(v))));
             sigma.extend(
                 row[a..]
                     .iter()
@@ -737,16 +755,34 @@ impl Kernel {
             let mut logp = 0.0;
             for k in 0..a {
                 let (om, os) = (f64::from(row[k]), f64::from(row[a + k]));
-                let mu = om.tanh();
+                let mu = self.mean(om);
                 let sigma = softplus(os) + self.sigma_min;
-                let z = (b.actions[r * a + k] - mu) / sigma;
+                let u = b.actions[r * a + k];
+                let z = (u - mu) / sigma;
                 let ln_s = sigma.ln();
                 logp += -0.5 * z * z - ln_s - 0.5 * LN_2PI;
                 entropy += ln_s + 0.5 + 0.5 * LN_2PI;
-                // ∂L/∂μ and ∂L/∂σ, then through tanh and softplus
-                let d_mu = -w.policy * adv * z / sigma;
-                let d_sigma = -w.policy * adv * (z * z - 1.0) / sigma - w.entropy / sigma;
-                d_out[r * 2 * a + k] = (d_mu * (1.0 - mu * mu)) as f32;
+                // ∂L/∂μ and ∂L/∂σ of the Gaussian terms
+                let mut d_mu = -w.policy * adv * z / sigma;
+                let mut d_sigma = -w.policy * adv * (z * z - 1.0) / sigma - w.entropy / sigma;
+                let d_om = match self.policy {
+                    // through tanh
+                    PolicyKind::Gaussian => d_mu * (1.0 - mu * mu),
+                    PolicyKind::Squashed => {
+                        // the change of variables: log π(a) = log N(u) −
+                        // log(1 − tanh² u), whose last term has no weight
+                        // in it; the entropy's E[log(1 − tanh² u)] is taken
+                        // at u = μ + σ·z with z held (reparameterised)
+                        let jac = ln_one_minus_tanh_sq(u);
+                        logp -= jac;
+                        entropy += jac;
+                        let t = u.tanh();
+                        d_mu += 2.0 * w.entropy * t;
+                        d_sigma += 2.0 * w.entropy * t * z;
+                        d_mu
+                    }
+                };
+                d_out[r * 2 * a + k] = (d_om + w.bound_slope(om)) as f32;
                 d_out[r * 2 * a + a + k] = (d_sigma * sigmoid(os)) as f32;
             }
             policy += -logp * adv;
@@ -774,6 +810,17 @@ mod tests {
 
     /// A random net (f32 weights) and the same weights in an f64 candle net.
     fn nets(hidden: &[usize], obs: usize, act: usize, seed: u64) -> (Net, Net, Kernel) {
+        nets_of(hidden, obs, act, seed, PolicyKind::Gaussian)
+    }
+
+    /// [`nets`] for the distribution `policy`.
+    fn nets_of(
+        hidden: &[usize],
+        obs: usize,
+        act: usize,
+        seed: u64,
+        policy: PolicyKind,
+    ) -> (Net, Net, Kernel) {
         let shape = NetShape {
             obs_dim: obs,
             act_dim: act,
@@ -784,6 +831,7 @@ mod tests {
             mu_scale: 1.0,
             sigma_init: 0.3,
             sigma_min: 0.01,
+            policy,
         };
         let f32net = Net::new(shape.clone(), init, DType::F32).unwrap();
         // biases away from 0, so that ReLUs are not all on or all off
@@ -795,7 +843,7 @@ mod tests {
         f32net.set_weights(&w).unwrap();
         let f64net = Net::new(shape.clone(), init, DType::F64).unwrap();
         f64net.set_weights(&w).unwrap();
-        (f32net, f64net, Kernel::new(&shape, 0.01))
+        (f32net, f64net, Kernel::new(&shape, 0.01, policy))
     }
 
     fn batch(k: &Kernel, n: usize, rng: &mut ChaCha8Rng) -> Batch {
@@ -825,35 +873,46 @@ mod tests {
             (&[16], 2, 3, 9),
             (&[33, 17, 9], 3, 2, 50),
         ];
+        let kinds = [PolicyKind::Gaussian, PolicyKind::Squashed];
         for (case, &(hidden, obs, act, n)) in cases.iter().enumerate() {
-            let (f32net, f64net, k) = nets(hidden, obs, act, case as u64 + 11);
-            let p = f32net.weights().unwrap();
-            for _ in 0..3 {
-                let b = batch(&k, n, &mut rng);
-                let w = LossWeights {
-                    policy: rng.random_range(0.5..1.5),
-                    entropy: rng.random_range(0.0..0.1),
-                    critic: rng.random_range(0.1..1.0),
-                };
-                let (reference, parts) = loss::gradient_f64(&f64net, &b, w).unwrap();
-                let mut g = vec![f32::NAN; k.len()];
-                let mine = k.gradient(&p, &b, w, &mut g).unwrap();
-                assert_eq!(g.len(), reference.len());
-                let scale = reference.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-                assert!(scale > 1e-3, "case {case}: a degenerate gradient");
-                for (i, (&x, &y)) in g.iter().zip(&reference).enumerate() {
-                    assert!(
+            for kind in kinds {
+                let (f32net, f64net, k) = nets_of(hidden, obs, act, case as u64 + 11, kind);
+                let p = f32net.weights().unwrap();
+                for round in 0..3 {
+                    let b = batch(&k, n, &mut rng);
+                    // the penalty on in one round of each case, from a bound
+                    // that some pre-squash means cross
+                    let w = LossWeights {
+                        policy: rng.random_range(0.5..1.5),
+                        entropy: rng.random_range(0.0..0.1),
+                        critic: rng.random_range(0.1..1.0),
+                        mu_penalty: if round == 1 {
+                            rng.random_range(0.5..5.0)
+                        } else {
+                            0.0
+                        },
+                        mu_bound: rng.random_range(0.0..0.3),
+                    };
+                    let (reference, parts) = loss::gradient_f64(&f64net, &b, w).unwrap();
+                    let mut g = vec![f32::NAN; k.len()];
+                    let mine = k.gradient(&p, &b, w, &mut g).unwrap();
+                    assert_eq!(g.len(), reference.len());
+                    let scale = reference.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                    assert!(scale > 1e-3, "case {case}: a degenerate gradient");
+                    for (i, (&x, &y)) in g.iter().zip(&reference).enumerate() {
+                        assert!(
                         (f64::from(x) - y).abs() <= 1e-5 * scale.max(1.0),
-                        "case {case} {hidden:?} n {n}: parameter {i}: kernel {x}, candle {y} (max |g| {scale})"
+                        "case {case} {kind:?} {hidden:?} n {n}: parameter {i}: kernel {x}, candle {y} (max |g| {scale})"
                     );
-                }
-                for (name, a, c) in [
-                    ("policy", mine.policy, parts.policy),
-                    ("entropy", mine.entropy, parts.entropy),
-                    ("critic", mine.critic, parts.critic),
-                    ("advantage", mine.mean_advantage, parts.mean_advantage),
-                ] {
-                    assert!(close(a, c, 1e-5), "case {case}: {name} {a} vs {c}");
+                    }
+                    for (name, a, c) in [
+                        ("policy", mine.policy, parts.policy),
+                        ("entropy", mine.entropy, parts.entropy),
+                        ("critic", mine.critic, parts.critic),
+                        ("advantage", mine.mean_advantage, parts.mean_advantage),
+                    ] {
+                        assert!(close(a, c, 1e-5), "case {case} {kind:?}: {name} {a} vs {c}");
+                    }
                 }
             }
         }
@@ -870,6 +929,8 @@ mod tests {
             policy: 1.0,
             entropy: 0.05,
             critic: 0.5,
+            mu_penalty: 0.0,
+            mu_bound: 0.0,
         };
         let p = f32net.weights().unwrap();
         let mut g = vec![0.0f32; k.len()];
@@ -963,6 +1024,8 @@ mod tests {
             policy: 1.0,
             entropy: 0.0,
             critic: 1.0,
+            mu_penalty: 0.0,
+            mu_bound: 0.0,
         };
         let mut g = vec![0.0; k.len()];
         assert!(

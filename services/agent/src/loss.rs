@@ -2,6 +2,7 @@
 
 use candle_core::Tensor;
 
+use crate::config::PolicyKind;
 use crate::error::AgentError;
 use crate::networks::Net;
 
@@ -54,6 +55,23 @@ pub struct LossWeights {
     pub entropy: f64,
     /// Weight of the critic loss `(R − V)²`.
     pub critic: f64,
+    /// Weight of the penalty `max(|m| − mu_bound, 0)²` on each pre-squash
+    /// mean `m` (0: none).
+    pub mu_penalty: f64,
+    /// Where that penalty starts.
+    pub mu_bound: f64,
+}
+
+impl LossWeights {
+    /// The penalty's slope at a pre-squash mean `m`.
+    pub fn bound_slope(&self, m: f64) -> f64 {
+        let over = m.abs() - self.mu_bound;
+        if self.mu_penalty > 0.0 && over > 0.0 {
+            2.0 * self.mu_penalty * over * m.signum()
+        } else {
+            0.0
+        }
+    }
 }
 
 /// Values of the terms, summed over the batch.
@@ -89,10 +107,18 @@ struct Graph {
     policy: Tensor,
     entropy: Tensor,
     critic: Tensor,
+    bound: Tensor,
     adv: Tensor,
 }
 
-fn graph(net: &Net, b: &Batch) -> Result<Graph, AgentError> {
+/// `log(1 − tanh² x) = 2·(ln 2 − x − softplus(−2x))`, stable for any `x`.
+fn ln_one_minus_tanh_sq(x: &Tensor) -> candle_core::Result<Tensor> {
+    let y = x.affine(-2.0, 0.0)?;
+    let softplus = (y.relu()? + (y.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
+    ((x + softplus)?.neg()? + std::f64::consts::LN_2)?.affine(2.0, 0.0)
+}
+
+fn graph(net: &Net, b: &Batch, w: LossWeights) -> Result<Graph, AgentError> {
     let n = b.len();
     let act = net.shape().act_dim;
     if n == 0 {
@@ -109,24 +135,35 @@ fn graph(net: &Net, b: &Batch) -> Result<Graph, AgentError> {
     let dt = net.dtype();
     let a = Tensor::from_slice(&b.actions, (n, act), &dev)?.to_dtype(dt)?;
     let ret = Tensor::from_slice(&b.returns, n, &dev)?.to_dtype(dt)?;
-    let (mu, sigma) = net.actor(&x)?;
+    let out = net.actor_out(&x)?;
+    let (mu, sigma) = net.heads(&out)?;
     let v = net.critic(&x)?;
     let diff = (&ret - &v)?;
     let adv = diff.detach();
     let z = ((&a - &mu)? / &sigma)?;
     let log_sigma = sigma.log()?;
     // log N(a; μ, σ) summed over the action dimensions
-    let logp = ((z.sqr()? * -0.5)? - &log_sigma)?
+    let mut logp = ((z.sqr()? * -0.5)? - &log_sigma)?
         .affine(1.0, -0.5 * LN_2PI)?
         .sum(1)?;
-    let ent = log_sigma.affine(1.0, 0.5 + 0.5 * LN_2PI)?.sum(1)?;
+    let mut ent = log_sigma.affine(1.0, 0.5 + 0.5 * LN_2PI)?.sum(1)?;
+    if net.policy() == PolicyKind::Squashed {
+        // log π(tanh u) = log N(u) − Σ log(1 − tanh² u); the entropy's
+        // E[Σ log(1 − tanh² u)] at u = μ + σ·z, z held
+        logp = (logp - ln_one_minus_tanh_sq(&a)?.sum(1)?)?;
+        let u = (&mu + (&sigma * z.detach())?)?;
+        ent = (ent + ln_one_minus_tanh_sq(&u)?.sum(1)?)?;
+    }
     let policy = (logp * &adv)?.neg()?.sum_all()?;
     let entropy = ent.sum_all()?;
     let critic = diff.sqr()?.sum_all()?;
+    let m = out.narrow(1, 0, net.shape().act_dim)?;
+    let bound = (m.abs()? - w.mu_bound)?.relu()?.sqr()?.sum_all()?;
     Ok(Graph {
         policy,
         entropy,
         critic,
+        bound,
         adv,
     })
 }
@@ -137,7 +174,14 @@ fn scalar(t: &Tensor) -> Result<f64, AgentError> {
 
 /// The loss terms at the current weights.
 pub fn losses(net: &Net, b: &Batch) -> Result<LossParts, AgentError> {
-    let g = graph(net, b)?;
+    let none = LossWeights {
+        policy: 1.0,
+        entropy: 0.0,
+        critic: 0.0,
+        mu_penalty: 0.0,
+        mu_bound: 0.0,
+    };
+    let g = graph(net, b, none)?;
     Ok(LossParts {
         policy: scalar(&g.policy)?,
         entropy: scalar(&g.entropy)?,
@@ -146,15 +190,17 @@ pub fn losses(net: &Net, b: &Batch) -> Result<LossParts, AgentError> {
     })
 }
 
-/// The gradient of `policy·P − entropy·H + critic·C` as one flat f64 vector
+/// The gradient of `policy·P − entropy·H + critic·C + mu_penalty·B` (`B`
+/// the pre-squash means' penalty) as one flat f64 vector
 /// in the net's parameter order, with the loss terms.
 pub fn gradient_f64(
     net: &Net,
     b: &Batch,
     w: LossWeights,
 ) -> Result<(Vec<f64>, LossParts), AgentError> {
-    let g = graph(net, b)?;
+    let g = graph(net, b, w)?;
     let total = (((&g.policy * w.policy)? - (&g.entropy * w.entropy)?)? + (&g.critic * w.critic)?)?;
+    let total = (total + (&g.bound * w.mu_penalty)?)?;
     let grads = total.backward()?;
     let mut flat = Vec::with_capacity(net.len());
     for v in net.vars() {

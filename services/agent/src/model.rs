@@ -9,6 +9,7 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
+use crate::config::PolicyKind;
 use crate::error::AgentError;
 use crate::networks::{Init, Net, NetShape};
 use crate::policy::Policy;
@@ -41,6 +42,14 @@ pub struct ModelMeta {
     /// Files from before the servo model have none and are spring models.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub walker: Option<WalkerConfig>,
+    /// The actor's distribution; files from before the squashed policy have
+    /// none and are the paper's Gaussian.
+    #[serde(default = "paper_gaussian")]
+    pub policy: PolicyKind,
+}
+
+fn paper_gaussian() -> PolicyKind {
+    PolicyKind::Gaussian
 }
 
 impl ModelMeta {
@@ -73,6 +82,7 @@ pub fn encode(policy: &Policy, config_hash: &str) -> Result<Vec<u8>, AgentError>
         nominal_step_time: policy.nominal_step_time,
         config_hash: config_hash.into(),
         walker: Some(policy.walker.clone()),
+        policy: policy.net.policy(),
     };
     let flat = policy.net.weights()?;
     let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -177,6 +187,7 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
         mu_scale: 1.0,
         sigma_init: meta.sigma_min + 1.0,
         sigma_min: meta.sigma_min,
+        policy: meta.policy,
     };
     let net = Net::new(meta.shape.clone(), init, DType::F32)?;
     net.set_weights(&flat)

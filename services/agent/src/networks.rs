@@ -31,6 +31,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::config::PolicyKind;
 use crate::error::AgentError;
 
 /// Sizes of the two networks.
@@ -96,6 +97,8 @@ pub struct Init {
     pub sigma_init: f64,
     /// Floor added to σ.
     pub sigma_min: f64,
+    /// The distribution the head's outputs describe.
+    pub policy: PolicyKind,
 }
 
 /// The flat f32 weights and the generation they were taken at.
@@ -107,6 +110,7 @@ pub struct Net {
     shape: NetShape,
     vars: Vec<Var>,
     sigma_min: f64,
+    policy: PolicyKind,
     dtype: DType,
     device: Device,
     /// Bumped by every weight load, so that copies of the weights (the
@@ -191,6 +195,7 @@ impl Net {
             shape,
             vars,
             sigma_min: init.sigma_min,
+            policy: init.policy,
             dtype,
             device,
             generation: Arc::new(AtomicU64::new(0)),
@@ -234,6 +239,11 @@ impl Net {
     /// σ floor.
     pub fn sigma_min(&self) -> f64 {
         self.sigma_min
+    }
+
+    /// The distribution the actor's head describes.
+    pub fn policy(&self) -> PolicyKind {
+        self.policy
     }
 
     /// The element type of the parameters.
@@ -292,12 +302,27 @@ impl Net {
         h.matmul(&w.t()?)?.broadcast_add(b)
     }
 
-    /// Actor: `(μ, σ)`, each `n × act`, μ in `(−1, 1)` by tanh, σ by softplus
-    /// plus the floor.
+    /// Actor: `(μ, σ)`, each `n × act`: for the paper's Gaussian μ is
+    /// `tanh m` in `(−1, 1)`, for the squashed one the pre-squash mean `m`
+    /// itself; σ by softplus plus the floor.
     pub fn actor(&self, x: &Tensor) -> Result<(Tensor, Tensor), AgentError> {
-        let out = self.mlp(x, 0)?;
+        self.heads(&self.actor_out(x)?)
+    }
+
+    /// The actor's last layer, `n × 2·act`: the pre-squash means `m`, then
+    /// σ's pre-softplus values.
+    pub fn actor_out(&self, x: &Tensor) -> Result<Tensor, AgentError> {
+        Ok(self.mlp(x, 0)?)
+    }
+
+    /// `(μ, σ)` of [`Net::actor`] from the last layer's `out`.
+    pub fn heads(&self, out: &Tensor) -> Result<(Tensor, Tensor), AgentError> {
         let act = self.shape.act_dim;
-        let mu = out.narrow(1, 0, act)?.tanh()?;
+        let m = out.narrow(1, 0, act)?;
+        let mu = match self.policy {
+            PolicyKind::Gaussian => m.tanh()?,
+            PolicyKind::Squashed => m,
+        };
         let sigma = (softplus(&out.narrow(1, act, act)?)? + self.sigma_min)?;
         Ok((mu, sigma))
     }
@@ -413,6 +438,7 @@ impl Net {
             shape: self.shape.clone(),
             vars,
             sigma_min: self.sigma_min,
+            policy: self.policy,
             dtype: self.dtype,
             device: self.device.clone(),
             generation: Arc::new(AtomicU64::new(0)),

@@ -7,7 +7,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use walker::{Action, ActionRanges, ObsScaling, StepStart, Variant, WalkerConfig};
 
-use crate::config::AgentConfig;
+use crate::config::{AgentConfig, PolicyKind};
 use crate::error::AgentError;
 use crate::kernel::{Kernel, Panels};
 use crate::loss::{Batch, LossParts, LossWeights};
@@ -69,10 +69,11 @@ impl Clone for Policy {
 /// One chosen action.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Choice {
-    /// The raw Gaussian sample in `[−1, 1]` units (before clipping); its
+    /// The raw Gaussian sample: for the paper's Gaussian in `[−1, 1]`
+    /// units before clipping, for the squashed one before `tanh`. Its
     /// log-probability is what the policy gradient uses.
     pub raw: Vec<f64>,
-    /// The physical action after clipping and mapping.
+    /// The physical action after squashing or clipping, and mapping.
     pub action: Action,
 }
 
@@ -99,6 +100,7 @@ impl Policy {
             mu_scale: cfg.mu_init_scale,
             sigma_init: cfg.sigma_init,
             sigma_min: cfg.sigma_min,
+            policy: cfg.policy,
         };
         Ok(Self::from_parts(
             Net::new(shape, init, dtype)?,
@@ -119,7 +121,7 @@ impl Policy {
         nominal_step_time: f64,
         walker: WalkerConfig,
     ) -> Self {
-        let kernel = Kernel::new(net.shape(), net.sigma_min());
+        let kernel = Kernel::new(net.shape(), net.sigma_min(), net.policy());
         Self {
             net,
             variant,
@@ -153,6 +155,15 @@ impl Policy {
     /// walker's `sa_absent` when the variant has none.
     pub fn to_action(&self, u: &[f64]) -> Action {
         self.ranges.to_action(self.variant, u)
+    }
+
+    /// A raw sample in `[−1, 1]` units: itself for the paper's Gaussian
+    /// (clipped when mapped), `tanh` of it for the squashed one.
+    pub fn squash(&self, raw: &[f64]) -> Vec<f64> {
+        match self.net.policy() {
+            PolicyKind::Gaussian => raw.to_vec(),
+            PolicyKind::Squashed => raw.iter().map(|x| x.tanh()).collect(),
+        }
     }
 
     /// `(μ, σ)` for one observation, by the hand-written kernel over the
@@ -249,7 +260,7 @@ impl Policy {
                 index: first + i,
             });
         }
-        let action = self.to_action(&raw);
+        let action = self.to_action(&self.squash(&raw));
         Ok(Choice { raw, action })
     }
 

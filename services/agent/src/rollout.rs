@@ -130,6 +130,8 @@ impl Rollout {
             policy: 1.0,
             entropy: self.cfg.entropy_beta,
             critic: self.cfg.critic_weight,
+            mu_penalty: self.cfg.mu_penalty,
+            mu_bound: self.cfg.mu_bound,
         }
     }
 

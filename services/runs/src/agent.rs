@@ -55,6 +55,14 @@ pub struct AgentConfig {
     /// uniform `±1/√fan_in` (1: μ starts as an ordinary random function of
     /// the state; a small value starts μ flat at the middle of the box).
     pub mu_init_scale: f64,
+    /// The actor's distribution on the action box (docs/MODEL.md).
+    pub policy: PolicyKind,
+    /// Weight of the penalty `Σ max(|m| − mu_bound, 0)²` on the actor
+    /// head's pre-squash mean `m` (0: no penalty).
+    pub mu_penalty: f64,
+    /// Where that penalty starts, in pre-squash units (`tanh(1.5) ≈ 0.905`
+    /// of the box).
+    pub mu_bound: f64,
     /// Observation scaling.
     pub obs: ObsScaling,
     /// `T_s` the state shows at an episode start (s).
@@ -82,12 +90,42 @@ impl Default for AgentConfig {
             sigma_init: 0.1,
             sigma_min: 0.01,
             mu_init_scale: 1.0,
+            policy: PolicyKind::default(),
+            mu_penalty: 0.0,
+            mu_bound: 1.5,
             obs: ObsScaling::default(),
             nominal_step_time: 0.7,
             reset_theta_dot: Range::new(1.25, 1.5),
             target_reward: 150.0,
             period: UpdatePeriod::default(),
             optimizer: OptimizerConfig::default(),
+        }
+    }
+}
+
+/// The actor's distribution over the action box `[−1, 1]ᵏ`, from the
+/// head's outputs `m` (a mean) and `σ` (softplus plus the floor).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyKind {
+    /// The paper's: a Gaussian `N(tanh m, σ)` whose samples are clipped to
+    /// the box; its log-likelihood is the Gaussian's. Near the box's edge
+    /// `tanh` gives the gradient nothing back (`1 − tanh² m → 0`).
+    Gaussian,
+    /// A squashed Gaussian (as SAC's): `u ~ N(m, σ)`, action `tanh u`, the
+    /// log-likelihood by the change of variables, and the entropy bonus on
+    /// the action's own entropy, `H[u] + E[Σ log(1 − tanh² u)]`, which pulls
+    /// `m` back from the edge. The default.
+    #[default]
+    Squashed,
+}
+
+impl PolicyKind {
+    /// The name the config uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PolicyKind::Gaussian => "gaussian",
+            PolicyKind::Squashed => "squashed",
         }
     }
 }
@@ -123,6 +161,8 @@ impl AgentConfig {
             ("agent.return_scale", self.return_scale),
             ("agent.sigma_min", self.sigma_min),
             ("agent.mu_init_scale", self.mu_init_scale),
+            ("agent.mu_penalty", self.mu_penalty),
+            ("agent.mu_bound", self.mu_bound),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(k, format!("must be a finite number >= 0, got {v}")));

@@ -299,3 +299,53 @@ fn the_packed_actor_gives_the_same_acts_and_follows_new_weights() {
     }
     assert!(p.acting_is_packed());
 }
+
+/// The policy's distribution travels with the model, so a squashed model
+/// acts on `tanh m` wherever it is loaded; a file without the entry (from
+/// before the squashed policy) is the paper's Gaussian.
+#[test]
+fn the_policy_kind_travels_with_the_model_file() {
+    use agent::config::PolicyKind;
+    for kind in [PolicyKind::Gaussian, PolicyKind::Squashed] {
+        let cfg = AgentConfig {
+            variant: Variant::S4,
+            policy: kind,
+            // a head far from 0, where tanh m and m differ
+            mu_init_scale: 30.0,
+            ..AgentConfig::default()
+        };
+        let p = Policy::new(&cfg, &WalkerConfig::default(), 3).unwrap();
+        let (q, meta) = model::decode(&model::encode(&p, "h").unwrap()).unwrap();
+        assert_eq!(meta.policy, kind);
+        assert_eq!(q.net.policy(), kind);
+        let obs = [0.2, -0.1, 0.4];
+        let none: Option<&mut rand_chacha::ChaCha8Rng> = None;
+        let a = p.act(&obs, none).unwrap();
+        let none: Option<&mut rand_chacha::ChaCha8Rng> = None;
+        assert_eq!(q.act(&obs, none).unwrap(), a);
+        let (m, _) = p.distribution_fast(&obs).unwrap();
+        // the deterministic action is tanh m for both kinds
+        let u: Vec<f64> = match kind {
+            PolicyKind::Gaussian => m.clone(),
+            PolicyKind::Squashed => m.iter().map(|x| x.tanh()).collect(),
+        };
+        assert_eq!(a.action, p.to_action(&u));
+        if kind == PolicyKind::Squashed {
+            assert!(m.iter().any(|x| x.abs() > 1.0), "{m:?}: a vacuous check");
+        }
+    }
+    // a file whose metadata has no `policy` (blanked in the header, whose
+    // length stays): the Gaussian
+    let p = policy(Variant::S4, 1);
+    let mut bytes = model::encode(&p, "h").unwrap();
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = String::from_utf8(bytes[8..8 + header_len].to_vec()).unwrap();
+    let entry = r#",\"policy\":\"gaussian\""#;
+    assert!(header.contains(entry), "{header}");
+    let blank = header.replacen(entry, &" ".repeat(entry.len()), 1);
+    bytes[8..8 + header_len].copy_from_slice(blank.as_bytes());
+    let (q, meta) = model::decode(&bytes).unwrap();
+    assert_eq!(meta.policy, PolicyKind::Gaussian);
+    assert_eq!(q.net.policy(), PolicyKind::Gaussian);
+    assert_eq!(q.net.weights().unwrap(), p.net.weights().unwrap());
+}
