@@ -20,6 +20,9 @@ pub enum Disturbance {
     /// Servo: σ 0.1 rad/s on θ̇⁺, 20 % on P; spring: 0.01 rad/s, 20 %. No
     /// constant action walks 5,500 steps.
     Heavy,
+    /// 1.5 × heavy: servo σ 0.15 rad/s on θ̇⁺, 30 % on P; spring 0.015
+    /// rad/s, 30 %.
+    Harsh,
 }
 
 impl Disturbance {
@@ -31,6 +34,8 @@ impl Disturbance {
             (Disturbance::Heavy, walker::Hip::Servo) => (0.10, 0.20),
             (Disturbance::Light, walker::Hip::Spring) => (0.005, 0.05),
             (Disturbance::Heavy, walker::Hip::Spring) => (0.01, 0.20),
+            (Disturbance::Harsh, walker::Hip::Servo) => (0.15, 0.30),
+            (Disturbance::Harsh, walker::Hip::Spring) => (0.015, 0.30),
         }
     }
 }

@@ -338,7 +338,7 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
         ));
     }
     s.push_str(
-        "\n| exp (best model) | mean first passage, none | light | heavy | seeds walking 5,500: none / light / heavy |\n|---|---|---|---|---|\n",
+        "\n| exp (best model) | mean first passage, none | light | heavy | harsh (1.5 × heavy) | seeds walking 5,500: none / light / heavy / harsh |\n|---|---|---|---|---|---|\n",
     );
     for r in rs {
         let cell = |d: Disturbance| {
@@ -364,15 +364,17 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
                 .unwrap_or_else(|| "–".into())
         };
         s.push_str(&format!(
-            "| {} (seed {}) | {} | {} | {} | {} / {} / {} |\n",
+            "| {} (seed {}) | {} | {} | {} | {} | {} / {} / {} / {} |\n",
             r.name.to_uppercase(),
             r.best_seed,
             cell(Disturbance::None),
             cell(Disturbance::Light),
             cell(Disturbance::Heavy),
+            cell(Disturbance::Harsh),
             five(Disturbance::None),
             five(Disturbance::Light),
             five(Disturbance::Heavy),
+            five(Disturbance::Harsh),
         ));
     }
     s
@@ -496,7 +498,12 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
             .join(format!("{name}-seed{best_seed}"))
             .join("model.safetensors");
         let mut passages = Vec::new();
-        for d in [Disturbance::None, Disturbance::Light, Disturbance::Heavy] {
+        for d in [
+            Disturbance::None,
+            Disturbance::Light,
+            Disturbance::Heavy,
+            Disturbance::Harsh,
+        ] {
             passages.push(passage(
                 &model,
                 d,

@@ -118,7 +118,7 @@ fn experiments_table4_reports_each_runs_own_statistics() {
             .display()
             .to_string();
         let passages = e["passage"].as_array().unwrap();
-        assert_eq!(passages.len(), 3);
+        assert_eq!(passages.len(), 4);
         for p in passages {
             let d = p["disturbance"].as_str().unwrap();
             let steps = p["steps"].as_array().unwrap();
