@@ -15,8 +15,9 @@ then, with a release build of ``biped``::
 
 Every learner is judged as the project's judge judges (``configs/default.toml``:
 ``judge_every = 5``): after every 5th training episode, the deterministic
-policy walks from θ̇₀ = 1.25 without disturbances, and the first one that walks
-5,500 steps ends the run. Measured to that policy: env steps, episodes, wall
+policy walks from θ̇₀ = 1.25 without disturbances (a peer's weights that have
+not changed since its last judgement are not judged again), and the first one
+that walks 5,500 steps ends the run. Measured to that policy: env steps, episodes, wall
 seconds (the whole command for ``biped``, process start to exit; for the
 peers, the learner's construction to the walking judgement). Then the run's
 model (the walking one, or the last one when the budget ran out) walks under
@@ -93,6 +94,7 @@ def peer(algo: str, tuned: bool, seed: int, budget: int, wall_cap: float) -> dic
             super().__init__()
             self.episodes = 0
             self.judged_at = -1
+            self.judged_updates = -1
             self.solved = None
             self.judgements = 0
             self.start = time.perf_counter()
@@ -101,8 +103,12 @@ def peer(algo: str, tuned: bool, seed: int, budget: int, wall_cap: float) -> dic
             dones = self.locals.get("dones")
             self.episodes += int(np.sum(dones)) if dones is not None else 0
             due = self.episodes // JUDGE_EVERY
-            if due > self.judged_at and self.episodes > 0:
+            # the weights a judgement would see: unchanged since the last
+            # judgement (PPO's do between its rollouts), no new verdict
+            updates = getattr(self.model, "_n_updates", None)
+            if due > self.judged_at and self.episodes > 0 and updates != self.judged_updates:
                 self.judged_at = due
+                self.judged_updates = updates
                 self.judgements += 1
                 if walk(self.model, seed=0, disturbed=False) >= GOAL:
                     self.solved = {

@@ -17,7 +17,7 @@ pub struct EvalArgs {
     /// Initial stance angular velocity θ̇₀ in rad/s, in [0, 10].
     #[arg(long = "theta-dot0", value_parser = crate::args::theta_dot0, default_value_t = 1.25)]
     pub theta_dot0: f64,
-    /// Disturbances: none (the paper's), light or heavy.
+    /// Disturbances: none (the paper's), light, heavy or harsh (1.5 × heavy).
     #[arg(long, value_enum, default_value_t = Disturbance::None)]
     pub disturbance: Disturbance,
     /// Seed of the disturbances.
