@@ -93,7 +93,7 @@ def peer(algo: str, tuned: bool, seed: int, budget: int, wall_cap: float) -> dic
         def __init__(self):
             super().__init__()
             self.episodes = 0
-            self.judged_at = -1
+            self.judged_at = 0
             self.judged_updates = -1
             self.solved = None
             self.judgements = 0
@@ -106,7 +106,8 @@ def peer(algo: str, tuned: bool, seed: int, budget: int, wall_cap: float) -> dic
             # the weights a judgement would see: unchanged since the last
             # judgement (PPO's do between its rollouts), no new verdict
             updates = getattr(self.model, "_n_updates", None)
-            if due > self.judged_at and self.episodes > 0 and updates != self.judged_updates:
+            # the first judgement after the 5th episode, as the project's
+            if due > self.judged_at and updates != self.judged_updates:
                 self.judged_at = due
                 self.judged_updates = updates
                 self.judgements += 1
