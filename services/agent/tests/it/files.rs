@@ -334,13 +334,14 @@ fn the_policy_kind_travels_with_the_model_file() {
             assert!(m.iter().any(|x| x.abs() > 1.0), "{m:?}: a vacuous check");
         }
     }
-    // a file whose metadata has no `policy` (blanked in the header, whose
-    // length stays): the Gaussian
+    // a file whose metadata has no `policy` (a squashed model's entry
+    // blanked in the header, whose length stays): read as the Gaussian
     let p = policy(Variant::S4, 1);
+    assert_eq!(p.net.policy(), PolicyKind::Squashed, "the default");
     let mut bytes = model::encode(&p, "h").unwrap();
     let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header = String::from_utf8(bytes[8..8 + header_len].to_vec()).unwrap();
-    let entry = r#",\"policy\":\"gaussian\""#;
+    let entry = r#",\"policy\":\"squashed\""#;
     assert!(header.contains(entry), "{header}");
     let blank = header.replacen(entry, &" ".repeat(entry.len()), 1);
     bytes[8..8 + header_len].copy_from_slice(blank.as_bytes());
