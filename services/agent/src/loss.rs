@@ -4,7 +4,7 @@ use candle_core::Tensor;
 
 use crate::config::PolicyKind;
 use crate::error::AgentError;
-use crate::networks::Net;
+use crate::networks::{softplus, Net};
 
 /// `ln(2π)`.
 pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_3;
@@ -107,18 +107,17 @@ struct Graph {
     policy: Tensor,
     entropy: Tensor,
     critic: Tensor,
-    bound: Tensor,
+    /// The pre-squash means `m`, `n × act`.
+    means: Tensor,
     adv: Tensor,
 }
 
 /// `log(1 − tanh² x) = 2·(ln 2 − x − softplus(−2x))`, stable for any `x`.
 fn ln_one_minus_tanh_sq(x: &Tensor) -> candle_core::Result<Tensor> {
-    let y = x.affine(-2.0, 0.0)?;
-    let softplus = (y.relu()? + (y.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
-    ((x + softplus)?.neg()? + std::f64::consts::LN_2)?.affine(2.0, 0.0)
+    ((x + softplus(&x.affine(-2.0, 0.0)?)?)?.neg()? + std::f64::consts::LN_2)?.affine(2.0, 0.0)
 }
 
-fn graph(net: &Net, b: &Batch, w: LossWeights) -> Result<Graph, AgentError> {
+fn graph(net: &Net, b: &Batch) -> Result<Graph, AgentError> {
     let n = b.len();
     let act = net.shape().act_dim;
     if n == 0 {
@@ -157,13 +156,11 @@ fn graph(net: &Net, b: &Batch, w: LossWeights) -> Result<Graph, AgentError> {
     let policy = (logp * &adv)?.neg()?.sum_all()?;
     let entropy = ent.sum_all()?;
     let critic = diff.sqr()?.sum_all()?;
-    let m = out.narrow(1, 0, net.shape().act_dim)?;
-    let bound = (m.abs()? - w.mu_bound)?.relu()?.sqr()?.sum_all()?;
     Ok(Graph {
         policy,
         entropy,
         critic,
-        bound,
+        means: out.narrow(1, 0, act)?,
         adv,
     })
 }
@@ -174,14 +171,7 @@ fn scalar(t: &Tensor) -> Result<f64, AgentError> {
 
 /// The loss terms at the current weights.
 pub fn losses(net: &Net, b: &Batch) -> Result<LossParts, AgentError> {
-    let none = LossWeights {
-        policy: 1.0,
-        entropy: 0.0,
-        critic: 0.0,
-        mu_penalty: 0.0,
-        mu_bound: 0.0,
-    };
-    let g = graph(net, b, none)?;
+    let g = graph(net, b)?;
     Ok(LossParts {
         policy: scalar(&g.policy)?,
         entropy: scalar(&g.entropy)?,
@@ -198,9 +188,13 @@ pub fn gradient_f64(
     b: &Batch,
     w: LossWeights,
 ) -> Result<(Vec<f64>, LossParts), AgentError> {
-    let g = graph(net, b, w)?;
-    let total = (((&g.policy * w.policy)? - (&g.entropy * w.entropy)?)? + (&g.critic * w.critic)?)?;
-    let total = (total + (&g.bound * w.mu_penalty)?)?;
+    let g = graph(net, b)?;
+    let mut total =
+        (((&g.policy * w.policy)? - (&g.entropy * w.entropy)?)? + (&g.critic * w.critic)?)?;
+    if w.mu_penalty > 0.0 {
+        let bound = (g.means.abs()? - w.mu_bound)?.relu()?.sqr()?.sum_all()?;
+        total = (total + (bound * w.mu_penalty)?)?;
+    }
     let grads = total.backward()?;
     let mut flat = Vec::with_capacity(net.len());
     for v in net.vars() {

@@ -121,7 +121,7 @@ pub struct Net {
     flat: Arc<Mutex<Option<FlatAt>>>,
 }
 
-fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
+pub(crate) fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
     // log(1 + e^x) = max(x, 0) + log(1 + e^{−|x|}), stable for any x
     x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
 }

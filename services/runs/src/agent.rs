@@ -120,16 +120,6 @@ pub enum PolicyKind {
     Squashed,
 }
 
-impl PolicyKind {
-    /// The name the config uses.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            PolicyKind::Gaussian => "gaussian",
-            PolicyKind::Squashed => "squashed",
-        }
-    }
-}
-
 fn bad(key: &str, reason: String) -> ConfigError {
     ConfigError {
         key: key.to_string(),

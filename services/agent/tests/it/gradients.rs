@@ -109,67 +109,27 @@ fn check_of(
 #[test]
 fn policy_gradient_term_matches_finite_differences() {
     for v in [Variant::S1, Variant::S3, Variant::S4] {
-        check(
-            v,
-            LossWeights {
-                policy: 1.0,
-                entropy: 0.0,
-                critic: 0.0,
-                mu_penalty: 0.0,
-                mu_bound: 0.0,
-            },
-            true,
-        );
+        check(v, weights(1.0, 0.0, 0.0), true);
     }
 }
 
 #[test]
 fn entropy_term_matches_finite_differences() {
     for v in [Variant::S2, Variant::S4] {
-        check(
-            v,
-            LossWeights {
-                policy: 0.0,
-                entropy: 1.0,
-                critic: 0.0,
-                mu_penalty: 0.0,
-                mu_bound: 0.0,
-            },
-            true,
-        );
+        check(v, weights(0.0, 1.0, 0.0), true);
     }
 }
 
 #[test]
 fn critic_loss_matches_finite_differences() {
     for v in [Variant::S1, Variant::S4] {
-        check(
-            v,
-            LossWeights {
-                policy: 0.0,
-                entropy: 0.0,
-                critic: 1.0,
-                mu_penalty: 0.0,
-                mu_bound: 0.0,
-            },
-            false,
-        );
+        check(v, weights(0.0, 0.0, 1.0), false);
     }
 }
 
 #[test]
 fn combined_actor_objective_matches_finite_differences() {
-    check(
-        Variant::S4,
-        LossWeights {
-            policy: 1.0,
-            entropy: 0.01,
-            critic: 0.5,
-            mu_penalty: 0.0,
-            mu_bound: 0.0,
-        },
-        true,
-    );
+    check(Variant::S4, weights(1.0, 0.01, 0.5), true);
 }
 
 /// The policy term is −Σ log N(a; μ, σ)·(R − V), checked against the
