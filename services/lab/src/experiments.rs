@@ -739,7 +739,7 @@ fn start_processes(
 ) -> Result<Option<runs::Summary>> {
     use std::time::{Duration, Instant};
     cluster::on_free_port(cfg)?;
-    // every worker takes part from the first episode
+    // the first weights go out once every worker is alive
     cfg.train.wait_for_workers = cfg.train.workers;
     cfg.validate().context("invalid config")?;
     if run.path().exists() {

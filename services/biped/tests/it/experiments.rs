@@ -244,7 +244,14 @@ fn experiments_distributed_run_each_seed_on_real_processes_beside_the_agreement(
                 .into_iter()
                 .map(|m| m.worker)
                 .collect();
-            assert_eq!(workers.into_iter().collect::<Vec<_>>(), ["w0", "w1"]);
+            // the episodes come from these two processes only; how many
+            // each simulated before the 30th is the scheduler's (under load
+            // one worker can finish the cycle before the other's first
+            // episode), so both are not required
+            assert!(!workers.is_empty(), "no worker's episodes");
+            for w in &workers {
+                assert!(["w0", "w1"].contains(&w.as_str()), "episodes from {w}");
+            }
         }
     }
     // each row tested against the in-process table
