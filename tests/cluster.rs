@@ -29,6 +29,15 @@ fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
     assert!(s.completed, "{s:?}");
     assert!(s.solved_at.is_some(), "{s:?}");
     assert_eq!(s.rejected.malformed, 0);
+    // the env steps of the weights that first walked: the first walking
+    // judgement's, and fewer than the run's (it trained on to its budget)
+    let judged = c.dir().read_judged().unwrap().unwrap_or_default();
+    let first = judged
+        .iter()
+        .find(|j| j.steps >= 5500)
+        .unwrap_or_else(|| panic!("no walking judgement in {judged:?}"));
+    assert_eq!(s.solved_env_steps, Some(first.env_steps), "{s:?}");
+    assert!(first.env_steps > 0 && first.env_steps < s.steps, "{s:?}");
     // every worker reported episodes
     let reported: Vec<&String> = s.worker_dropped.keys().collect();
     assert_eq!(reported, ["w0", "w1", "w2"], "{s:?}");

@@ -19,7 +19,11 @@ policy walks from θ̇₀ = 1.25 without disturbances (a peer's weights that hav
 not changed since its last judgement are not judged again), and the first one
 that walks 5,500 steps ends the run. Measured to that policy: env steps, episodes, wall
 seconds (the whole command for ``biped``, process start to exit; for the
-peers, the learner's construction to the walking judgement). Then the run's
+peers, the learner's construction to the walking judgement). A ``biped``
+run's env steps are its summary's ``solved_env_steps``: the steps in the
+gradients applied to the weights that walked (the server's judge walks them
+on its own thread while the workers go on, and ``steps``, kept as
+``env_steps_to_stop``, counts those too). Then the run's
 model (the walking one, or the last one when the budget ran out) walks under
 the ``heavy`` disturbances (σ 0.1 rad/s on θ̇⁺, 20 % on the push) from θ̇₀ =
 1.25, once per disturbance seed, up to 5,500 steps: through ``biped eval``
@@ -28,7 +32,8 @@ for the project's models, through the environment's ``velocity_noise`` and
 the peers'.
 
 Each peer runs with its library's defaults and with one documented tuning
-(``TUNINGS``). Writes ``peers.json``, ``peers.md`` and ``peers.png`` to
+(``TUNINGS``); the project with ``configs/default.toml`` and with its one
+tuning, ``configs/quick.toml`` (``PROJECT_CONFIGS``). Writes ``peers.json``, ``peers.md`` and ``peers.png`` to
 ``--out``.
 """
 
@@ -37,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -137,18 +143,26 @@ def peer(algo: str, tuned: bool, seed: int, budget: int, wall_cap: float) -> dic
     }
 
 
-def project(biped: str, in_process: bool, seed: int, out: Path) -> dict:
-    """One ``biped train`` run of the default config with ``run.seed = seed``."""
-    name = f"{'inproc' if in_process else 'train'}-seed{seed}"
-    text = Path("configs/default.toml").read_text()
-    for old, new in [
-        ('name = "default"', f'name = "{name}"'),
-        ("seed = 1 ", f"seed = {seed} "),
-        ('dir = "runs"', f'dir = "{(out / "project").resolve()}"'),
+#: The project's configs: its defaults, and its one tuning.
+PROJECT_CONFIGS = {"defaults": "configs/default.toml", "tuned": "configs/quick.toml"}
+
+
+def project(biped: str, in_process: bool, tuned: bool, seed: int, out: Path) -> dict:
+    """One ``biped train`` run of ``PROJECT_CONFIGS`` with ``run.seed = seed``."""
+    which = "tuned" if tuned else "defaults"
+    config = PROJECT_CONFIGS[which]
+    name = f"{'inproc' if in_process else 'train'}-{which}-seed{seed}"
+    text = Path(config).read_text()
+    for key, value in [
+        ("name", f'"{name}"'),
+        ("seed", str(seed)),
+        ("dir", f'"{(out / "project").resolve()}"'),
     ]:
-        if old not in text:
-            raise SystemExit(f"configs/default.toml: no `{old}` to set the run's {name} from")
-        text = text.replace(old, new, 1)
+        # the [run] table's own line (`key = value   # comment`)
+        pattern = re.compile(rf"^{key} = \S+", re.MULTILINE)
+        if not pattern.search(text):
+            raise SystemExit(f"{config}: no `{key} = ...` line to set the run's {key} from")
+        text = pattern.sub(f"{key} = {value}", text, count=1)
     cfg = out / "configs" / f"{name}.toml"
     cfg.parent.mkdir(parents=True, exist_ok=True)
     cfg.write_text(text)
@@ -173,13 +187,18 @@ def project(biped: str, in_process: bool, seed: int, out: Path) -> dict:
     solved = None
     if summary.get("solved_at") is not None:
         solved = {
-            "env_steps": int(summary["steps"]),
-            "episodes": int(summary["episodes"]),
+            # the steps in the weights that walked; `steps` goes on counting
+            # while the server's judge walks them (and the stop reaches the
+            # workers)
+            "env_steps": int(summary["solved_env_steps"]),
+            "env_steps_to_stop": int(summary["steps"]),
+            "episodes": int(summary["solved_at"]),
             "wall_s": wall,
             "wall_s_summary": float(summary["wall_s"]),
         }
+    method = "biped train --in-process" if in_process else "biped train (3 workers)"
     return {
-        "method": "biped train --in-process" if in_process else "biped train (3 workers)",
+        "method": f"{method} ({which})",
         "seed": seed,
         "solved": solved,
         "env_steps_run": int(summary["steps"]),
@@ -267,14 +286,15 @@ def main() -> None:
     seeds = range(1, args.seeds + 1)
     jobs = []
     if not only or "project" in only:
-        jobs += [("project", ip, s) for ip in (False, True) for s in seeds]
+        jobs += [("project", (ip, tuned), s) for ip in (False, True) for tuned in (False, True)
+                 for s in seeds]
     for algo in ("PPO", "A2C", "SAC"):
         if not only or algo in only:
             jobs += [(algo, tuned, s) for tuned in (False, True) for s in seeds]
     for k, (what, flag, s) in enumerate(jobs, 1):
         t0 = time.perf_counter()
         if what == "project":
-            r = project(args.biped, flag, s, args.out)
+            r = project(args.biped, flag[0], flag[1], s, args.out)
         else:
             r = peer(what, flag, s, args.budget, args.wall_cap)
         rows.append(r)

@@ -12,7 +12,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use agent::judge::Evaluate;
-use agent::{AgentError, JudgeRule, Judgement, Policy};
+use agent::{AgentError, JudgeRule, JudgedAt, Judgement, Policy};
 use walker::WalkerConfig;
 
 use crate::server::Pace;
@@ -54,8 +54,7 @@ fn died() -> A3cError {
 
 struct Request {
     weights: Vec<f32>,
-    version: u64,
-    episodes: u64,
+    at: JudgedAt,
 }
 
 /// The judge thread, the judgement in flight (if any) and the pace.
@@ -86,7 +85,7 @@ impl Judge {
             .spawn(move || {
                 for r in requests {
                     let (t0, cpu0) = (Instant::now(), thread_cpu());
-                    let j = rule.evaluate(&policy, &walker, &r.weights, r.version, r.episodes);
+                    let j = rule.evaluate(&policy, &walker, &r.weights, r.at);
                     let ended = Instant::now();
                     let busy = match (cpu0, thread_cpu()) {
                         (Some(a), Some(b)) => b.saturating_sub(a),
@@ -123,17 +122,15 @@ impl Judge {
         !self.busy && self.pace.allows(now)
     }
 
-    /// Starts judging a copy of `weights` (version `version`, after
-    /// `episodes` episodes). Only when [`Judge::idle`]; otherwise, or when
-    /// the thread is gone, it refuses.
-    pub fn start(&mut self, weights: &[f32], version: u64, episodes: u64) -> Result<(), A3cError> {
+    /// Starts judging a copy of `weights` (as made at `at`). Only when
+    /// [`Judge::idle`]; otherwise, or when the thread is gone, it refuses.
+    pub fn start(&mut self, weights: &[f32], at: JudgedAt) -> Result<(), A3cError> {
         if self.busy {
             return Err(A3cError::Thread("a judgement is already in flight".into()));
         }
         let req = Request {
             weights: weights.to_vec(),
-            version,
-            episodes,
+            at,
         };
         self.tx
             .as_ref()
@@ -206,10 +203,15 @@ mod tests {
         let mut j = Judge::spawn("test-judge", rule, other, walker_cfg.clone(), 0.2).unwrap();
         assert!(j.idle());
         assert!(j.poll().unwrap().is_none() && j.wait().unwrap().is_none());
+        let at = |version, episodes, env_steps| JudgedAt {
+            version,
+            episodes,
+            env_steps,
+        };
         let sent = Instant::now();
-        j.start(&weights, 7, 40).unwrap();
+        j.start(&weights, at(7, 40, 321)).unwrap();
         assert!(!j.idle());
-        assert!(j.start(&weights, 8, 45).is_err(), "one at a time");
+        assert!(j.start(&weights, at(8, 45, 400)).is_err(), "one at a time");
         let done = j.wait().unwrap().expect("a judgement");
         assert!(j.idle());
         // a judgement of 50 steps keeps the thread busy, for less than the
@@ -225,10 +227,11 @@ mod tests {
         assert!(!j.may_start(done.ended + done.busy * 3));
         assert!(j.may_start(done.ended + done.busy * 5));
         let own = rule
-            .evaluate(&policy, &walker_cfg, &weights, 7, 40)
+            .evaluate(&policy, &walker_cfg, &weights, at(7, 40, 321))
             .unwrap();
         assert_eq!(done.judgement, own);
-        assert_eq!((done.judgement.version, done.judgement.episode), (7, 40));
+        let jd = &done.judgement;
+        assert_eq!((jd.version, jd.episode, jd.env_steps), (7, 40, 321));
         assert_eq!(done.weights, weights);
     }
 
@@ -240,12 +243,17 @@ mod tests {
         let mut j =
             Judge::spawn("test-judge", JudgeRule::default(), policy, walker_cfg, 0.2).unwrap();
         // weights of the wrong length: the policy refuses them
-        j.start(&[0.0; 3], 1, 5).unwrap();
+        let at = JudgedAt {
+            version: 1,
+            episodes: 5,
+            env_steps: 0,
+        };
+        j.start(&[0.0; 3], at).unwrap();
         let e = j.wait().unwrap_err();
         assert!(format!("{e:#}").contains("has 3 numbers"), "{e:#}");
         assert!(j.idle(), "the thread goes on after an error");
         let w = vec![0.0; 3];
-        j.start(&w, 2, 10).unwrap();
+        j.start(&w, at).unwrap();
         assert!(j.wait().is_err());
     }
 }

@@ -184,13 +184,10 @@ pub fn train_local(
                 }
                 server.flush();
                 if due {
-                    let j = server.record.judge(
-                        &judge,
-                        &cfg.walker,
-                        &server.learner.weights,
-                        server.learner.version,
-                        server.episodes,
-                    );
+                    let at = server.judged_at();
+                    let j = server
+                        .record
+                        .judge(&judge, &cfg.walker, &server.learner.weights, at);
                     let j = match j {
                         Ok(j) => j,
                         Err(e) => break 'run Err(e.into()),
@@ -199,6 +196,7 @@ pub fn train_local(
                         episode: j.episode,
                         version: j.version,
                         steps: j.steps_walked,
+                        env_steps: j.env_steps,
                         seconds: server.started.elapsed().as_secs_f64(),
                     };
                     on(Event::Judged(&line));

@@ -439,6 +439,15 @@ impl ServerState {
         self.steps_total
     }
 
+    /// Where the current weights stand, for a judgement of them.
+    pub fn judged_at(&self) -> agent::JudgedAt {
+        agent::JudgedAt {
+            version: self.learner.version,
+            episodes: self.episodes,
+            env_steps: self.steps_total,
+        }
+    }
+
     /// The checkpoint of the current state.
     pub fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
@@ -464,6 +473,7 @@ impl ServerState {
             version: self.learner.version,
             steps: self.steps(),
             solved_at: self.record.solved_at,
+            solved_env_steps: self.record.solved_env_steps,
             first_at_target: self.record.first_at_target,
             model_judged_steps: self.record.model_judged_steps(),
             completed,

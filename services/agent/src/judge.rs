@@ -17,19 +17,30 @@ pub use runs::agent::JudgeRule;
 
 /// Judging by a [`JudgeRule`].
 pub trait Evaluate {
-    /// Judges `weights` (version `version`, after `episodes` episodes) with
-    /// `judge`, a policy of the run's shape whose weights it overwrites:
-    /// the deterministic policy walks up to `steps` steps from `θ̇₀`.
-    /// Records nothing (see [`Record::note`]), so that it can run on
-    /// another thread than the learner.
+    /// Judges `weights` (as made at `at`) with `judge`, a policy of the
+    /// run's shape whose weights it overwrites: the deterministic policy
+    /// walks up to `steps` steps from `θ̇₀`. Records nothing (see
+    /// [`Record::note`]), so that it can run on another thread than the
+    /// learner.
     fn evaluate(
         &self,
         judge: &Policy,
         walker: &WalkerConfig,
         weights: &[f32],
-        version: u64,
-        episodes: u64,
+        at: JudgedAt,
     ) -> Result<Judgement, AgentError>;
+}
+
+/// Where in training judged weights were taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct JudgedAt {
+    /// Their version.
+    pub version: u64,
+    /// Episodes counted.
+    pub episodes: u64,
+    /// Environment steps in the gradients applied to them (by this
+    /// incarnation of the learner).
+    pub env_steps: u64,
 }
 
 impl Evaluate for JudgeRule {
@@ -38,8 +49,7 @@ impl Evaluate for JudgeRule {
         judge: &Policy,
         walker: &WalkerConfig,
         weights: &[f32],
-        version: u64,
-        episodes: u64,
+        at: JudgedAt,
     ) -> Result<Judgement, AgentError> {
         judge.net.set_weights(weights)?;
         let r = crate::eval::evaluate(judge, walker, self.theta_dot0, self.steps, 0, None)?;
@@ -51,8 +61,9 @@ impl Evaluate for JudgeRule {
             .act::<rand_chacha::ChaCha8Rng>(&judge.observe(start, judge.nominal_step_time), None)?
             .action;
         Ok(Judgement {
-            episode: episodes,
-            version,
+            episode: at.episodes,
+            version: at.version,
+            env_steps: at.env_steps,
             steps_walked: r.steps_walked,
             mean_action_at_reset,
         })
@@ -66,6 +77,10 @@ pub struct Judgement {
     pub episode: u64,
     /// Weights version judged.
     pub version: u64,
+    /// Environment steps in the gradients applied to the judged weights
+    /// (this incarnation's).
+    #[serde(default)]
+    pub env_steps: u64,
     /// Steps the deterministic policy walked (capped at the rule's `steps`).
     pub steps_walked: u64,
     /// The physical mean action at the judged run's reset state.
@@ -90,6 +105,10 @@ pub struct Record {
     pub best: Option<(u64, Vec<f32>)>,
     /// Episodes counted when a judged policy first walked `rule.steps`.
     pub solved_at: Option<u64>,
+    /// Environment steps in the gradients applied to the weights of that
+    /// judgement, when this incarnation made it (not checkpointed: a
+    /// resumed run that was solved before has none).
+    pub solved_env_steps: Option<u64>,
 }
 
 impl Record {
@@ -103,6 +122,7 @@ impl Record {
             judged_steps: None,
             best: None,
             solved_at: None,
+            solved_env_steps: None,
         }
     }
 
@@ -140,21 +160,17 @@ impl Record {
         k > 0 && episodes > 0 && episodes.is_multiple_of(k)
     }
 
-    /// Judges `weights` (version `version`, after `episodes` episodes) with
-    /// `judge`, a policy of the run's shape whose weights it overwrites,
-    /// and records the judgement ([`JudgeRule::evaluate`], then
-    /// [`Record::note`]).
+    /// Judges `weights` (as made at `at`) with `judge`, a policy of the
+    /// run's shape whose weights it overwrites, and records the judgement
+    /// ([`JudgeRule::evaluate`], then [`Record::note`]).
     pub fn judge(
         &mut self,
         judge: &Policy,
         walker: &WalkerConfig,
         weights: &[f32],
-        version: u64,
-        episodes: u64,
+        at: JudgedAt,
     ) -> Result<Judgement, AgentError> {
-        let j = self
-            .rule
-            .evaluate(judge, walker, weights, version, episodes)?;
+        let j = self.rule.evaluate(judge, walker, weights, at)?;
         self.note(&j, weights);
         Ok(j)
     }
@@ -169,6 +185,7 @@ impl Record {
         }
         if j.steps_walked >= self.rule.steps && self.solved_at.is_none() {
             self.solved_at = Some(j.episode);
+            self.solved_env_steps = Some(j.env_steps);
         }
     }
 
@@ -234,21 +251,28 @@ mod tests {
             },
             150.0,
         );
-        let j = r.judge(&p, &w, &w0, 7, 5).unwrap();
-        assert_eq!((j.episode, j.version), (5, 7));
+        let at = |version, episodes, env_steps| JudgedAt {
+            version,
+            episodes,
+            env_steps,
+        };
+        let j = r.judge(&p, &w, &w0, at(7, 5, 100)).unwrap();
+        assert_eq!((j.episode, j.version, j.env_steps), (5, 7, 100));
         assert_eq!(r.judged_steps, Some(j.steps_walked));
         assert_eq!(r.model_judged_steps(), Some(j.steps_walked));
         // a better earlier judgement is kept; an equal or worse one replaced
         r.best = Some((u64::MAX, vec![9.0]));
-        r.judge(&p, &w, &w0, 8, 10).unwrap();
+        r.judge(&p, &w, &w0, at(8, 10, 200)).unwrap();
         assert_eq!(r.model_weights(&[]), &[9.0]);
         r.best = Some((j.steps_walked, vec![9.0]));
-        r.judge(&p, &w, &w0, 9, 15).unwrap();
+        r.judge(&p, &w, &w0, at(9, 15, 300)).unwrap();
         assert_eq!(r.model_weights(&[]), w0.as_slice());
         r.best = None;
         assert_eq!(r.model_weights(&[1.0]), &[1.0]);
         // solved at the first judgement that walked the goal, never moved
         let first = (j.steps_walked >= 3).then_some(5);
         assert_eq!(r.solved_at, first);
+        // with the env steps of that judgement's weights
+        assert_eq!(r.solved_env_steps, first.map(|_| 100));
     }
 }

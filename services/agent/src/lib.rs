@@ -24,7 +24,7 @@ pub mod rollout;
 pub use config::AgentConfig;
 pub use error::AgentError;
 pub use eval::{evaluate, EvalResult};
-pub use judge::{JudgeRule, Judgement, Record};
+pub use judge::{JudgeRule, JudgedAt, Judgement, Record};
 pub use learner::Learner;
 pub use policy::Policy;
 /// The walker's decision-process interface, re-exported (`walker::mdp`).

@@ -113,8 +113,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     for w in &mut workers {
         if interrupted {
             w.terminate();
+            w.wait_or_kill(Duration::from_secs(5));
+        } else {
+            // told to stop by the server, in milliseconds; one that joined
+            // after the stop never heard it and is stopped here
+            w.stop_after(Duration::from_secs(1), Duration::from_secs(5));
         }
-        w.wait_or_kill(Duration::from_secs(5));
     }
     let summary = dir
         .read_summary()

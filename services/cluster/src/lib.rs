@@ -84,6 +84,23 @@ impl Proc {
         false
     }
 
+    /// Waits up to `grace` for it to exit by itself, then stops it with
+    /// SIGTERM, waits up to `bound` more and kills it; returns whether it
+    /// exited by itself within `grace`. For a worker whose server has
+    /// ended: one that joined after the server's stop never heard it.
+    pub fn stop_after(&mut self, grace: Duration, bound: Duration) -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < grace {
+            if !self.running() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.terminate();
+        self.wait_or_kill(bound);
+        false
+    }
+
     /// Its exit status, once it has exited.
     pub fn exit_status(&mut self) -> Option<std::process::ExitStatus> {
         self.child.try_wait().ok().flatten()
@@ -239,6 +256,15 @@ mod tests {
         assert!(p.running());
         p.terminate();
         assert!(p.wait_or_kill(Duration::from_secs(10)));
+        // past its grace, one that would wait on is stopped by SIGTERM
+        let mut p = sup.spawn("waiter", "waiter", &["-c", "sleep 30"]).unwrap();
+        let t0 = Instant::now();
+        assert!(!p.stop_after(Duration::from_millis(200), Duration::from_secs(10)));
+        assert!(!p.running() && t0.elapsed() < Duration::from_secs(10));
+        // one that exits within its grace is left to
+        let mut p = sup.spawn("quick", "quick", &["-c", "exit 0"]).unwrap();
+        assert!(p.stop_after(Duration::from_secs(10), Duration::from_secs(1)));
+        assert!(p.exit_status().unwrap().success());
         // one that ignores SIGTERM is killed at the bound
         let mut p = sup
             .spawn(

@@ -767,11 +767,14 @@ fn start_processes(
     }
     server.wait_or_kill(Duration::from_secs(20));
     for w in &mut workers {
-        // told to stop by the server; any that did not is stopped here
+        // told to stop by the server; any that did not (it joined after the
+        // stop) is stopped here
         if stalled {
             w.terminate();
+            w.wait_or_kill(Duration::from_secs(10));
+        } else {
+            w.stop_after(Duration::from_secs(1), Duration::from_secs(10));
         }
-        w.wait_or_kill(Duration::from_secs(10));
     }
     if stalled {
         return Ok(None);

@@ -678,11 +678,7 @@ impl Compute {
         };
         if judging.pending && may_start {
             judging.pending = false;
-            judge.start(
-                &self.core.learner.weights,
-                self.core.learner.version,
-                self.core.episodes,
-            )?;
+            judge.start(&self.core.learner.weights, self.core.judged_at())?;
             if finished {
                 results.extend(judge.wait()?);
             }
@@ -716,6 +712,7 @@ impl Compute {
             episode: j.episode,
             version: j.version,
             steps,
+            env_steps: j.env_steps,
             seconds: files.started.elapsed().as_secs_f64(),
         };
         if let Err(e) = files.judged.push(&line) {

@@ -78,6 +78,10 @@ pub struct JudgedLine {
     pub version: u64,
     /// Steps walked.
     pub steps: u64,
+    /// Environment steps in the gradients applied to the judged weights
+    /// (this incarnation's).
+    #[serde(default)]
+    pub env_steps: u64,
     /// Seconds since the learner started.
     #[serde(default)]
     pub seconds: f64,
@@ -102,6 +106,12 @@ pub struct Summary {
     pub steps: u64,
     /// Episodes counted when a judged policy first walked the goal.
     pub solved_at: Option<u64>,
+    /// Environment steps in the gradients applied to the weights that
+    /// walked then: the steps it took to learn them, where `steps` goes on
+    /// counting while the judge walks (none when this incarnation resumed
+    /// a run solved before).
+    #[serde(default)]
+    pub solved_env_steps: Option<u64>,
     /// First episode at the target reward.
     pub first_at_target: Option<u64>,
     /// Steps the saved model walked when judged.
@@ -588,6 +598,7 @@ mod tests {
             episode: 5,
             version: 9,
             steps: 12,
+            env_steps: 340,
             seconds: 1.5,
         }];
         d.write_lines(&ms, &js).unwrap();

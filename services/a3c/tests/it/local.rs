@@ -174,6 +174,10 @@ fn the_default_robot_learns_a_policy_that_walks_5500_steps() {
         "solved after {solved} episodes, {} updates, {} steps",
         out.summary.version, out.summary.steps
     );
+    // judged synchronously and stopped there: the weights that walked hold
+    // every step the run learnt from
+    assert!(out.summary.steps > 0);
+    assert_eq!(out.summary.solved_env_steps, Some(out.summary.steps));
     // judged independently: the deterministic run of the model
     let s = &out.server;
     let model = s.policy.deep_clone().unwrap();
