@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import statistics
@@ -143,6 +144,9 @@ def peer(algo: str, tuned: bool, seed: int, budget: int, wall_cap: float) -> dic
     }
 
 
+#: The peer the project's rows are tested against (the fewest env steps).
+BEST_PEER = "A2C (defaults)"
+
 #: The project's configs: its defaults, and its one tuning.
 PROJECT_CONFIGS = {"defaults": "configs/default.toml", "tuned": "configs/quick.toml"}
 
@@ -211,6 +215,50 @@ def med(xs):
     return statistics.median(xs) if xs else float("nan")
 
 
+def mann_whitney_p(x: list[float], y: list[float]) -> float:
+    """Two-sided p of the Mann–Whitney U test (normal approximation, mid
+    ranks for ties): whether one sample tends to be larger than the other."""
+    both = sorted([(v, 0) for v in x] + [(v, 1) for v in y])
+    ranks = [0.0] * len(both)
+    i = 0
+    while i < len(both):
+        j = i
+        while j + 1 < len(both) and both[j + 1][0] == both[i][0]:
+            j += 1
+        for k in range(i, j + 1):
+            ranks[k] = (i + j) / 2 + 1
+        i = j + 1
+    n1, n2 = len(x), len(y)
+    u = sum(r for r, (_, g) in zip(ranks, both) if g == 0) - n1 * (n1 + 1) / 2
+    sd = math.sqrt(n1 * n2 * (n1 + n2 + 1) / 12)
+    return math.erfc(abs(u - n1 * n2 / 2) / sd / math.sqrt(2)) if sd > 0 else 1.0
+
+
+def against(rows: list[dict], best: str) -> str:
+    """Each project row against the peer `best`: its seeds' env steps to a
+    walking policy, and its models' mean steps under heavy."""
+    def of(m):
+        rs = [r for r in rows if r["method"] == m]
+        return ([r["solved"]["env_steps"] for r in rs if r["solved"]],
+                [float(np.mean(r["heavy"])) for r in rs])
+    peer_steps, peer_heavy = of(best)
+    out = [
+        f"| method | env steps to walk: median, against {best}'s | Mann–Whitney p | "
+        f"heavy: median of the models' means, against {best}'s | Mann–Whitney p |",
+        "|---|---|---|---|---|",
+    ]
+    for m in dict.fromkeys(r["method"] for r in rows):
+        if not m.startswith("biped"):
+            continue
+        steps, heavy = of(m)
+        out.append(
+            f"| {m} | {med(steps):,.0f} against {med(peer_steps):,.0f} | "
+            f"{mann_whitney_p(steps, peer_steps):.2f} | {med(heavy):,.0f} against "
+            f"{med(peer_heavy):,.0f} | {mann_whitney_p(heavy, peer_heavy):.2f} |"
+        )
+    return "\n".join(out) + "\n"
+
+
 def table(rows: list[dict]) -> str:
     methods = list(dict.fromkeys(r["method"] for r in rows))
     out = [
@@ -245,7 +293,7 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    fig, axes = plt.subplots(1, 3, figsize=(17, 5.5))
     for ax, key, label in [
         (axes[0], "wall_s", "wall seconds to a walking policy"),
         (axes[1], "env_steps", "env steps to a walking policy"),
@@ -263,8 +311,9 @@ def plot(rows: list[dict], path: Path) -> None:
         ys = [np.mean(r["heavy"]) for r in rows if r["method"] == m]
         ax.scatter([i] * len(ys), ys, alpha=0.6)
         ax.hlines(med(ys), i - 0.3, i + 0.3, color="black")
+    ax.set_yscale("symlog", linthresh=10)
     ax.set_xticks(range(len(methods)), methods, rotation=35, ha="right")
-    ax.set_title("heavy: mean steps of each run's model (cap 5,500)")
+    ax.set_title("heavy: each model's mean steps (of 5,500)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -277,7 +326,13 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=30_000, help="a peer's most env steps")
     ap.add_argument("--wall-cap", type=float, default=180.0, help="a peer's most seconds")
     ap.add_argument("--only", default="", help="comma-separated methods to run (PPO,A2C,SAC,project)")
+    ap.add_argument("--tables", action="store_true",
+                    help="run nothing: write peers.md and peers.png again from --out's peers.json")
     args = ap.parse_args()
+    if args.tables:
+        rows = json.loads((args.out / "peers.json").read_text())
+        write(rows, args.out)
+        return
     if not os.access(args.biped, os.X_OK):
         sys.exit(f"{args.biped}: not an executable; build it with `cargo build --release -p biped`")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -307,9 +362,15 @@ def main() -> None:
             flush=True,
         )
         (args.out / "peers.json").write_text(json.dumps(rows, indent=1))
+    write(rows, args.out)
+
+
+def write(rows: list[dict], out: Path) -> None:
     md = table(rows)
-    (args.out / "peers.md").write_text(md)
-    plot(rows, args.out / "peers.png")
+    if any(r["method"] == BEST_PEER for r in rows):
+        md += "\n" + against(rows, BEST_PEER)
+    (out / "peers.md").write_text(md)
+    plot(rows, out / "peers.png")
     print(md)
 
 
