@@ -138,6 +138,22 @@ fn experiment_configs_are_the_papers() {
     assert_eq!(load("cluster").walker.hip, walker::Hip::Servo);
 }
 
+/// `quick.toml` is the default run with its two keys tuned, and stops when
+/// solved (trained on, it loses the gait: docs/RESULTS.md).
+#[test]
+fn the_quick_config_is_the_default_but_sigma_init_and_actor_lr() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
+    let text = std::fs::read_to_string(format!("{dir}/quick.toml")).unwrap();
+    let quick = RunConfig::from_toml(&text).unwrap();
+    let mut d = quick.differences(&RunConfig::default().to_toml());
+    d.sort();
+    assert_eq!(d.len(), 3, "{d:?}");
+    assert!(d[0].starts_with("agent.optimizer.actor_lr: ") && d[0].ends_with(" → 0.003"));
+    assert!(d[1].starts_with("agent.sigma_init: ") && d[1].ends_with(" → 1.0"));
+    assert!(d[2].starts_with("run.name: "), "{d:?}");
+    assert!(quick.train.stop_when_solved);
+}
+
 #[test]
 fn differences_name_each_changed_key_with_both_values() {
     let old = RunConfig::default();
