@@ -148,7 +148,7 @@ fn the_quick_config_is_the_default_but_sigma_init_and_actor_lr() {
     let mut d = quick.differences(&RunConfig::default().to_toml());
     d.sort();
     assert_eq!(d.len(), 3, "{d:?}");
-    assert!(d[0].starts_with("agent.optimizer.actor_lr: ") && d[0].ends_with(" → 0.003"));
+    assert!(d[0].starts_with("agent.optimizer.actor_lr: ") && d[0].ends_with(" → 0.001"));
     assert!(d[1].starts_with("agent.sigma_init: ") && d[1].ends_with(" → 1.0"));
     assert!(d[2].starts_with("run.name: "), "{d:?}");
     assert!(quick.train.stop_when_solved);
