@@ -17,24 +17,26 @@ import argparse
 import gymnasium as gym
 import numpy as np
 
-import biped_a3c  # noqa: F401  (registers the environments)
-
-GOAL = 5500
+from peers import GOAL, walk  # the judge's walk, the same for every learner
 
 
-def walk(model) -> tuple[int, list]:
+class Recording:
+    """A model whose deterministic actions are kept (the first three)."""
+
+    def __init__(self, model):
+        self.model, self.first = model, []
+
+    def predict(self, obs, deterministic=True):
+        action, state = self.model.predict(obs, deterministic=deterministic)
+        if len(self.first) < 3:
+            self.first.append(np.round(action, 2).tolist())
+        return action, state
+
+
+def walk_recorded(model) -> tuple[int, list]:
     """Steps the deterministic policy walks from θ̇₀ = 1.25, its first actions."""
-    env = gym.make("BipedServo-v0", variant="s4", max_steps=GOAL)
-    obs, _ = env.reset(seed=0, options={"theta_dot0": 1.25})
-    steps, first = 0, []
-    while True:
-        action, _ = model.predict(obs, deterministic=True)
-        if len(first) < 3:
-            first.append(np.round(action, 2).tolist())
-        obs, reward, terminated, truncated, _ = env.step(action)
-        steps += int(reward)
-        if terminated or truncated:
-            return steps, first
+    r = Recording(model)
+    return walk(r, seed=0, disturbed=False), r.first
 
 
 def main() -> None:
@@ -48,9 +50,9 @@ def main() -> None:
     walked = {"init": 0, "after 25": 0}
     for seed in range(1, args.seeds + 1):
         model = sb3.A2C("MlpPolicy", gym.make("BipedServo-v0", variant="s4"), seed=seed)
-        s0, a0 = walk(model)
+        s0, a0 = walk_recorded(model)
         model.learn(total_timesteps=25)
-        s1, a1 = walk(model)
+        s1, a1 = walk_recorded(model)
         walked["init"] += s0 >= GOAL
         walked["after 25"] += s1 >= GOAL
         print(f"seed {seed}: at init walks {s0} {a0}; after 25 env steps walks {s1} {a1}", flush=True)

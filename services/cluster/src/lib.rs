@@ -70,15 +70,23 @@ impl Proc {
         let _ = self.child.wait();
     }
 
-    /// Waits up to `within` for it to exit, then kills it; returns whether
-    /// it exited by itself.
-    pub fn wait_or_kill(&mut self, within: Duration) -> bool {
+    /// Waits up to `within` for it to exit; returns whether it did.
+    fn exited_within(&mut self, within: Duration) -> bool {
         let t0 = Instant::now();
         while t0.elapsed() < within {
             if !self.running() {
                 return true;
             }
             std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    /// Waits up to `within` for it to exit, then kills it; returns whether
+    /// it exited by itself.
+    pub fn wait_or_kill(&mut self, within: Duration) -> bool {
+        if self.exited_within(within) {
+            return true;
         }
         self.kill();
         false
@@ -89,12 +97,8 @@ impl Proc {
     /// exited by itself within `grace`. For a worker whose server has
     /// ended: one that joined after the server's stop never heard it.
     pub fn stop_after(&mut self, grace: Duration, bound: Duration) -> bool {
-        let t0 = Instant::now();
-        while t0.elapsed() < grace {
-            if !self.running() {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(20));
+        if self.exited_within(grace) {
+            return true;
         }
         self.terminate();
         self.wait_or_kill(bound);
