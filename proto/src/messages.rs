@@ -140,6 +140,10 @@ pub struct EpisodeReport {
     /// Messages this worker has refused so far (weights, control).
     #[serde(default)]
     pub dropped: u64,
+    /// Weights fetches (queries) of this worker so far that brought no
+    /// weights.
+    #[serde(default)]
+    pub fetches_failed: u64,
 }
 
 /// Messages dropped by the server, by reason.
@@ -243,6 +247,30 @@ pub struct Progress {
     /// start state.
     #[serde(default)]
     pub sigma: Vec<f64>,
+    /// What goes through shared memory, as the server planned it for the
+    /// memlock limit (`net::shm::Plan::describe`); empty from an older
+    /// server.
+    #[serde(default)]
+    pub shared_memory: String,
+    /// Whether the memlock limit cut that plan down from everything.
+    #[serde(default)]
+    pub shared_memory_cut: bool,
+    /// Gradients that arrived through shared memory since this server
+    /// incarnation started.
+    #[serde(default)]
+    pub shm_gradients: u64,
+    /// Shared-memory messages to the server that zenoh could not read
+    /// (and dropped).
+    #[serde(default)]
+    pub shm_read_failures: u64,
+    /// Weights messages whose shared-memory buffer died before they went
+    /// out (encoded afresh, or sent as a plain copy).
+    #[serde(default)]
+    pub weights_dead: u64,
+    /// Weights fetches of all workers that brought no weights, as each
+    /// last reported.
+    #[serde(default)]
+    pub weights_fetch_failed: u64,
     /// Whether training has finished.
     pub done: bool,
 }

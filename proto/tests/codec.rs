@@ -187,6 +187,7 @@ fn json_messages_round_trip_and_refuse_foreign_ones() {
         version: 40,
         period: 10,
         dropped: 2,
+        fetches_failed: 3,
     };
     let bytes = encode_json(&env(), &rep);
     let text = std::str::from_utf8(&bytes).unwrap();

@@ -81,6 +81,7 @@ fn valid_messages() -> Vec<Vec<u8>> {
         version: 5,
         period: 10,
         dropped: 0,
+        fetches_failed: 0,
     };
     vec![
         encode_gradient(&envelope(), &g),

@@ -96,6 +96,9 @@ pub struct ServerState {
     pub gradients: BTreeMap<String, u64>,
     /// Messages each worker has refused, as it last reported.
     pub worker_dropped: BTreeMap<String, u64>,
+    /// Weights fetches of each worker that brought none, as it last
+    /// reported.
+    pub worker_fetches_failed: BTreeMap<String, u64>,
     /// Last gradient seq processed per worker.
     pub acks: BTreeMap<String, u64>,
     recent_rewards: VecDeque<f64>,
@@ -183,6 +186,7 @@ impl ServerState {
             periods: BTreeMap::new(),
             gradients: BTreeMap::new(),
             worker_dropped: BTreeMap::new(),
+            worker_fetches_failed: BTreeMap::new(),
             acks: BTreeMap::new(),
             recent_rewards: VecDeque::new(),
             staleness: VecDeque::new(),
@@ -390,6 +394,7 @@ impl ServerState {
         }
         self.episodes += 1;
         bounded_insert(&mut self.worker_dropped, worker, rep.dropped);
+        bounded_insert(&mut self.worker_fetches_failed, worker, rep.fetches_failed);
         self.recent_rewards.push_back(rep.reward);
         if self.recent_rewards.len() > 20 {
             self.recent_rewards.pop_front();
@@ -557,6 +562,13 @@ impl ServerState {
             weights_stalled: self.broadcast.stalled,
             losses: self.losses.take(),
             sigma,
+            weights_fetch_failed: self.worker_fetches_failed.values().sum(),
+            // the zenoh adapter's to fill in
+            shared_memory: String::new(),
+            shared_memory_cut: false,
+            shm_gradients: 0,
+            shm_read_failures: 0,
+            weights_dead: 0,
             done,
         }
     }

@@ -27,6 +27,9 @@ pub struct WorkerSummary {
     pub weight_updates: u64,
     /// Weight messages refused.
     pub weights_rejected: u64,
+    /// Weights fetches (queries) that brought no weights.
+    #[serde(default)]
+    pub fetches_failed: u64,
     /// Whether the server told it to stop.
     pub told_to_stop: bool,
 }
@@ -272,6 +275,17 @@ impl WorkerState {
         })
     }
 
+    /// Writes its gradients as `dtype` from now on (the service's
+    /// shared-memory plan decides; `net.wire` at first).
+    pub fn set_wire(&mut self, dtype: proto::Dtype) {
+        self.wire = dtype;
+    }
+
+    /// The seq of the last gradient sent.
+    pub fn last_seq(&self) -> u64 {
+        self.seq
+    }
+
     /// Forgets the weights held (the server went away: refetch).
     pub fn forget(&mut self) {
         self.held = None;
@@ -479,6 +493,7 @@ impl WorkerState {
                 index: self.summary.episodes,
                 version,
                 dropped: self.summary.weights_rejected + dropped,
+                fetches_failed: self.summary.fetches_failed,
                 ..ep
             };
             self.summary.episodes += 1;

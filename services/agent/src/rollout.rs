@@ -228,6 +228,7 @@ impl Rollout {
                 version: 0,
                 period: period as u32,
                 dropped: 0,
+                fetches_failed: 0,
             };
             self.episode += 1;
             self.in_episode = false;

@@ -59,6 +59,7 @@ pub fn check(
     let net = net::NetConfig {
         connect: connect.to_string(),
         zenoh_config,
+        shared_memory: false,
         ..net::NetConfig::default()
     };
     let host = std::env::var("HOSTNAME").unwrap_or_default();

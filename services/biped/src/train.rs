@@ -84,9 +84,19 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.net.listen,
         sup.logs().display()
     );
+    // what goes through shared memory, said here once when the memlock
+    // limit cut it (the processes' logs say it too)
+    if let Some(why) = net::shm::Plan::for_run(&cfg).shortfall() {
+        eprintln!("{why}");
+    }
     let rt = process::runtime()?;
     let interrupted = rt.block_on(async {
-        let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.listen).await?;
+        // the view reads small JSON messages: it maps no shared memory
+        let view_net = net::NetConfig {
+            shared_memory: false,
+            ..cfg.net.clone()
+        };
+        let session = net::open(&view_net, net::Role::Connect, &cfg.net.listen).await?;
         let (int_tx, int_rx) = tokio::sync::oneshot::channel::<()>();
         tokio::spawn(async move {
             process::shutdown_signal().await;

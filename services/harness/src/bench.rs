@@ -494,7 +494,8 @@ pub fn zenoh_ceiling(spec: &Spec, bytes: usize) -> Result<(f64, f64)> {
         let mut tasks = Vec::new();
         for s in &sessions {
             let (s, key) = (s.clone(), key.clone());
-            let pool = net::ShmPool::new(&net_cfg, bytes, 8, "the bench's messages");
+            let pool =
+                net::ShmPool::with_room(net_cfg.shared_memory, bytes, 8, "the bench's messages");
             tasks.push(tokio::spawn(async move {
                 let publ = s
                     .declare_publisher(key)
@@ -588,7 +589,8 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                 run: run.clone(),
                 sender: "rtt".into(),
             };
-            let rtt_pool = net::ShmPool::new(&cfg.net, msg_len, 4, "the bench's gradients");
+            let rtt_pool =
+                net::ShmPool::with_room(cfg.net.shared_memory, msg_len, 4, "the bench's gradients");
             let mut scratch = Vec::new();
             let mut samples = Vec::new();
             for seq in 1..=220u64 {
@@ -655,8 +657,12 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
                     run: run.clone(),
                     sender: id,
                 };
-                let pool =
-                    net::ShmPool::new(&net_cfg, msg_len, lag as usize + 2, "the bench's gradients");
+                let pool = net::ShmPool::with_room(
+                    net_cfg.shared_memory,
+                    msg_len,
+                    lag as usize + 2,
+                    "the bench's gradients",
+                );
                 let mut scratch = Vec::new();
                 // as a worker: each gradient is computed on the newest
                 // weights' version (read from the header), and at most

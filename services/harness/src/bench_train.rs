@@ -229,7 +229,11 @@ fn throughput(
     let pids: Vec<u32> = cl.workers.iter().map(|w| w.pid()).collect();
     let server_pid = cl.server.pid();
     let r = rt.block_on(async {
-        let session = net::open(&c.net, net::Role::Connect, &c.net.connect).await?;
+        let watcher = net::NetConfig {
+            shared_memory: false,
+            ..c.net.clone()
+        };
+        let session = net::open(&watcher, net::Role::Connect, &c.net.connect).await?;
         let sub = session
             .declare_subscriber(keys::progress(&c.run.name))
             .await

@@ -59,6 +59,14 @@ pub fn spawn(
                 run: run.clone(),
                 sender: FLOOD_ID.into(),
             };
+            // written into shared memory, where the server can map it: the
+            // fastest a same-host peer can send
+            let pool = net::ShmPool::with_room(
+                net.shared_memory,
+                proto::max_binary_len(n_params),
+                16,
+                "the flood's gradients",
+            );
             let mut stats = FloodStats::default();
             while !stop.load(Ordering::SeqCst) {
                 let g = proto::Gradient {
@@ -73,7 +81,7 @@ pub fn spawn(
                     wants_weights: false,
                 };
                 session
-                    .put(&key, proto::encode_gradient(&me, &g))
+                    .put(&key, pool.wrap(&proto::encode_gradient(&me, &g)))
                     .congestion_control(zenoh::qos::CongestionControl::Block)
                     .wait()
                     .zerr()?;

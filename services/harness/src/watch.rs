@@ -35,6 +35,8 @@ pub fn run(a: WatchArgs) -> Result<()> {
     let cfg = net::NetConfig {
         connect: a.connect.clone(),
         zenoh_config: a.zenoh_config.clone(),
+        // a watcher reads small JSON messages: it maps no shared memory
+        shared_memory: false,
         ..net::NetConfig::default()
     };
     let rt = process::runtime()?;
@@ -91,7 +93,30 @@ fn line(p: &Progress) -> String {
         periods.join(" "),
         p.judged_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into()),
         dropped(p)
-    )
+    ) + &shared_memory(p)
+}
+
+/// ` | shared memory: …` when the run fell back from shared memory (the
+/// memlock limit cut the plan, zenoh failed to read some of it, a buffer
+/// died) or workers' fetches of the weights failed; nothing otherwise.
+fn shared_memory(p: &Progress) -> String {
+    let mut parts = Vec::new();
+    if p.shared_memory_cut {
+        parts.push(format!(
+            "shared memory: {} (memlock limit)",
+            p.shared_memory
+        ));
+    }
+    if p.shm_read_failures > 0 {
+        parts.push(format!("{} unreadable shm messages", p.shm_read_failures));
+    }
+    if p.weights_dead > 0 {
+        parts.push(format!("{} dead weights buffers re-sent", p.weights_dead));
+    }
+    if p.weights_fetch_failed > 0 {
+        parts.push(format!("{} empty weights fetches", p.weights_fetch_failed));
+    }
+    parts.iter().map(|s| format!(" | {s}")).collect()
 }
 
 /// `3 (malformed 2, non_finite 1) + 1 at workers`, or `0`.

@@ -6,7 +6,10 @@
 
 use anyhow::{Context, Result};
 
-use zenoh::{Config, Wait};
+use zenoh::Config;
+
+pub mod shm;
+pub use shm::ShmPool;
 
 /// Runs zenoh's receive, accept, network and application runtimes on one
 /// thread (its application runtime's), and its transmit runtime on its own,
@@ -161,6 +164,14 @@ fn transport(c: &mut Config, net: &NetConfig) -> Result<()> {
         c,
         "transport/shared_memory/enabled",
         if net.shared_memory { "true" } else { "false" },
+    )?;
+    // no implicit copies into a 16-MiB pool of zenoh's own: what goes
+    // through shared memory is written into the pools `shm::Plan` sized to
+    // the memlock limit, and everything else crosses the link
+    set(
+        c,
+        "transport/shared_memory/transport_optimization/enabled",
+        "false",
     )?;
     // a gradient or weights message is 4 (bf16) to 8 (f32) batches of
     // 64 KiB: zenoh's default queue of 2 batches per priority makes the
@@ -339,57 +350,6 @@ pub async fn open(net: &NetConfig, role: Role, endpoint: &str) -> Result<zenoh::
 fn serde_quote(s: &str) -> String {
     let escaped = s.replace('\\', "\\\\").replace('"', "\\\"");
     format!("\"{escaped}\"")
-}
-
-/// A shared-memory pool that large payloads are written into once (room
-/// for a bounded number of messages), or none when `net.shared_memory` is
-/// off or the pool cannot be made. Zenoh's implicit shared-memory path
-/// copies a plain payload into its session pool on every put (and once per
-/// subscriber); a payload already in shared memory is passed as a
-/// reference to same-host peers and copied only for a peer on the network.
-#[derive(Debug)]
-pub struct ShmPool(Option<zenoh::shm::ShmProvider<zenoh::shm::PosixShmProviderBackend>>);
-
-impl ShmPool {
-    /// A pool for `messages` payloads of `message_bytes` (at least 1 MiB);
-    /// `what` names them in the warning when none can be made.
-    pub fn new(net: &NetConfig, message_bytes: usize, messages: usize, what: &str) -> Self {
-        if !net.shared_memory {
-            return Self(None);
-        }
-        let size = message_bytes.saturating_mul(messages.max(1)).max(1 << 20);
-        match zenoh::shm::ShmProviderBuilder::default_backend(size).wait() {
-            Ok(p) => Self(Some(p)),
-            Err(e) => {
-                tracing::warn!("no shared memory for {what} ({e}): they go over the link");
-                Self(None)
-            }
-        }
-    }
-
-    /// `bytes` in a shared-memory buffer when one is free (old buffers are
-    /// reclaimed once no peer holds them), else in a plain one.
-    pub fn wrap(&self, bytes: &[u8]) -> zenoh::bytes::ZBytes {
-        self.wrap_parts(&[bytes])
-    }
-
-    /// The concatenation of `parts`, written once, as [`ShmPool::wrap`].
-    pub fn wrap_parts(&self, parts: &[&[u8]]) -> zenoh::bytes::ZBytes {
-        use zenoh::shm::GarbageCollect;
-        let len: usize = parts.iter().map(|p| p.len()).sum();
-        if let Some(p) = &self.0 {
-            if let Ok(mut buf) = p.alloc(len).with_policy::<GarbageCollect>().wait() {
-                let out: &mut [u8] = &mut buf;
-                let mut at = 0;
-                for part in parts {
-                    out[at..at + part.len()].copy_from_slice(part);
-                    at += part.len();
-                }
-                return zenoh::bytes::ZBytes::from(buf);
-            }
-        }
-        zenoh::bytes::ZBytes::from(parts.concat())
-    }
 }
 
 #[cfg(test)]

@@ -76,7 +76,12 @@ pub fn main_with(args: Args) -> Result<()> {
         // handler, which replaces its default action for good
         #[cfg(target_os = "linux")]
         let _xfsz = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(25));
-        let session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
+        let session = net::open(
+            &net::shm::session_config(&cfg),
+            net::Role::Listen,
+            &cfg.net.listen,
+        )
+        .await?;
         if !from_dir {
             // the run directory records the configuration it was started
             // with (once it could start with it), unless a server of the

@@ -85,18 +85,41 @@ pub async fn run(
         cfg.train.gradients_in_flight(),
     )));
     // weights are written once into shared memory when same-host peers can
-    // map it (one copy for every subscriber; zenoh's implicit optimization
-    // would copy per subscriber), else they are a plain buffer
-    let first = core.encode_weights(&me);
-    let shm = net::ShmPool::new(&cfg.net, first.len(), 8, "the weights");
+    // map it (one copy for every subscriber), in a pool sized with the
+    // workers' pools to the memlock limit (`net::shm::Plan`), else they
+    // are a plain buffer
+    let plan = net::shm::Plan::for_run(&cfg);
+    say_plan(&plan);
+    let shm = net::ShmPool::new(plan.weights, "the weights");
+    let wire = plan.weights_dtype();
+    let mut scratch = Vec::new();
+    let first = weights_message(&me, &core, &shm, wire, &mut scratch);
     // the encoded weights, shared by the publisher and the queryable
     // (ZBytes clones share the buffer)
-    let current = Arc::new(Current::new(shm.wrap(&first)));
-    let keys = Declared::on(&session, &cfg.run.name, incarnation, &inbox, &current).await?;
+    let current = Arc::new(Current::new(first));
+    let counts = Arc::new(Counts::default());
+    let keys = Declared::on(
+        &session,
+        &cfg.run.name,
+        incarnation,
+        &inbox,
+        &current,
+        &counts,
+    )
+    .await?;
     // the weights go out from their own thread, newest only: a subscriber
-    // that stops reading holds up the broadcaster, never the learner
+    // that stops reading holds up the broadcaster, never the learner; a
+    // message whose shared-memory buffer died while it waited goes out as
+    // a plain copy
     let weights_pub = keys.weights;
+    let counts_b = counts.clone();
     let (latest, broadcaster) = broadcast::spawn("param-server-broadcast", move |bytes: ZBytes| {
+        let bytes = if net::shm::is_dead(&bytes) {
+            counts_b.dead_weights.fetch_add(1, Ordering::Relaxed);
+            net::shm::plain(&bytes)
+        } else {
+            bytes
+        };
         weights_pub.put(bytes).wait().zerr()
     })
     .context("cannot start the broadcast thread")?;
@@ -108,6 +131,10 @@ pub async fn run(
         me,
         current,
         shm,
+        wire,
+        plan,
+        counts,
+        shm_log: process::ShmFailureLog::default(),
         stop: stop.clone(),
         resumed_from,
         weights: latest.clone(),
@@ -124,6 +151,26 @@ pub async fn run(
     latest.close();
     let _ = tokio::task::spawn_blocking(move || broadcaster.join()).await;
     result
+}
+
+/// Says once what goes through shared memory: at info when everything
+/// does, at warn when the memlock limit cut it down (with the figure and
+/// the remedy).
+fn say_plan(plan: &net::shm::Plan) {
+    match plan.shortfall() {
+        Some(why) => tracing::warn!("{why}"),
+        None => tracing::info!("shared memory: {}", plan.describe()),
+    }
+}
+
+/// What zenoh's threads count for the progress.
+#[derive(Debug, Default)]
+struct Counts {
+    /// Gradients that arrived through shared memory.
+    shm_gradients: std::sync::atomic::AtomicU64,
+    /// Weights messages whose shared-memory buffer's watchdog had fired
+    /// when they were to go out (re-encoded, or sent as a plain copy).
+    dead_weights: std::sync::atomic::AtomicU64,
 }
 
 /// Takes the run: one server per run directory (an OS lock, gone with the
@@ -236,16 +283,21 @@ impl Declared {
         incarnation: u64,
         inbox: &Arc<Inbox<Wire>>,
         current: &Arc<Current>,
+        counts: &Arc<Counts>,
     ) -> Result<Self> {
         // zenoh's callbacks only check the id and the size, and queue:
         // nothing is parsed on zenoh's threads
         let on_message = |episode: bool| {
             let inbox = inbox.clone();
+            let counts = counts.clone();
             move |s: zenoh::sample::Sample| {
                 let id = keys::last(s.key_expr().as_str());
                 if !inbox.admits(episode, s.payload().len()) {
                     inbox.shed_oversized();
                     return;
+                }
+                if !episode && net::shm::is_shared(s.payload()) {
+                    counts.shm_gradients.fetch_add(1, Ordering::Relaxed);
                 }
                 // zenoh's buffer itself (in shared memory when the sender is
                 // on this host): read in place by the learner, never copied here
@@ -285,16 +337,25 @@ impl Declared {
         let queryable = session
             .declare_queryable(&wkey)
             .callback(move |q| {
-                // before the run starts (`train.wait_for_workers`) the query is
-                // dropped unanswered: the querier learns at once that there are
-                // no weights yet
-                if let Some(bytes) = cur_q.get() {
-                    // replied from a task: a querier that stopped reading must
-                    // not hold up a zenoh thread
-                    let key = wkey_q.clone();
-                    replies.spawn(async move {
-                        let _ = q.reply(&key, bytes).await;
-                    });
+                // replied from a task: a querier that stopped reading must
+                // not hold up a zenoh thread. Before the run starts
+                // (`train.wait_for_workers`) the reply is an error that says
+                // so. A reply is always a plain copy: the query is how a
+                // worker recovers from a broadcast it missed, so it never
+                // depends on a shared-memory buffer staying valid
+                let key = wkey_q.clone();
+                match cur_q.get() {
+                    Ok(bytes) => {
+                        let bytes = net::shm::plain(&bytes);
+                        replies.spawn(async move {
+                            let _ = q.reply(&key, bytes).await;
+                        });
+                    }
+                    Err(why) => {
+                        replies.spawn(async move {
+                            let _ = q.reply_err(why).await;
+                        });
+                    }
                 }
             })
             .await
@@ -344,11 +405,13 @@ impl Declared {
 
 /// The current weights message, shared by the broadcaster's source (the
 /// compute loop) and the queryable (`ZBytes` clones share the buffer);
-/// withheld until the run starts (`train.wait_for_workers`).
+/// withheld until the run starts (`train.wait_for_workers`), with the
+/// reason a query is then told.
 #[derive(Debug)]
 pub struct Current {
     bytes: Mutex<ZBytes>,
     open: AtomicBool,
+    waiting: Mutex<String>,
 }
 
 impl Current {
@@ -356,19 +419,33 @@ impl Current {
         Self {
             bytes: Mutex::new(bytes),
             open: AtomicBool::new(false),
+            waiting: Mutex::new("the server has not started the run yet".into()),
         }
     }
 
-    /// The message, once the run has started.
-    fn get(&self) -> Option<ZBytes> {
+    /// The message once the run has started, else why not.
+    fn get(&self) -> Result<ZBytes, String> {
         if !self.is_open() {
-            return None;
+            return Err(self
+                .waiting
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone());
         }
-        Some(self.bytes.lock().unwrap_or_else(|p| p.into_inner()).clone())
+        Ok(self.message())
+    }
+
+    /// The message, open or not.
+    fn message(&self) -> ZBytes {
+        self.bytes.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 
     fn set(&self, bytes: ZBytes) {
         *self.bytes.lock().unwrap_or_else(|p| p.into_inner()) = bytes;
+    }
+
+    fn set_waiting(&self, why: String) {
+        *self.waiting.lock().unwrap_or_else(|p| p.into_inner()) = why;
     }
 
     fn open(&self) {
@@ -392,16 +469,16 @@ impl inbox::Payload for Wire {
 }
 
 /// The current weights message written once, straight into `shm` (or a
-/// plain buffer): the header, then the vector's bytes (`net.wire`; bf16
-/// roundings go through `scratch`, kept by the caller).
+/// plain buffer): the header, then the vector's bytes (as `dtype`: the
+/// plan's; bf16 roundings go through `scratch`, kept by the caller).
 fn weights_message(
     me: &Envelope,
     core: &ServerState,
     shm: &net::ShmPool,
+    dtype: proto::Dtype,
     scratch: &mut Vec<u8>,
 ) -> ZBytes {
     let w = &core.learner.weights;
-    let dtype = core.cfg.net.dtype();
     let header = proto::weights_header(me, &core.weights_meta(), w.len(), dtype);
     shm.wrap_parts(&[&header, proto::vector_bytes(w, dtype, scratch)])
 }
@@ -472,6 +549,11 @@ struct Compute {
     me: Envelope,
     current: Arc<Current>,
     shm: net::ShmPool,
+    /// How the weights write their numbers (the plan's).
+    wire: proto::Dtype,
+    plan: net::shm::Plan,
+    counts: Arc<Counts>,
+    shm_log: process::ShmFailureLog,
     stop: Arc<AtomicBool>,
     resumed_from: Option<(u64, u64)>,
     weights: Arc<Latest<ZBytes>>,
@@ -609,18 +691,20 @@ impl Compute {
             // publish the starting weights, for workers already waiting
             // (`run` encoded them into `current` for the queryable)
             self.current.open();
-            if let Some(w) = self.current.get() {
-                self.weights.offer(w);
-            }
+            self.weights.offer(self.current.message());
             if *said_waiting {
                 tracing::info!("{wait_for} workers alive: training starts");
             }
-        } else if !*said_waiting {
-            *said_waiting = true;
-            tracing::info!(
+        } else {
+            let why = format!(
                 "waiting for {wait_for} workers (train.wait_for_workers) before the first weights; {} alive",
                 self.core.workers_alive()
             );
+            if !*said_waiting {
+                *said_waiting = true;
+                tracing::info!("{why}");
+            }
+            self.current.set_waiting(why);
         }
     }
 
@@ -738,14 +822,28 @@ impl Compute {
     /// round is in them), and otherwise at most every BROADCAST_EVERY: a
     /// gradient in the middle of a round is no worker's cue, and each
     /// broadcast goes to every worker.
+    /// A `current` whose shared-memory buffer died (its watchdog fired:
+    /// this process's confirmations stopped for a while, e.g. a starved
+    /// thread) is encoded afresh at once: no peer can read the old one.
     fn broadcast_if_due(&mut self, clocks: &mut Clocks, scratch: &mut Vec<u8>) {
-        if !(self.core.dirty && (self.core.wanted || clocks.broadcast.elapsed() >= BROADCAST_EVERY))
+        let dead = net::shm::is_dead(&self.current.message());
+        if dead {
+            let n = self.counts.dead_weights.fetch_add(1, Ordering::Relaxed) + 1;
+            if n.is_power_of_two() {
+                tracing::warn!(
+                    "the weights' shared-memory buffer died (its watchdog fired: this process was starved of CPU); encoded afresh ({n} so far)"
+                );
+            }
+        }
+        if !dead
+            && !(self.core.dirty
+                && (self.core.wanted || clocks.broadcast.elapsed() >= BROADCAST_EVERY))
         {
             return;
         }
         clocks.broadcast = Instant::now();
         self.core.wanted = false;
-        let w = weights_message(&self.me, &self.core, &self.shm, scratch);
+        let w = weights_message(&self.me, &self.core, &self.shm, self.wire, scratch);
         self.current.set(w.clone());
         if self.current.is_open() {
             self.weights.offer(w);
@@ -766,12 +864,25 @@ impl Compute {
         clocks.progress = Instant::now();
         self.core.shed = self.inbox.shed();
         self.core.broadcast = self.weights.stats();
-        let p = self.core.progress(false);
+        let p = self.progress(false);
         files.curves(|c| c.tick(p.episodes, &(&p).into()));
         self.progress
             .put(proto::encode_json(&self.me, &p))
             .wait()
             .zerr()
+    }
+
+    /// The core's progress, with what only the zenoh adapter knows: the
+    /// shared-memory plan and what went through it, and zenoh's failed
+    /// reads in this process (said at warn, at a bounded rate).
+    fn progress(&mut self, done: bool) -> proto::Progress {
+        let mut p = self.core.progress(done);
+        p.shared_memory = self.plan.describe();
+        p.shared_memory_cut = self.plan.shortfall().is_some();
+        p.shm_gradients = self.counts.shm_gradients.load(Ordering::Relaxed);
+        p.weights_dead = self.counts.dead_weights.load(Ordering::Relaxed);
+        p.shm_read_failures = self.shm_log.poll();
+        p
     }
 
     /// Retries what the disk refused, with its backoff.
@@ -874,7 +985,7 @@ impl Compute {
                 .wait()
                 .zerr()?;
         }
-        let last = self.core.progress(completed);
+        let last = self.progress(completed);
         if let Some(Err(e)) = files
             .curves
             .as_mut()

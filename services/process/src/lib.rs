@@ -11,15 +11,103 @@ use tokio::sync::watch;
 /// Logging on stderr from `RUST_LOG`; without it, `info` for this project
 /// and `error` for zenoh (whose warnings while a peer is away are noise to
 /// a user). Colours only on a terminal (not in log files or `docker logs`).
+/// Whatever the filter, zenoh's failures to read a shared-memory buffer
+/// (which it logs at debug and drops the message) are counted
+/// ([`shm_failures`]) for the services to report at warn.
 pub fn init_tracing() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::Layer;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG));
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let fmt = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_ansi(ansi)
+        .with_filter(filter);
+    let shm = ShmFailureLayer.with_filter(
+        tracing_subscriber::filter::Targets::new()
+            .with_target(ZENOH_RX_TARGET, tracing::Level::DEBUG),
+    );
+    let _ = tracing_subscriber::registry()
+        .with(fmt)
+        .with(shm)
         .try_init();
+}
+
+/// The target of zenoh's receive path, whose debug events say when a
+/// shared-memory buffer could not be read (`Error receiving SHM buffer:
+/// …`).
+const ZENOH_RX_TARGET: &str = "zenoh_transport";
+
+static SHM_FAILURES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static SHM_LAST: std::sync::Mutex<String> = std::sync::Mutex::new(String::new());
+
+/// zenoh's failures to read a shared-memory buffer in this process so
+/// far, and the last one's text.
+pub fn shm_failures() -> (u64, String) {
+    let n = SHM_FAILURES.load(std::sync::atomic::Ordering::Relaxed);
+    let last = SHM_LAST.lock().map(|s| s.clone()).unwrap_or_default();
+    (n, last)
+}
+
+/// Counts zenoh's "Error receiving SHM buffer" events.
+struct ShmFailureLayer;
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for ShmFailureLayer {
+    fn on_event(
+        &self,
+        event: &tracing::Event<'_>,
+        _ctx: tracing_subscriber::layer::Context<'_, S>,
+    ) {
+        let mut v = MessageText(String::new());
+        event.record(&mut v);
+        if v.0.contains("SHM buffer") {
+            SHM_FAILURES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if let Ok(mut last) = SHM_LAST.lock() {
+                *last = v.0;
+            }
+        }
+    }
+}
+
+struct MessageText(String);
+
+impl tracing::field::Visit for MessageText {
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = format!("{value:?}");
+        }
+    }
+}
+
+/// Says at warn, at a bounded rate, that zenoh failed to read shared
+/// memory in this process: the first failure at once, then at most once
+/// every [`ShmFailureLog::EVERY`] with the count since.
+#[derive(Debug, Default)]
+pub struct ShmFailureLog {
+    said: u64,
+    at: Option<std::time::Instant>,
+}
+
+impl ShmFailureLog {
+    /// The shortest time between two warnings.
+    pub const EVERY: std::time::Duration = std::time::Duration::from_secs(10);
+
+    /// Warns when there are new failures and the last warning is old
+    /// enough; returns the count so far.
+    pub fn poll(&mut self) -> u64 {
+        let (n, last) = shm_failures();
+        if n > self.said && self.at.is_none_or(|t| t.elapsed() >= Self::EVERY) {
+            tracing::warn!(
+                "zenoh could not read {} shared-memory message(s) addressed to this process ({n} in all) and dropped them; the last: {last}. If it names OS error 12, the memlock limit is too small (`ulimit -l`; or net.shared_memory = false)",
+                n - self.said
+            );
+            self.said = n;
+            self.at = Some(std::time::Instant::now());
+        }
+        n
+    }
 }
 
 /// The log filter when `RUST_LOG` is unset.

@@ -58,7 +58,12 @@ pub fn main_with(args: Args) -> Result<()> {
     }
     let rt = process::runtime()?;
     rt.block_on(async move {
-        let session = net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?;
+        let session = net::open(
+            &net::shm::session_config(&cfg),
+            net::Role::Connect,
+            &cfg.net.connect,
+        )
+        .await?;
         let rx = process::shutdown_on_signal();
         let s = crate::run(
             session.clone(),

@@ -188,6 +188,136 @@ impl Signals {
     }
 }
 
+/// A worker alive beside a live server that has held no weights this long
+/// says so (and again every [`NO_WEIGHTS_AGAIN`]).
+pub const NO_WEIGHTS_WARN: Duration = Duration::from_secs(5);
+/// How often the "no weights" warning repeats while it lasts.
+pub const NO_WEIGHTS_AGAIN: Duration = Duration::from_secs(30);
+/// A gradient sent through shared memory that no weights acknowledge
+/// after this long (the weights fetched then do not either) sends this
+/// worker's gradients over the link from then on: the server could not
+/// read them (its memlock limit, or a buffer whose watchdog fired).
+pub const SHM_UNACKED: Duration = Duration::from_secs(3);
+
+/// The weights fetches of one worker: what came back, and when it last
+/// held weights, for the warnings.
+#[derive(Debug)]
+struct Fetcher {
+    /// Since when this worker has wanted weights and held none.
+    empty_since: Option<Instant>,
+    warned: Option<Instant>,
+    /// The empty fetches of the current wait.
+    empty: u64,
+    /// The server's last answer that was not weights.
+    why: String,
+}
+
+impl Fetcher {
+    fn new() -> Self {
+        Self {
+            empty_since: None,
+            warned: None,
+            empty: 0,
+            why: String::new(),
+        }
+    }
+
+    /// Queries the weights of the live server and loads them; counts a
+    /// fetch that brings none, and keeps the server's reason.
+    fn fetch(&mut self, session: &Session, run: &str, w: &mut WorkerState, live: &LiveServers) {
+        let mut loaded = false;
+        let mut why = None;
+        // a server that has not started the run yet says so: not a failure
+        let mut waiting = false;
+        match session
+            .get(keys::weights(run))
+            .timeout(Duration::from_secs(2))
+            .wait()
+        {
+            Ok(replies) => {
+                while let Ok(reply) = replies.recv() {
+                    match reply.result() {
+                        Ok(sample) => {
+                            loaded |=
+                                w.load_fetched(&sample.payload().to_bytes(), live, Instant::now());
+                        }
+                        Err(e) => {
+                            // at most a line of text from the server
+                            let text = e.payload().to_bytes();
+                            let text = String::from_utf8_lossy(&text[..text.len().min(512)]);
+                            waiting |= text.starts_with("waiting for");
+                            why = Some(format!("the server says: {text}"));
+                        }
+                    }
+                }
+            }
+            Err(e) => why = Some(format!("the query failed: {e}")),
+        }
+        if !loaded && w.held.is_none() {
+            if !waiting {
+                w.summary.fetches_failed += 1;
+            }
+            self.empty += 1;
+            self.why = why.unwrap_or_else(|| "no reply".into());
+        }
+    }
+
+    /// Warns when this worker has been alive beside a live server for
+    /// [`NO_WEIGHTS_WARN`] without weights, and every
+    /// [`NO_WEIGHTS_AGAIN`] while that lasts.
+    fn check(&mut self, w: &WorkerState, run: &str) {
+        if w.held.is_some() {
+            if self.warned.is_some() {
+                tracing::info!("weights received: training");
+            }
+            *self = Self::new();
+            return;
+        }
+        let since = *self.empty_since.get_or_insert_with(Instant::now);
+        let due = match self.warned {
+            None => since.elapsed() >= NO_WEIGHTS_WARN,
+            Some(t) => t.elapsed() >= NO_WEIGHTS_AGAIN,
+        };
+        if due {
+            self.warned = Some(Instant::now());
+            tracing::warn!(
+                "no weights from the live server of run `{run}` for {:.0} s ({} fetches brought none; last: {}); see the server's log",
+                since.elapsed().as_secs_f64(),
+                self.empty,
+                if self.why.is_empty() { "nothing yet" } else { &self.why }
+            );
+        }
+    }
+}
+
+/// Whether the server takes this worker's gradients through shared
+/// memory: the oldest gradient sent that way that no weights have
+/// acknowledged yet.
+#[derive(Debug, Default)]
+struct ShmWatch {
+    oldest_unacked: Option<(u64, Instant)>,
+}
+
+impl ShmWatch {
+    /// A gradient `seq` went out through shared memory.
+    fn sent(&mut self, seq: u64) {
+        self.oldest_unacked.get_or_insert((seq, Instant::now()));
+    }
+
+    /// The weights held acknowledge up to `ack`.
+    fn acked(&mut self, ack: u64) {
+        if self.oldest_unacked.is_some_and(|(seq, _)| ack >= seq) {
+            self.oldest_unacked = None;
+        }
+    }
+
+    /// Whether a gradient has waited longer than [`SHM_UNACKED`].
+    fn overdue(&self) -> bool {
+        self.oldest_unacked
+            .is_some_and(|(_, at)| at.elapsed() >= SHM_UNACKED)
+    }
+}
+
 fn compute_loop(
     session: &Session,
     opts: &WorkerOptions,
@@ -204,15 +334,23 @@ fn compute_loop(
     let mut said_waiting = false;
     let sync = cfg.train.sync_timeout();
     let lag = cfg.train.max_policy_lag;
-    // room for every gradient in flight and the one being written
-    let message = proto::max_binary_len(w.policy.net.len());
-    let pool = net::ShmPool::new(
-        &cfg.net,
-        message,
-        cfg.train.gradients_in_flight() + 2,
-        "this worker's gradients",
-    );
+    // room for every gradient in flight and the one being written, when
+    // the memlock limit holds it beside the server's pool (and the server
+    // the pools of the run's workers): the plan every process of the run
+    // computes alike
+    let plan = net::shm::Plan::for_run(cfg);
+    match plan.shortfall() {
+        Some(why) => tracing::warn!("{why}"),
+        None => tracing::info!("shared memory: {}", plan.describe()),
+    }
+    let mut pool = net::ShmPool::new(plan.gradients, "this worker's gradients");
+    w.set_wire(plan.gradients_dtype());
+    let mut fetcher = Fetcher::new();
+    let mut watch = ShmWatch::default();
+    let mut shm_log = process::ShmFailureLog::default();
+    let mut refetch = false;
     while !stop.load(Ordering::SeqCst) {
+        shm_log.poll();
         let live = signals.live();
         let alive = !live.is_empty();
         if !alive {
@@ -234,21 +372,37 @@ fn compute_loop(
             // current weights of the live one at once
             was_alive = true;
             w.forget();
-            if let Ok(replies) = session
-                .get(keys::weights(run))
-                .timeout(Duration::from_secs(2))
-                .wait()
-            {
-                while let Ok(reply) = replies.recv() {
-                    if let Ok(sample) = reply.result() {
-                        w.load_fetched(&sample.payload().to_bytes(), &live, Instant::now());
-                    }
-                }
-            }
+            watch = ShmWatch::default();
+            fetcher.fetch(session, run, &mut w, &live);
+        } else if refetch {
+            // a broadcast that never came (dropped, or a shared-memory
+            // buffer that died): the weights by query, as a plain copy
+            fetcher.fetch(session, run, &mut w, &live);
         }
+        refetch = false;
         if let Some(bytes) = latest.take() {
             let parts: Vec<&[u8]> = bytes.slices().collect();
             w.load_parts(&parts, &live, Instant::now());
+        }
+        fetcher.check(&w, run);
+        if let Some(h) = w.held {
+            watch.acked(h.ack);
+        }
+        if watch.overdue() && pool.is_some() {
+            // confirm with the server's current acknowledgements first
+            fetcher.fetch(session, run, &mut w, &live);
+            if let Some(h) = w.held {
+                watch.acked(h.ack);
+            }
+            if watch.overdue() {
+                tracing::warn!(
+                    "the server has acknowledged none of this worker's gradients sent through shared memory for {} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link from now on",
+                    SHM_UNACKED.as_secs()
+                );
+                pool = net::ShmPool::none();
+                w.set_wire(plan.demand.link_dtype());
+                watch = ShmWatch::default();
+            }
         }
         let dropped =
             signals.bad_weights.load(Ordering::SeqCst) + signals.bad_control.load(Ordering::SeqCst);
@@ -256,17 +410,26 @@ fn compute_loop(
         // into this worker's shared memory (same-host server) or sent
         // over the link
         // a round's episode reports go first (tiny, over the link)
+        let mut shm_sent = false;
         let send = |m: Message<'_>| -> Result<()> {
             match m {
                 Message::Episode(e) => ep_pub.put(e.to_vec()).wait().zerr(),
-                Message::Gradient(parts) => grad_pub.put(pool.wrap_parts(parts)).wait().zerr(),
+                Message::Gradient(parts) => {
+                    let bytes = pool.wrap_parts(parts);
+                    shm_sent |= net::shm::is_shared(&bytes);
+                    grad_pub.put(bytes).wait().zerr()
+                }
             }
         };
         let Some(out) = w.segment::<anyhow::Error>(dropped, send)? else {
-            std::thread::sleep(Duration::from_millis(20));
+            std::thread::sleep(Duration::from_millis(50));
             was_alive = false;
             continue;
         };
+        if shm_sent {
+            // the round went out through shared memory, up to its last seq
+            watch.sent(w.last_seq());
+        }
         if w.summary.gradients.is_multiple_of(500) {
             tracing::info!(
                 "{} gradients sent, {} episodes, weights version {}",
@@ -284,6 +447,8 @@ fn compute_loop(
             while !stop.load(Ordering::SeqCst) {
                 let left = sync.saturating_sub(t0.elapsed());
                 if left.is_zero() {
+                    // timed out: fetch the weights at the next turn
+                    refetch = true;
                     break;
                 }
                 if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
