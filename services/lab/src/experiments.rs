@@ -692,51 +692,16 @@ fn one_seed(
     })
 }
 
-/// How long a seed's processes may count no episode before they are
-/// started again: a start that stalls (the workers see the server alive
-/// but never receive the weights, which this machine showed about once in
-/// a few hundred starts; the cause is not found) would otherwise hold the
-/// table for its hour.
-const START_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
-
 /// Runs `cfg` on real processes: a param-server and `train.workers`
 /// workers of `exe` (`biped`) on a free loopback port, until the server
-/// ends the cycle (at most an hour); a start that counts no episode within
-/// [`START_WAIT`] is stopped and started afresh, at most twice, and said on
-/// stderr. `progress` sees the episodes counted so far. Returns the
-/// server's summary.
+/// ends the cycle (at most an hour). `progress` sees the episodes counted
+/// so far. Returns the server's summary.
 fn on_processes(
     exe: &Path,
     cfg: &mut runs::RunConfig,
     run: &runs::RunDir,
     progress: impl Fn(u64),
 ) -> Result<runs::Summary> {
-    for attempt in 1..=3 {
-        if let Some(s) = start_processes(exe, cfg, run, &progress)? {
-            return Ok(s);
-        }
-        eprintln!(
-            "{}: no episode within {} s of the start (attempt {attempt} of 3): started again",
-            cfg.run.name,
-            START_WAIT.as_secs()
-        );
-    }
-    anyhow::bail!(
-        "{}: three starts counted no episode within {} s: see the logs in {}",
-        cfg.run.name,
-        START_WAIT.as_secs(),
-        run.logs().display()
-    )
-}
-
-/// One start of [`on_processes`]: `None` when it counted no episode within
-/// [`START_WAIT`] (then stopped, its run directory removed).
-fn start_processes(
-    exe: &Path,
-    cfg: &mut runs::RunConfig,
-    run: &runs::RunDir,
-    progress: &impl Fn(u64),
-) -> Result<Option<runs::Summary>> {
     use std::time::{Duration, Instant};
     cluster::on_free_port(cfg)?;
     // the first weights go out once every worker is alive
@@ -752,14 +717,8 @@ fn start_processes(
     let mut server = sup.server("param-server", &[])?;
     let mut workers = sup.workers(cfg.train.workers)?;
     let t0 = Instant::now();
-    let mut stalled = false;
     while server.running() && t0.elapsed() < Duration::from_secs(3600) {
-        let n = run.count_metrics();
-        if n == 0 && t0.elapsed() > START_WAIT {
-            stalled = true;
-            break;
-        }
-        progress(n);
+        progress(run.count_metrics());
         std::thread::sleep(Duration::from_millis(200));
     }
     if server.running() {
@@ -769,15 +728,7 @@ fn start_processes(
     for w in &mut workers {
         // told to stop by the server; any that did not (it joined after the
         // stop) is stopped here
-        if stalled {
-            w.terminate();
-            w.wait_or_kill(Duration::from_secs(10));
-        } else {
-            w.stop_after(Duration::from_secs(1), Duration::from_secs(10));
-        }
-    }
-    if stalled {
-        return Ok(None);
+        w.stop_after(Duration::from_secs(1), Duration::from_secs(10));
     }
     let s = run
         .read_summary()
@@ -788,7 +739,7 @@ fn start_processes(
         cfg.train.episodes,
         server.log.display()
     );
-    Ok(Some(s))
+    Ok(s)
 }
 
 /// Mean reward per episode over the seeds, smoothed over 10 episodes, one
