@@ -178,9 +178,18 @@ fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
             .timeout(Duration::from_secs(2))
             .await
             .unwrap();
+        // the query is answered with why there are no weights yet
+        let reply = replies
+            .recv_async()
+            .await
+            .expect("the server answers the query before the run starts");
+        let why = match reply.result() {
+            Ok(_) => panic!("the weights were answered before the run started"),
+            Err(e) => String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+        };
         assert!(
-            replies.recv_async().await.is_err(),
-            "the weights were answered before the run started"
+            why.contains("waiting for 2 workers") && why.contains("1 alive"),
+            "{why}"
         );
         session.close().await.unwrap();
     });
@@ -450,6 +459,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
                 version: 0,
                 period: 10,
                 dropped: 0,
+                fetches_failed: 0,
             };
             proto::encode_json(&me, &rep)
         }),

@@ -4,4 +4,5 @@
 
 mod cluster;
 mod flood;
+mod shm;
 mod util;

@@ -223,6 +223,7 @@ pub async fn client(endpoint: &str, zenoh_config: Option<String>) -> zenoh::Sess
     let cfg = net::NetConfig {
         connect: endpoint.to_string(),
         zenoh_config,
+        shared_memory: false,
         ..net::NetConfig::default()
     };
     net::open(&cfg, net::Role::Connect, endpoint)
