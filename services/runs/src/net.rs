@@ -24,9 +24,10 @@ pub struct NetConfig {
     /// Let the param-server listen beyond loopback without authentication
     /// (`--insecure`): anyone who reaches the port can then join the run.
     pub insecure: bool,
-    /// Peers on one host move large messages (gradients, weights) through
-    /// zenoh's shared memory, a 16-MiB pool per session, and fall back to
-    /// the link between hosts (or when either side has it off).
+    /// Peers on one host move large messages (the weights, and the
+    /// gradients where they fit) through zenoh's shared memory, in pools
+    /// the `net` crate sizes to each process's memlock limit, and fall back
+    /// to the link between hosts (or when either side has it off).
     pub shared_memory: bool,
     /// How gradients and weights write their numbers on the wire
     /// ([`NetConfig::dtype`]). Each sender uses its own setting; every
@@ -41,7 +42,9 @@ pub struct NetConfig {
 pub enum Wire {
     /// bf16 when `shared_memory` is off (everything then crosses a link),
     /// f32 when it is on (same-host peers map the message and a rounding
-    /// would save no bytes on a link).
+    /// would save no bytes on a link). The services refine it per
+    /// message kind: f32 in shared memory, unless only bf16 fits the
+    /// memlock limit, and bf16 over a link (`net::shm::Plan`).
     #[default]
     Auto,
     /// Exact.
