@@ -194,6 +194,19 @@ fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
         session.close().await.unwrap();
     });
     assert_eq!(c.episodes(), 0);
+    // a worker alive beside a live server without weights says so after
+    // 5 s, with the server's answer
+    let w0 = 1;
+    c.wait_for("w0 to say it has no weights, and why", 30, || {
+        let log = fs::read_to_string(&c.procs[w0].log).unwrap_or_default();
+        log.lines()
+            .any(|l| {
+                l.contains("WARN")
+                    && l.contains("no weights from the live server")
+                    && l.contains("waiting for 2 workers")
+            })
+            .then_some(())
+    });
     // the second worker starts the run
     c.worker("w1");
     c.wait_episodes(20, 120);

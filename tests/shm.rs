@@ -433,3 +433,116 @@ fn a_worker_starved_of_its_watchdog_mid_run_trains_on() {
     let s = c.wait_summary(60);
     assert_eq!(c.episode_numbers(), (1..=s.episodes).collect::<Vec<_>>());
 }
+
+/// Children killed when dropped.
+struct Children(Vec<Child>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+#[test]
+fn workers_beyond_the_plan_under_the_memlock_limit_move_to_the_link_and_it_is_said() {
+    let _g = lock();
+    // a plan for one worker of one walker, which fits 8 MiB with both pools
+    // in f32; four workers join, so the server cannot map the pools of the
+    // three it did not plan for
+    let home = UserHome::new();
+    let run = format!("u{}", home.port);
+    let dir = home.path().join(&run);
+    fs::create_dir_all(&dir).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", home.port);
+    fs::write(
+        dir.join("config.toml"),
+        format!(
+            "[run]\nname = \"{run}\"\nseed = 3\ndir = \"{}\"\n\n[train]\nepisodes = 100000000\nstop_when_solved = false\nworkers = 1\nwalkers_per_worker = 1\nprogress_hz = 10.0\n\n[net]\nlisten = \"{endpoint}\"\nconnect = \"{endpoint}\"\n",
+            home.path().display()
+        ),
+    )
+    .unwrap();
+    let cfg = runs::load_config(&dir.join("config.toml")).unwrap();
+    let plan = net::shm::Plan::new(
+        net::shm::Demand::of(&cfg),
+        net::shm::Lockable::Bytes(8 * MIB),
+    );
+    assert!(plan.is_full(), "the premise: {plan:?}");
+    for p in walk(home.path()) {
+        std::os::unix::fs::chown(&p, Some(NOBODY), Some(NOBODY)).unwrap();
+    }
+    let spawn = |args: &[&str], log: &str| {
+        let f = fs::File::create(home.path().join(log)).unwrap();
+        std::os::unix::fs::chown(home.path().join(log), Some(NOBODY), Some(NOBODY)).unwrap();
+        let mut cmd = Command::new(home.path().join("biped"));
+        cmd.args(args)
+            .env("HOME", home.path())
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdin(Stdio::null())
+            .stdout(f.try_clone().unwrap())
+            .stderr(f);
+        as_user(&mut cmd, 8 * MIB)
+            .spawn()
+            .expect("starts as the user")
+    };
+    let d = dir.display().to_string();
+    let mut kids = Children(vec![spawn(
+        &["param-server", "--run-dir", &d],
+        "server.log",
+    )]);
+    for i in 0..4 {
+        let id = format!("w{i}");
+        kids.0.push(spawn(
+            &["worker", "--run-dir", &d, "--id", &id],
+            &format!("{id}.log"),
+        ));
+    }
+    let logs = || {
+        let mut s = String::new();
+        for name in ["server", "w0", "w1", "w2", "w3"] {
+            let text =
+                fs::read_to_string(home.path().join(format!("{name}.log"))).unwrap_or_default();
+            s.push_str(&format!("--- {name}\n{text}\n"));
+        }
+        s
+    };
+    let rt = process::runtime().unwrap();
+    let p = rt.block_on(async {
+        let session = client(&endpoint, None).await;
+        // every worker's gradients applied within 30 s: those the server
+        // could not map moved to the link
+        let p = progress_until(
+            &session,
+            &run,
+            30,
+            "all four workers' gradients applied",
+            |p| (0..4).all(|i| p.gradients.get(&format!("w{i}")).copied().unwrap_or(0) > 0),
+        )
+        .await;
+        session.close().await.unwrap();
+        p
+    });
+    let text = logs();
+    assert!(
+        p.shm_read_failures > 0,
+        "no failed read counted: {p:?}\n{text}"
+    );
+    assert!(
+        text.contains("zenoh could not read") && text.contains("OS error 12"),
+        "the server did not say it\n{text}"
+    );
+    assert!(
+        text.contains("Sending them over the link from now on"),
+        "no worker moved to the link\n{text}"
+    );
+    assert!(line_says(&p), "{p:?}");
+}
+
+/// The progress line says the gradients did not all come through shared
+/// memory.
+fn line_says(p: &proto::Progress) -> bool {
+    p.shm_gradients_planned && p.shm_gradients < p.gradients.values().sum::<u64>()
+}

@@ -255,6 +255,9 @@ pub struct Progress {
     /// Whether the memlock limit cut that plan down from everything.
     #[serde(default)]
     pub shared_memory_cut: bool,
+    /// Whether the plan puts the workers' gradients through shared memory.
+    #[serde(default)]
+    pub shm_gradients_planned: bool,
     /// Gradients that arrived through shared memory since this server
     /// incarnation started.
     #[serde(default)]

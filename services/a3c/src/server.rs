@@ -566,6 +566,7 @@ impl ServerState {
             // the zenoh adapter's to fill in
             shared_memory: String::new(),
             shared_memory_cut: false,
+            shm_gradients_planned: false,
             shm_gradients: 0,
             shm_read_failures: 0,
             weights_dead: 0,

@@ -107,6 +107,15 @@ fn shared_memory(p: &Progress) -> String {
             p.shared_memory
         ));
     }
+    let applied: u64 = p.gradients.values().sum();
+    if p.shm_gradients_planned && applied > 0 && p.shm_gradients * 100 < applied * 99 {
+        // some worker sends over the link what the plan put in shared
+        // memory (it moved there when the server could not read it)
+        parts.push(format!(
+            "gradients through shm {:.0} %",
+            100.0 * p.shm_gradients as f64 / applied as f64
+        ));
+    }
     if p.shm_read_failures > 0 {
         parts.push(format!("{} unreadable shm messages", p.shm_read_failures));
     }
@@ -235,5 +244,49 @@ mod tests {
         assert!(l.starts_with("v812 | reward mean 97.3 best 150 |"), "{l}");
         assert!(l.contains("| update period w0:10 w1:37 |"), "{l}");
         assert!(l.contains("| judged 5500 | dropped 0"), "{l}");
+        // nothing about shared memory while nothing fell back
+        assert!(l.ends_with("dropped 0"), "{l}");
+    }
+
+    #[test]
+    fn the_progress_line_says_what_fell_back_from_shared_memory() {
+        let p = Progress {
+            shared_memory: "weights (8 slots, f32); gradients over the link (bf16)".into(),
+            shared_memory_cut: true,
+            ..Progress::default()
+        };
+        assert!(
+            line(&p).ends_with(
+                "| shared memory: weights (8 slots, f32); gradients over the link (bf16) (memlock limit)"
+            ),
+            "{}",
+            line(&p)
+        );
+        let p = Progress {
+            shm_gradients_planned: true,
+            shm_gradients: 50,
+            gradients: [("w0".to_string(), 50), ("w1".to_string(), 50)].into(),
+            shm_read_failures: 3,
+            weights_dead: 2,
+            weights_fetch_failed: 4,
+            ..Progress::default()
+        };
+        let l = line(&p);
+        for part in [
+            "| gradients through shm 50 %",
+            "| 3 unreadable shm messages",
+            "| 2 dead weights buffers re-sent",
+            "| 4 empty weights fetches",
+        ] {
+            assert!(l.contains(part), "no `{part}` in {l}");
+        }
+        // all gradients through shared memory, as planned: not said
+        let p = Progress {
+            shm_gradients_planned: true,
+            shm_gradients: 100,
+            gradients: [("w0".to_string(), 100)].into(),
+            ..Progress::default()
+        };
+        assert!(line(&p).ends_with("dropped 0"), "{}", line(&p));
     }
 }

@@ -264,7 +264,8 @@ impl Plan {
     /// Whether everything asked goes through shared memory at its
     /// roomiest and most exact (what a process without a limit gets).
     pub fn is_full(&self) -> bool {
-        *self == Self::new(self.demand, Lockable::Unlimited)
+        let full = Self::new(self.demand, Lockable::Unlimited);
+        (self.weights, self.gradients) == (full.weights, full.gradients)
     }
 
     /// One line of what goes where, for logs and the progress line.
@@ -485,6 +486,13 @@ mod tests {
         assert_eq!((g.slots, g.dtype), (10, Dtype::F32));
         assert!(p.is_full() && p.shortfall().is_none());
         assert!(p.session());
+    }
+
+    #[test]
+    fn a_limit_that_holds_everything_is_no_shortfall() {
+        let p = Plan::new(demand(1, 1), Lockable::Bytes(64 * MIB));
+        assert!(p.is_full() && p.shortfall().is_none(), "{p:?}");
+        assert!(!Plan::new(demand(8, 8), Lockable::Bytes(8 * MIB)).is_full());
     }
 
     #[test]

@@ -879,6 +879,7 @@ impl Compute {
         let mut p = self.core.progress(done);
         p.shared_memory = self.plan.describe();
         p.shared_memory_cut = self.plan.shortfall().is_some();
+        p.shm_gradients_planned = self.plan.gradients.is_some();
         p.shm_gradients = self.counts.shm_gradients.load(Ordering::Relaxed);
         p.weights_dead = self.counts.dead_weights.load(Ordering::Relaxed);
         p.shm_read_failures = self.shm_log.poll();

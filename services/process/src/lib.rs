@@ -281,6 +281,25 @@ mod tests {
         assert!(e.to_string().contains("boom thread died"), "{e}");
     }
 
+    #[test]
+    fn zenohs_failed_shared_memory_reads_are_counted_whatever_the_filter() {
+        // RUST_LOG unset here: zenoh at `error`, yet its debug event counts
+        init_tracing();
+        let (before, _) = shm_failures();
+        tracing::debug!(
+            target: "zenoh_transport::unicast::universal::rx",
+            "Error receiving SHM buffer: Unable to open POSIX shm segment: OS error 12"
+        );
+        tracing::debug!(target: "zenoh_transport::unicast::universal::rx", "something else");
+        tracing::debug!(target: "elsewhere", "Error receiving SHM buffer: not zenoh's");
+        let (after, last) = shm_failures();
+        assert_eq!(after, before + 1);
+        assert!(last.contains("OS error 12"), "{last}");
+        let mut log = ShmFailureLog::default();
+        assert_eq!(log.poll(), after);
+        assert_eq!(log.said, after);
+    }
+
     #[tokio::test]
     async fn wait_true_returns_at_true_or_when_the_sender_is_gone() {
         let (tx, mut rx) = watch::channel(false);
