@@ -26,8 +26,11 @@ pub fn init_tracing() {
         .with_ansi(ansi)
         .with_filter(filter);
     let shm = ShmFailureLayer.with_filter(
-        tracing_subscriber::filter::Targets::new()
-            .with_target(ZENOH_RX_TARGET, tracing::Level::DEBUG),
+        ZENOH_RX_TARGETS
+            .iter()
+            .fold(tracing_subscriber::filter::Targets::new(), |t, target| {
+                t.with_target(*target, tracing::Level::DEBUG)
+            }),
     );
     let _ = tracing_subscriber::registry()
         .with(fmt)
@@ -35,10 +38,15 @@ pub fn init_tracing() {
         .try_init();
 }
 
-/// The target of zenoh's receive path, whose debug events say when a
+/// The modules of zenoh's receive paths whose debug events say when a
 /// shared-memory buffer could not be read (`Error receiving SHM buffer:
-/// …`).
-const ZENOH_RX_TARGET: &str = "zenoh_transport";
+/// …`): only these, so that no other debug event of zenoh's is built on
+/// the hot path.
+const ZENOH_RX_TARGETS: [&str; 3] = [
+    "zenoh_transport::unicast::universal::rx",
+    "zenoh_transport::unicast::lowlatency::rx",
+    "zenoh_transport::multicast::rx",
+];
 
 static SHM_FAILURES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 static SHM_LAST: std::sync::Mutex<String> = std::sync::Mutex::new(String::new());
