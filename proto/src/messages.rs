@@ -207,6 +207,10 @@ pub struct Progress {
     pub first_at_target: Option<u64>,
     /// Workers alive (liveliness).
     pub workers_alive: u32,
+    /// Bipeds each worker process simulates (`train.walkers_per_worker`;
+    /// 0 from a server that predates the field).
+    #[serde(default)]
+    pub walkers_per_worker: u32,
     /// Mean staleness (versions) of recent gradients.
     pub staleness_mean: f64,
     /// Largest staleness seen recently.

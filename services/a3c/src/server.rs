@@ -549,6 +549,7 @@ impl ServerState {
             best_reward: self.record.best_reward,
             first_at_target: self.record.first_at_target,
             workers_alive: self.workers_alive() as u32,
+            walkers_per_worker: self.cfg.train.walkers_per_worker as u32,
             staleness_mean: self.staleness.iter().sum::<u64>() as f64 / stale_n,
             staleness_max: self.staleness.iter().copied().max().unwrap_or(0),
             periods: self.periods.clone(),

@@ -21,6 +21,11 @@ pub struct TrainArgs {
     /// Worker processes (overrides train.workers).
     #[arg(long, value_parser = crate::args::count)]
     pub workers: Option<u64>,
+    /// Bipeds each worker process simulates (overrides
+    /// train.walkers_per_worker, 1..=64): more env steps/s per core, at the
+    /// cost of staler gradients and more episodes to a walking model.
+    #[arg(long, value_parser = crate::args::count)]
+    pub walkers: Option<u64>,
     /// Run id (overrides run.name).
     #[arg(long)]
     pub run: Option<String>,
@@ -45,6 +50,7 @@ impl TrainArgs {
         let mut cfg = crate::load_config(self.config.as_deref())?;
         runs::Overrides {
             workers: self.workers.map(|w| w as usize),
+            walkers: self.walkers.map(|w| w as usize),
             run: self.run.clone(),
             listen: self.listen.clone(),
             listen_is_connect: true,
@@ -54,6 +60,21 @@ impl TrainArgs {
         .apply(&mut cfg)
         .context("invalid options")?;
         Ok(cfg)
+    }
+}
+
+/// `3 worker processes on tcp/…, each simulating one biped` (or `…, each
+/// simulating 8 bipeds`).
+pub fn what_runs(workers: usize, walkers: usize, at: &str) -> String {
+    let bipeds = if walkers == 1 {
+        "one biped".to_string()
+    } else {
+        format!("{walkers} bipeds")
+    };
+    if workers == 1 {
+        format!("1 worker process on {at}, simulating {bipeds}")
+    } else {
+        format!("{workers} worker processes on {at}, each simulating {bipeds}")
     }
 }
 
@@ -78,10 +99,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let mut server = sup.server("param-server", &[])?;
     let mut workers = sup.workers(cfg.train.workers)?;
     eprintln!(
-        "run `{}`: param-server and {} workers on {} (logs in {})",
+        "run `{}`: param-server and {} (logs in {})",
         cfg.run.name,
-        cfg.train.workers,
-        cfg.net.listen,
+        what_runs(
+            cfg.train.workers,
+            cfg.train.walkers_per_worker,
+            &cfg.net.listen
+        ),
         sup.logs().display()
     );
     // what goes through shared memory, said here once when the memlock
@@ -222,4 +246,45 @@ fn in_process(cfg: &RunConfig, dir: &RunDir) -> Result<()> {
     println!("model: {}", dir.model_path().display());
     print_gait(dir, cfg)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_header_says_what_runs() {
+        assert_eq!(
+            what_runs(3, 1, "tcp/h:1"),
+            "3 worker processes on tcp/h:1, each simulating one biped"
+        );
+        assert_eq!(
+            what_runs(1, 1, "tcp/h:1"),
+            "1 worker process on tcp/h:1, simulating one biped"
+        );
+        assert_eq!(
+            what_runs(2, 8, "tcp/h:1"),
+            "2 worker processes on tcp/h:1, each simulating 8 bipeds"
+        );
+    }
+
+    #[test]
+    fn walkers_packs_bipeds_into_each_process_and_is_checked() {
+        let args = |walkers| TrainArgs {
+            config: None,
+            workers: Some(2),
+            walkers,
+            run: None,
+            listen: None,
+            insecure: false,
+            in_process: false,
+            json: false,
+        };
+        let c = args(None).config().unwrap();
+        assert_eq!((c.train.workers, c.train.walkers_per_worker), (2, 1));
+        let c = args(Some(8)).config().unwrap();
+        assert_eq!(c.train.walkers_per_worker, 8);
+        let e = format!("{:#}", args(Some(65)).config().unwrap_err());
+        assert!(e.contains("train.walkers_per_worker"), "{e}");
+    }
 }

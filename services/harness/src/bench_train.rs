@@ -30,6 +30,9 @@ pub struct BenchTrainArgs {
     /// Worker processes, e.g. --workers 1,2,4,8.
     #[arg(long, value_delimiter = ',', default_value = "1,2,4,8")]
     pub workers: Vec<usize>,
+    /// Bipeds per worker process (overrides train.walkers_per_worker).
+    #[arg(long, value_parser = crate::args::count)]
+    pub walkers: Option<u64>,
     /// Seconds of training measured per worker count (after a warm-up of
     /// 3 s), in (0, 86400].
     #[arg(long, value_parser = crate::args::seconds, default_value_t = 15.0)]
@@ -51,6 +54,8 @@ pub struct BenchTrainArgs {
 pub struct Throughput {
     /// Worker processes.
     pub workers: usize,
+    /// Bipeds each worker process simulates.
+    pub walkers_per_worker: usize,
     /// Median env steps/s in the progress messages.
     pub steps_per_s: f64,
     /// Median gradients applied per second.
@@ -74,6 +79,8 @@ pub struct Throughput {
 pub struct Solve {
     /// Worker processes.
     pub workers: usize,
+    /// Bipeds each worker process simulates.
+    pub walkers_per_worker: usize,
     /// Its seed.
     pub seed: u64,
     /// The episode at which a judged policy first walked judge_steps.
@@ -92,7 +99,12 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
         a.workers.iter().all(|&w| (1..=64).contains(&w)),
         "--workers: each count must be in 1..=64"
     );
-    let base = crate::load_config(a.config.as_deref())?;
+    let mut base = crate::load_config(a.config.as_deref())?;
+    if let Some(w) = a.walkers {
+        base.train.walkers_per_worker = w as usize;
+        base.validate().context("--walkers")?;
+    }
+    let walkers = base.train.walkers_per_worker;
     let tmp = std::env::temp_dir().join(format!("biped-bench-train-{}", std::process::id()));
     let result = (|| {
         if let Some(k) = a.solve {
@@ -104,7 +116,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                         println!("{}", serde_json::to_string(&s)?);
                     } else {
                         println!(
-                            "workers {w} seed {}: solved at episode {} (first at the target reward {}), {:.1} s",
+                            "workers {w} × {walkers} bipeds, seed {}: solved at episode {} (first at the target reward {}), {:.1} s",
                             s.seed,
                             s.solved_at.map_or("-".into(), |e| e.to_string()),
                             s.first_at_target.map_or("-".into(), |e| e.to_string()),
@@ -124,6 +136,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                     .collect();
                 let summary = serde_json::json!({
                     "workers": w,
+                    "walkers_per_worker": walkers,
                     "runs": runs.len(),
                     "solved": eps.len(),
                     "median_episodes": median(eps),
@@ -141,7 +154,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                     println!("{}", serde_json::to_string(&t)?);
                 } else {
                     println!(
-                        "workers {w}: {:.0} env steps/s, {:.0} updates/s, staleness {:.1} (max {}), server {:.2} cores, workers {:.2} cores, {} dropped",
+                        "workers {w} × {walkers} bipeds: {:.0} env steps/s, {:.0} updates/s, staleness {:.1} (max {}), server {:.2} cores, workers {:.2} cores, {} dropped",
                         t.steps_per_s, t.updates_per_s, t.staleness_mean, t.staleness_max, t.server_cpu, t.workers_cpu, t.dropped
                     );
                 }
@@ -290,6 +303,7 @@ fn throughput(
         let last = samples.last().map_or(0, |p| p.rejected.total());
         anyhow::Ok(Throughput {
             workers,
+            walkers_per_worker: c.train.walkers_per_worker,
             steps_per_s: med(&|p| p.steps_per_s),
             updates_per_s: med(&|p| p.updates_per_s),
             staleness_mean: med(&|p| p.staleness_mean),
@@ -323,6 +337,7 @@ fn solve(base: &RunConfig, tmp: &std::path::Path, workers: usize, seed: u64) -> 
         .with_context(|| format!("the server left no summary: see {}", log.display()))?;
     Ok(Solve {
         workers,
+        walkers_per_worker: c.train.walkers_per_worker,
         seed,
         solved_at: summary.solved_at,
         first_at_target: summary.first_at_target,

@@ -80,7 +80,7 @@ pub enum View {
 fn line(p: &Progress) -> String {
     let periods: Vec<String> = p.periods.iter().map(|(w, n)| format!("{w}:{n}")).collect();
     format!(
-        "v{} | reward mean {:.1} best {:.0} | {:.0} steps/s {:.0} upd/s | workers {} | staleness {:.1} (max {}) | update period {} | judged {} | dropped {}",
+        "v{} | reward mean {:.1} best {:.0} | {:.0} steps/s {:.0} upd/s | workers {}{} | staleness {:.1} (max {}) | update period {} | judged {} | dropped {}",
         // dropped: at the server by reason, then at the workers
         p.version,
         p.mean_reward,
@@ -88,12 +88,23 @@ fn line(p: &Progress) -> String {
         p.steps_per_s,
         p.updates_per_s,
         p.workers_alive,
+        bipeds_each(p.walkers_per_worker),
         p.staleness_mean,
         p.staleness_max,
         periods.join(" "),
         p.judged_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into()),
         dropped(p)
     ) + &shared_memory(p)
+}
+
+/// ` (1 biped each)`, ` (8 bipeds each)`: what each worker process
+/// simulates; nothing from a server that does not say.
+pub fn bipeds_each(walkers: u32) -> String {
+    match walkers {
+        0 => String::new(),
+        1 => " (1 biped each)".into(),
+        n => format!(" ({n} bipeds each)"),
+    }
 }
 
 /// ` | shared memory: …` when the run fell back from shared memory (the
@@ -242,7 +253,18 @@ mod tests {
         };
         let l = line(&p);
         assert!(l.starts_with("v812 | reward mean 97.3 best 150 |"), "{l}");
+        assert!(l.contains("| workers 2 | staleness"), "{l}");
         assert!(l.contains("| update period w0:10 w1:37 |"), "{l}");
+        for (walkers, says) in [
+            (1, "| workers 2 (1 biped each) |"),
+            (8, "| workers 2 (8 bipeds each) |"),
+        ] {
+            let l = line(&Progress {
+                walkers_per_worker: walkers,
+                ..p.clone()
+            });
+            assert!(l.contains(says), "no `{says}` in {l}");
+        }
         assert!(l.contains("| judged 5500 | dropped 0"), "{l}");
         // nothing about shared memory while nothing fell back
         assert!(l.ends_with("dropped 0"), "{l}");

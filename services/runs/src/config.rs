@@ -105,7 +105,7 @@ impl Default for TrainConfig {
             max_staleness: 0,
             sync_timeout_ms: 1000,
             max_policy_lag: 1,
-            walkers_per_worker: 8,
+            walkers_per_worker: 1,
             walker_gradients: WalkerGradients::Each,
             apply: ApplyMode::Each,
             checkpoint_every_s: 2.0,

@@ -92,6 +92,8 @@ pub struct Overrides {
     pub insecure: bool,
     /// `--workers`: `train.workers`.
     pub workers: Option<usize>,
+    /// `--walkers`: `train.walkers_per_worker`.
+    pub walkers: Option<usize>,
 }
 
 impl Overrides {
@@ -119,6 +121,9 @@ impl Overrides {
         }
         if let Some(w) = self.workers {
             cfg.train.workers = w;
+        }
+        if let Some(w) = self.walkers {
+            cfg.train.walkers_per_worker = w;
         }
         cfg.validate()?;
         Ok(*cfg != before)

@@ -185,7 +185,10 @@ fn differences_name_each_changed_key_with_both_values() {
 #[test]
 fn a_round_sends_a_gradient_per_walker_or_one_of_their_sum() {
     let mut t = RunConfig::default().train;
-    assert_eq!((t.walkers_per_worker, t.max_policy_lag), (8, 1));
+    // the default: one biped per worker process, a round of one gradient
+    assert_eq!((t.walkers_per_worker, t.max_policy_lag), (1, 1));
+    assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (1, 1));
+    t.walkers_per_worker = 8;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (8, 8));
     t.max_policy_lag = 4;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (8, 32));

@@ -11,7 +11,7 @@ fn small_config(dir: &std::path::Path) -> std::path::PathBuf {
     std::fs::write(
         &path,
         format!(
-            "[run]\nname = \"small\"\nseed = 2\ndir = \"{}\"\n\n[train]\nepisodes = 30\nworkers = 2\njudge_every = 5\njudge_steps = 40\nstop_when_solved = false\n",
+            "[run]\nname = \"small\"\nseed = 2\ndir = \"{}\"\n\n[train]\nepisodes = 30\nworkers = 2\nwalkers_per_worker = 8\njudge_every = 5\njudge_steps = 40\nstop_when_solved = false\n",
             dir.display()
         ),
     )
