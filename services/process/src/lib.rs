@@ -105,8 +105,12 @@ impl ShmFailureLog {
     /// Warns when there are new failures and the last warning is old
     /// enough; returns the count so far.
     pub fn poll(&mut self) -> u64 {
-        let (n, last) = shm_failures();
+        // the count alone on every call (a worker polls each turn of its
+        // loop); the last failure's text only when there is news to say
+        let mut n = SHM_FAILURES.load(std::sync::atomic::Ordering::Relaxed);
         if n > self.said && self.at.is_none_or(|t| t.elapsed() >= Self::EVERY) {
+            let last;
+            (n, last) = shm_failures();
             tracing::warn!(
                 "zenoh could not read {} shared-memory message(s) addressed to this process ({n} in all) and dropped them; the last: {last}. If it names OS error 12, the memlock limit is too small (`ulimit -l`; or net.shared_memory = false)",
                 n - self.said
