@@ -268,6 +268,16 @@ impl Plan {
         (self.weights, self.gradients) == (full.weights, full.gradients)
     }
 
+    /// Says in this process's log what goes through shared memory: at
+    /// info when everything does, at warn when the memlock limit cut it
+    /// down (with the figure and the remedy).
+    pub fn say(&self) {
+        match self.shortfall() {
+            Some(why) => tracing::warn!("{why}"),
+            None => tracing::info!("shared memory: {}", self.describe()),
+        }
+    }
+
     /// One line of what goes where, for logs and the progress line.
     pub fn describe(&self) -> String {
         let dt = |d: Dtype| match d {

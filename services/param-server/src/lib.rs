@@ -89,7 +89,7 @@ pub async fn run(
     // workers' pools to the memlock limit (`net::shm::Plan`), else they
     // are a plain buffer
     let plan = net::shm::Plan::for_run(&cfg);
-    say_plan(&plan);
+    plan.say();
     let shm = net::ShmPool::new(plan.weights, "the weights");
     let wire = plan.weights_dtype();
     let mut scratch = Vec::new();
@@ -151,16 +151,6 @@ pub async fn run(
     latest.close();
     let _ = tokio::task::spawn_blocking(move || broadcaster.join()).await;
     result
-}
-
-/// Says once what goes through shared memory: at info when everything
-/// does, at warn when the memlock limit cut it down (with the figure and
-/// the remedy).
-fn say_plan(plan: &net::shm::Plan) {
-    match plan.shortfall() {
-        Some(why) => tracing::warn!("{why}"),
-        None => tracing::info!("shared memory: {}", plan.describe()),
-    }
 }
 
 /// What zenoh's threads count for the progress.

@@ -201,7 +201,7 @@ pub const SHM_UNACKED: Duration = Duration::from_secs(3);
 
 /// The weights fetches of one worker: what came back, and when it last
 /// held weights, for the warnings.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 struct Fetcher {
     /// Since when this worker has wanted weights and held none.
     empty_since: Option<Instant>,
@@ -213,15 +213,6 @@ struct Fetcher {
 }
 
 impl Fetcher {
-    fn new() -> Self {
-        Self {
-            empty_since: None,
-            warned: None,
-            empty: 0,
-            why: String::new(),
-        }
-    }
-
     /// Queries the weights of the live server and loads them; counts a
     /// fetch that brings none, and keeps the server's reason.
     fn fetch(&mut self, session: &Session, run: &str, w: &mut WorkerState, live: &LiveServers) {
@@ -270,7 +261,7 @@ impl Fetcher {
             if self.warned.is_some() {
                 tracing::info!("weights received: training");
             }
-            *self = Self::new();
+            *self = Self::default();
             return;
         }
         let since = *self.empty_since.get_or_insert_with(Instant::now);
@@ -304,9 +295,13 @@ impl ShmWatch {
         self.oldest_unacked.get_or_insert((seq, Instant::now()));
     }
 
-    /// The weights held acknowledge up to `ack`.
-    fn acked(&mut self, ack: u64) {
-        if self.oldest_unacked.is_some_and(|(seq, _)| ack >= seq) {
+    /// The weights held acknowledge up to `ack` (none held: nothing).
+    fn acked(&mut self, ack: Option<u64>) {
+        if self
+            .oldest_unacked
+            .zip(ack)
+            .is_some_and(|((seq, _), ack)| ack >= seq)
+        {
             self.oldest_unacked = None;
         }
     }
@@ -339,13 +334,10 @@ fn compute_loop(
     // the pools of the run's workers): the plan every process of the run
     // computes alike
     let plan = net::shm::Plan::for_run(cfg);
-    match plan.shortfall() {
-        Some(why) => tracing::warn!("{why}"),
-        None => tracing::info!("shared memory: {}", plan.describe()),
-    }
+    plan.say();
     let mut pool = net::ShmPool::new(plan.gradients, "this worker's gradients");
     w.set_wire(plan.gradients_dtype());
-    let mut fetcher = Fetcher::new();
+    let mut fetcher = Fetcher::default();
     let mut watch = ShmWatch::default();
     let mut shm_log = process::ShmFailureLog::default();
     let mut refetch = false;
@@ -385,15 +377,11 @@ fn compute_loop(
             w.load_parts(&parts, &live, Instant::now());
         }
         fetcher.check(&w, run);
-        if let Some(h) = w.held {
-            watch.acked(h.ack);
-        }
+        watch.acked(w.held.map(|h| h.ack));
         if watch.overdue() && pool.is_some() {
             // confirm with the server's current acknowledgements first
             fetcher.fetch(session, run, &mut w, &live);
-            if let Some(h) = w.held {
-                watch.acked(h.ack);
-            }
+            watch.acked(w.held.map(|h| h.ack));
             if watch.overdue() {
                 tracing::warn!(
                     "the server has acknowledged none of this worker's gradients sent through shared memory for {} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link from now on",
