@@ -535,7 +535,7 @@ fn workers_beyond_the_plan_under_the_memlock_limit_move_to_the_link_and_it_is_sa
         "the server did not say it\n{text}"
     );
     assert!(
-        text.contains("Sending them over the link from now on"),
+        text.contains("Sending them over the link for"),
         "no worker moved to the link\n{text}"
     );
     assert!(line_says(&p), "{p:?}");

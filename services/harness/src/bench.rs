@@ -562,11 +562,13 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
     let rt = process::runtime()?;
     rt.block_on(async move {
+        let shm = net::shm::Plan::for_run(&cfg);
         let server_session = net::open(&cfg.net, net::Role::Listen, &cfg.net.listen).await?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let opts = param_server::ServerOptions {
             config: cfg.clone(),
             run_dir: dir.clone(),
+            shm,
         };
         let server = tokio::spawn(param_server::run(server_session.clone(), opts, stop_rx));
         let run = cfg.run.name.clone();

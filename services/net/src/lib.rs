@@ -315,12 +315,30 @@ pub const CONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(60)
 /// Opens a session for `role` on `endpoint`. A connecting process retries
 /// for up to [`CONNECT_WAIT`] while nothing listens there yet.
 pub async fn open(net: &NetConfig, role: Role, endpoint: &str) -> Result<zenoh::Session> {
-    let cfg = config(net, role, endpoint)?;
+    let mut cfg = config(net, role, endpoint)?;
     let t0 = std::time::Instant::now();
     let mut said = false;
+    let mut shm = net.shared_memory;
     loop {
         match zenoh::open(cfg.clone()).await {
             Ok(s) => return Ok(s),
+            // zenoh makes a segment for each session with shared memory on
+            // (its proof to peers): with /dev/shm full, or no room under
+            // the memlock limit, the session goes over the link instead
+            Err(e) if shm && e.to_string().contains("shm segment") => {
+                tracing::warn!(
+                    "this session cannot make its shared-memory segment ({e}: /dev/shm is full, or the memlock limit is reached): everything it sends and receives goes over the link"
+                );
+                shm = false;
+                cfg = config(
+                    &NetConfig {
+                        shared_memory: false,
+                        ..net.clone()
+                    },
+                    role,
+                    endpoint,
+                )?;
+            }
             Err(e) if role == Role::Connect && t0.elapsed() < CONNECT_WAIT => {
                 if !said {
                     eprintln!(

@@ -186,12 +186,21 @@ pub struct Plan {
 /// roomiest down.
 const SLOTS: [(usize, usize); 3] = [(8, 2), (4, 1), (3, 1)];
 
+/// When no gradient pool with room for a round fits: the most gradient
+/// slots (fewer than in flight) beside these weights slots, in the most
+/// exact format that fits. The server copies each gradient out as it
+/// arrives, so a slot is free again a moment after its put; a gradient
+/// that finds none free within the worker's patience crosses the link
+/// ([`ShmPool::patient`]).
+const FEW_WEIGHTS: [usize; 2] = [3, 2];
+
 impl Plan {
     /// The plan for `demand` in a process that may lock `lockable`: both
     /// pools at the roomiest slots and the most exact format that fit the
     /// server (its pool, and each worker's pool and bookkeeping) and a
-    /// worker (its pool, and the server's); else the weights alone (one
-    /// copy for every worker: the larger saving); else nothing.
+    /// worker (its pool, and the server's); else both with a gradient pool
+    /// of fewer slots than a round sends ([`FEW_WEIGHTS`]); else the weights alone
+    /// (one copy for every worker); else nothing.
     pub fn new(demand: Demand, lockable: Lockable) -> Self {
         let mut plan = Self {
             weights: None,
@@ -202,29 +211,35 @@ impl Plan {
         if !demand.enabled {
             return plan;
         }
-        for &dtype in demand.shm_dtypes() {
-            for (w, g) in SLOTS {
-                let weights = demand.pool(dtype, w);
-                let gradients = demand.pool(dtype, demand.in_flight + g);
-                if lockable.fits(server_locks(Some(weights), Some(gradients), demand.workers))
-                    && lockable.fits(worker_locks(Some(weights), Some(gradients)))
-                {
-                    plan.weights = Some(weights);
-                    plan.gradients = Some(gradients);
-                    return plan;
-                }
-            }
-        }
-        for &dtype in demand.shm_dtypes() {
-            for (w, _) in SLOTS {
-                let weights = demand.pool(dtype, w);
-                if lockable.fits(server_locks(Some(weights), None, demand.workers))
-                    && lockable.fits(worker_locks(Some(weights), None))
-                {
-                    plan.weights = Some(weights);
-                    return plan;
-                }
-            }
+        let fits = |weights: Pool, gradients: Option<Pool>| {
+            lockable.fits(server_locks(Some(weights), gradients, demand.workers))
+                && lockable.fits(worker_locks(Some(weights), gradients))
+        };
+        let dtypes = demand.shm_dtypes();
+        // both pools, with room for a round of gradients
+        let round = dtypes.iter().flat_map(|&d| {
+            SLOTS.map(|(w, g)| {
+                (
+                    demand.pool(d, w),
+                    Some(demand.pool(d, demand.in_flight + g)),
+                )
+            })
+        });
+        // both pools, the gradients' with fewer slots than in flight
+        let few = (1..=demand.in_flight).rev().flat_map(|g| {
+            FEW_WEIGHTS.into_iter().flat_map(move |w| {
+                dtypes
+                    .iter()
+                    .map(move |&d| (demand.pool(d, w), Some(demand.pool(d, g))))
+            })
+        });
+        // the weights alone
+        let alone = dtypes
+            .iter()
+            .flat_map(|&d| SLOTS.map(|(w, _)| (demand.pool(d, w), None)));
+        if let Some((w, g)) = round.chain(few).chain(alone).find(|&(w, g)| fits(w, g)) {
+            plan.weights = Some(w);
+            plan.gradients = g;
         }
         plan
     }
@@ -336,13 +351,17 @@ impl Plan {
     }
 }
 
-/// The run's `[net]` table for a server's or worker's session: zenoh's
-/// shared memory on exactly when this process's plan puts the weights
-/// through it ([`Plan::session`]).
-pub fn session_config(cfg: &RunConfig) -> runs::NetConfig {
-    runs::NetConfig {
-        shared_memory: Plan::for_run(cfg).session(),
-        ..cfg.net.clone()
+impl Plan {
+    /// The run's `[net]` table for a server's or worker's session under
+    /// this plan: zenoh's shared memory on exactly when the weights go
+    /// through it ([`Plan::session`]). A process computes its plan once,
+    /// before it opens the session: what the session maps is locked, and
+    /// a plan computed after it would see less room than its peers'.
+    pub fn net_config(&self, cfg: &RunConfig) -> runs::NetConfig {
+        runs::NetConfig {
+            shared_memory: self.session(),
+            ..cfg.net.clone()
+        }
     }
 }
 
@@ -376,21 +395,47 @@ fn mib(bytes: u64) -> String {
 /// only for a peer on the network; zenoh's implicit optimization (which
 /// would copy every plain payload into a 16-MiB pool of its own) is off.
 #[derive(Debug)]
-pub struct ShmPool(Option<zenoh::shm::ShmProvider<zenoh::shm::PosixShmProviderBackend>>);
+pub struct ShmPool {
+    provider: Option<zenoh::shm::ShmProvider<zenoh::shm::PosixShmProviderBackend>>,
+    /// How long a message waits for a free slot ([`ShmPool::patient`]).
+    patience: std::time::Duration,
+    /// What the messages are, for the warning.
+    what: String,
+    /// Set at the first allocation that failed for another reason than a
+    /// full pool (zenoh's bookkeeping segment could not be made: a full
+    /// `/dev/shm`, the memlock limit): said once, and from then on every
+    /// message is a plain buffer.
+    broken: std::sync::atomic::AtomicBool,
+}
+
+/// How long [`ShmPool::wrap`] waits at most between tries for a free slot.
+const SLOT_POLL: std::time::Duration = std::time::Duration::from_micros(100);
 
 impl ShmPool {
+    fn made(
+        provider: Option<zenoh::shm::ShmProvider<zenoh::shm::PosixShmProviderBackend>>,
+        what: &str,
+    ) -> Self {
+        Self {
+            provider,
+            patience: std::time::Duration::ZERO,
+            what: what.to_string(),
+            broken: std::sync::atomic::AtomicBool::new(false),
+        }
+    }
+
     /// The pool of `plan` (none for `None`); `what` names its messages in
     /// the warning when the segment cannot be made.
     pub fn new(plan: Option<Pool>, what: &str) -> Self {
         use zenoh::Wait;
         let Some(pool) = plan else {
-            return Self(None);
+            return Self::none();
         };
         match zenoh::shm::ShmProviderBuilder::default_backend(pool.bytes as usize).wait() {
-            Ok(p) => Self(Some(p)),
+            Ok(p) => Self::made(Some(p), what),
             Err(e) => {
                 tracing::warn!("no shared memory for {what} ({e}): they go over the link");
-                Self(None)
+                Self::none()
             }
         }
     }
@@ -400,7 +445,7 @@ impl ShmPool {
     /// false).
     pub fn with_room(enabled: bool, message_bytes: usize, messages: usize, what: &str) -> Self {
         if !enabled {
-            return Self(None);
+            return Self::none();
         }
         let bytes = pages((message_bytes as u64 + CHUNK_ROOM) * messages.max(1) as u64 + POOL_ROOM);
         Self::new(
@@ -416,12 +461,20 @@ impl ShmPool {
 
     /// No pool: everything is a plain buffer.
     pub fn none() -> Self {
-        Self(None)
+        Self::made(None, "")
     }
 
-    /// Whether a segment was made.
+    /// This pool, waiting up to `patience` for a slot to come free before
+    /// a message goes into a plain buffer: a same-host reader frees its
+    /// slot a moment after it reads it, and a wait costs the sender no
+    /// CPU, where a copy over the link costs both ends some.
+    pub fn patient(self, patience: std::time::Duration) -> Self {
+        Self { patience, ..self }
+    }
+
+    /// Whether a segment was made (and no allocation broke it).
     pub fn is_some(&self) -> bool {
-        self.0.is_some()
+        self.provider.is_some() && !self.broken.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// `bytes` in a shared-memory buffer when one is free (old buffers are
@@ -432,21 +485,54 @@ impl ShmPool {
 
     /// The concatenation of `parts`, written once, as [`ShmPool::wrap`].
     pub fn wrap_parts(&self, parts: &[&[u8]]) -> zenoh::bytes::ZBytes {
-        use zenoh::shm::GarbageCollect;
-        use zenoh::Wait;
         let len: usize = parts.iter().map(|p| p.len()).sum();
-        if let Some(p) = &self.0 {
-            if let Ok(mut buf) = p.alloc(len).with_policy::<GarbageCollect>().wait() {
-                let out: &mut [u8] = &mut buf;
-                let mut at = 0;
-                for part in parts {
-                    out[at..at + part.len()].copy_from_slice(part);
-                    at += part.len();
-                }
-                return zenoh::bytes::ZBytes::from(buf);
+        if let Some(mut buf) = self.alloc(len) {
+            let out: &mut [u8] = &mut buf;
+            let mut at = 0;
+            for part in parts {
+                out[at..at + part.len()].copy_from_slice(part);
+                at += part.len();
             }
+            return zenoh::bytes::ZBytes::from(buf);
         }
         zenoh::bytes::ZBytes::from(parts.concat())
+    }
+
+    /// A buffer of `len` bytes: at once, or within the patience while the
+    /// pool is full; `None` past it, or when the pool cannot allocate at
+    /// all (said once).
+    fn alloc(&self, len: usize) -> Option<zenoh::shm::ZShmMut> {
+        use std::sync::atomic::Ordering;
+        use zenoh::shm::{GarbageCollect, ZAllocError, ZLayoutAllocError};
+        use zenoh::Wait;
+        let p = self.provider.as_ref()?;
+        if self.broken.load(Ordering::Relaxed) {
+            return None;
+        }
+        let t0 = std::time::Instant::now();
+        loop {
+            match p.alloc(len).with_policy::<GarbageCollect>().wait() {
+                Ok(buf) => return Some(buf),
+                Err(ZLayoutAllocError::Alloc(
+                    ZAllocError::OutOfMemory | ZAllocError::NeedDefragment,
+                )) => {
+                    let left = self.patience.saturating_sub(t0.elapsed());
+                    if left.is_zero() {
+                        return None;
+                    }
+                    std::thread::sleep(left.min(SLOT_POLL));
+                }
+                Err(e) => {
+                    if !self.broken.swap(true, Ordering::Relaxed) {
+                        tracing::warn!(
+                            "shared memory for {} failed ({e}; zenoh's bookkeeping segment could not be made: a full /dev/shm, or the memlock limit): they go over the link from now on",
+                            self.what
+                        );
+                    }
+                    return None;
+                }
+            }
+        }
     }
 }
 
@@ -528,20 +614,47 @@ mod tests {
         let p = Plan::new(demand(3, 1), user);
         assert_eq!(p.weights.unwrap().dtype, Dtype::Bf16, "{p:?}");
         assert!(p.gradients.is_some(), "{p:?}");
-        // 3 workers of 8 walkers: the weights alone, in f32, and the
-        // gradients over the link in bf16
-        let p = Plan::new(demand(3, 8), user);
-        assert_eq!(p.weights.unwrap().dtype, Dtype::F32, "{p:?}");
-        assert!(p.gradients.is_none(), "{p:?}");
-        assert_eq!(p.gradients_dtype(), Dtype::Bf16);
+        // 4 workers of 8 walkers: both pools, the gradients' with fewer
+        // slots than a round sends
+        let p = Plan::new(demand(4, 8), user);
+        let g = p.gradients.unwrap();
+        assert!(g.slots < 8 && p.weights.is_some(), "{p:?}");
         let why = p.shortfall().unwrap();
-        for part in [
-            "8.0 MiB",
-            "ulimit -l",
-            "net.shared_memory = false",
-            "gradients over the link",
-        ] {
+        for part in ["8.0 MiB", "ulimit -l", "net.shared_memory = false"] {
             assert!(why.contains(part), "{why}");
+        }
+        // 8 workers of 8 walkers: the weights alone, and the gradients over
+        // the link in bf16
+        let p = Plan::new(demand(8, 8), user);
+        assert!(p.weights.is_some() && p.gradients.is_none(), "{p:?}");
+        assert_eq!(p.gradients_dtype(), Dtype::Bf16);
+        assert!(p.shortfall().unwrap().contains("gradients over the link"));
+    }
+
+    #[test]
+    fn a_gradient_pool_smaller_than_a_round_comes_only_when_no_roomier_one_fits() {
+        for limit in [4 * MIB, 8 * MIB, 12 * MIB, 16 * MIB, 32 * MIB] {
+            for workers in 1..=8 {
+                for in_flight in [1, 2, 8, 16] {
+                    let d = demand(workers, in_flight);
+                    let p = Plan::new(d, Lockable::Bytes(limit));
+                    let Some(g) = p.gradients else { continue };
+                    if g.slots > in_flight {
+                        continue;
+                    }
+                    // no pool with room for a round fits, in any format
+                    for &dtype in d.shm_dtypes() {
+                        for (w, extra) in SLOTS {
+                            let (wp, gp) = (d.pool(dtype, w), d.pool(dtype, in_flight + extra));
+                            assert!(
+                                server_locks(Some(wp), Some(gp), workers) > limit
+                                    || worker_locks(Some(wp), Some(gp)) > limit,
+                                "{p:?}"
+                            );
+                        }
+                    }
+                }
+            }
         }
     }
 

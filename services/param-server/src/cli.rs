@@ -34,6 +34,11 @@ pub struct Args {
     /// anyone who reaches the port can join, steer or stop the run.
     #[arg(long)]
     pub insecure: bool,
+    /// Pass nothing through zenoh's shared memory (sets
+    /// net.shared_memory = false): for a process that shares a host, or an
+    /// IPC namespace, with peers it must not share memory with.
+    #[arg(long)]
+    pub no_shared_memory: bool,
 }
 
 /// The configuration `args` select (`runs::select_config`, then the
@@ -51,6 +56,7 @@ fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
         listen: args.listen.clone(),
         run: args.run.clone(),
         zenoh_config: args.zenoh_config.clone(),
+        no_shared_memory: args.no_shared_memory,
         insecure: args.insecure,
         ..Default::default()
     }
@@ -76,12 +82,8 @@ pub fn main_with(args: Args) -> Result<()> {
         // handler, which replaces its default action for good
         #[cfg(target_os = "linux")]
         let _xfsz = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(25));
-        let session = net::open(
-            &net::shm::session_config(&cfg),
-            net::Role::Listen,
-            &cfg.net.listen,
-        )
-        .await?;
+        let shm = net::shm::Plan::for_run(&cfg);
+        let session = net::open(&shm.net_config(&cfg), net::Role::Listen, &cfg.net.listen).await?;
         if !from_dir {
             // the run directory records the configuration it was started
             // with (once it could start with it), unless a server of the
@@ -95,6 +97,7 @@ pub fn main_with(args: Args) -> Result<()> {
             crate::ServerOptions {
                 config: cfg,
                 run_dir: dir.path().to_path_buf(),
+                shm,
             },
             shutdown,
         )

@@ -54,6 +54,10 @@ pub struct ServerOptions {
     /// The run directory (`runs/<run>`): checkpoints, metrics, model. Its
     /// `config.toml` is the caller's to write (the server never rewrites it).
     pub run_dir: PathBuf,
+    /// What goes through shared memory: `net::shm::Plan::for_run` of the
+    /// config, computed before the session opened (its session's
+    /// `net_config`).
+    pub shm: net::shm::Plan,
 }
 
 /// Runs the parameter server until the training cycle completes or
@@ -88,7 +92,7 @@ pub async fn run(
     // map it (one copy for every subscriber), in a pool sized with the
     // workers' pools to the memlock limit (`net::shm::Plan`), else they
     // are a plain buffer
-    let plan = net::shm::Plan::for_run(&cfg);
+    let plan = opts.shm;
     plan.say();
     let shm = net::ShmPool::new(plan.weights, "the weights");
     let wire = plan.weights_dtype();

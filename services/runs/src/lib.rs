@@ -90,6 +90,8 @@ pub struct Overrides {
     pub zenoh_config: Option<String>,
     /// `--insecure`: sets `net.insecure`.
     pub insecure: bool,
+    /// `--no-shared-memory`: sets `net.shared_memory` false.
+    pub no_shared_memory: bool,
     /// `--workers`: `train.workers`.
     pub workers: Option<usize>,
     /// `--walkers`: `train.walkers_per_worker`.
@@ -115,6 +117,9 @@ impl Overrides {
         }
         if let Some(z) = &self.zenoh_config {
             cfg.net.zenoh_config = Some(z.clone());
+        }
+        if self.no_shared_memory {
+            cfg.net.shared_memory = false;
         }
         if self.insecure {
             cfg.net.insecure = true;

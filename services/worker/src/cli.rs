@@ -33,6 +33,11 @@ pub struct Args {
     /// A zenoh config file (JSON5) for TLS or authentication.
     #[arg(long)]
     pub zenoh_config: Option<String>,
+    /// Pass nothing through zenoh's shared memory (sets
+    /// net.shared_memory = false): for a process that shares a host, or an
+    /// IPC namespace, with peers it must not share memory with.
+    #[arg(long)]
+    pub no_shared_memory: bool,
 }
 
 /// Runs a worker with already-parsed arguments until told to stop or signalled.
@@ -48,6 +53,7 @@ pub fn main_with(args: Args) -> Result<()> {
         connect: args.connect.clone(),
         run: args.run.clone(),
         zenoh_config: args.zenoh_config.clone(),
+        no_shared_memory: args.no_shared_memory,
         ..Default::default()
     }
     .apply(&mut cfg)
@@ -58,18 +64,16 @@ pub fn main_with(args: Args) -> Result<()> {
     }
     let rt = process::runtime()?;
     rt.block_on(async move {
-        let session = net::open(
-            &net::shm::session_config(&cfg),
-            net::Role::Connect,
-            &cfg.net.connect,
-        )
-        .await?;
+        let shm = net::shm::Plan::for_run(&cfg);
+        let session =
+            net::open(&shm.net_config(&cfg), net::Role::Connect, &cfg.net.connect).await?;
         let rx = process::shutdown_on_signal();
         let s = crate::run(
             session.clone(),
             crate::WorkerOptions {
                 config: cfg,
                 id: id.clone(),
+                shm,
             },
             rx,
         )

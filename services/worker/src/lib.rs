@@ -15,7 +15,7 @@ use proto::{keys, Control};
 use runs::RunConfig;
 use tokio::sync::watch;
 
-use a3c::worker::{LiveServers, Mailbox, Message, WorkerState};
+use a3c::worker::{HeldWeights, LiveServers, Mailbox, Message, WorkerState};
 pub use a3c::WorkerSummary;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
@@ -29,6 +29,10 @@ pub struct WorkerOptions {
     pub config: RunConfig,
     /// This worker's id (a key chunk).
     pub id: String,
+    /// What goes through shared memory: `net::shm::Plan::for_run` of the
+    /// config, computed before the session opened (its session's
+    /// `net_config`).
+    pub shm: net::shm::Plan,
 }
 
 /// The largest control message a worker parses.
@@ -194,10 +198,25 @@ pub const NO_WEIGHTS_WARN: Duration = Duration::from_secs(5);
 /// How often the "no weights" warning repeats while it lasts.
 pub const NO_WEIGHTS_AGAIN: Duration = Duration::from_secs(30);
 /// A gradient sent through shared memory that no weights acknowledge
-/// after this long (the weights fetched then do not either) sends this
-/// worker's gradients over the link from then on: the server could not
-/// read them (its memlock limit, or a buffer whose watchdog fired).
+/// after this long, while the weights move on without it (and the weights
+/// fetched then do not acknowledge it either), sends this worker's
+/// gradients over the link for [`SHM_RETRY`]: the server could not read
+/// them (its memlock limit, or a buffer whose watchdog fired).
 pub const SHM_UNACKED: Duration = Duration::from_secs(3);
+/// ... and after this long even when the weights have not moved on (a
+/// server that applies nothing else: its only worker's gradients are
+/// unreadable, or it is held up, as while another worker's link is cut).
+pub const SHM_UNACKED_ANYWAY: Duration = Duration::from_secs(15);
+/// How long a worker's gradients go over the link once the server could
+/// not read them through shared memory, before it tries again.
+pub const SHM_RETRY: Duration = Duration::from_secs(30);
+
+/// How long a gradient waits for a free slot of this worker's pool before
+/// it goes over the link instead: the server frees a slot as soon as it
+/// has copied the gradient out, which a busy host delays by a scheduling
+/// quantum or two, and a gradient over the link costs both ends about
+/// three times the CPU of one through shared memory (docs/RESULTS.md).
+pub const SLOT_PATIENCE: Duration = Duration::from_millis(5);
 
 /// The weights fetches of one worker: what came back, and when it last
 /// held weights, for the warnings.
@@ -215,7 +234,15 @@ struct Fetcher {
 impl Fetcher {
     /// Queries the weights of the live server and loads them; counts a
     /// fetch that brings none, and keeps the server's reason.
-    fn fetch(&mut self, session: &Session, run: &str, w: &mut WorkerState, live: &LiveServers) {
+    /// Returns whether the server answered (weights or an error).
+    fn fetch(
+        &mut self,
+        session: &Session,
+        run: &str,
+        w: &mut WorkerState,
+        live: &LiveServers,
+    ) -> bool {
+        let mut answered = false;
         let mut loaded = false;
         let mut why = None;
         // a server that has not started the run yet says so: not a failure
@@ -227,6 +254,7 @@ impl Fetcher {
         {
             Ok(replies) => {
                 while let Ok(reply) = replies.recv() {
+                    answered = true;
                     match reply.result() {
                         Ok(sample) => {
                             loaded |=
@@ -251,6 +279,7 @@ impl Fetcher {
             self.empty += 1;
             self.why = why.unwrap_or_else(|| "no reply".into());
         }
+        answered
     }
 
     /// Warns when this worker has been alive beside a live server for
@@ -286,30 +315,59 @@ impl Fetcher {
 /// acknowledged yet.
 #[derive(Debug, Default)]
 struct ShmWatch {
-    oldest_unacked: Option<(u64, Instant)>,
+    oldest_unacked: Option<Unacked>,
+}
+
+/// A gradient sent through shared memory that no weights held acknowledge
+/// yet.
+#[derive(Debug, Clone, Copy)]
+struct Unacked {
+    seq: u64,
+    at: Instant,
+    /// The weights it was computed on.
+    incarnation: u64,
+    version: u64,
 }
 
 impl ShmWatch {
-    /// A gradient `seq` went out through shared memory.
-    fn sent(&mut self, seq: u64) {
-        self.oldest_unacked.get_or_insert((seq, Instant::now()));
+    /// A gradient `seq`, computed on `held`, went out through shared
+    /// memory.
+    fn sent(&mut self, seq: u64, held: Option<HeldWeights>) {
+        self.oldest_unacked.get_or_insert(Unacked {
+            seq,
+            at: Instant::now(),
+            incarnation: held.map_or(0, |h| h.incarnation),
+            version: held.map_or(0, |h| h.version),
+        });
     }
 
-    /// The weights held acknowledge up to `ack` (none held: nothing).
-    fn acked(&mut self, ack: Option<u64>) {
-        if self
-            .oldest_unacked
-            .zip(ack)
-            .is_some_and(|((seq, _), ack)| ack >= seq)
-        {
-            self.oldest_unacked = None;
+    /// The weights held acknowledge up to their `ack` (none held:
+    /// nothing). Weights of another incarnation clear the watch: what went
+    /// to a server that is gone says nothing of shared memory.
+    fn acked(&mut self, held: Option<HeldWeights>) {
+        if let (Some(u), Some(h)) = (self.oldest_unacked, held) {
+            if h.ack >= u.seq || h.incarnation != u.incarnation {
+                self.oldest_unacked = None;
+            }
         }
     }
 
-    /// Whether a gradient has waited longer than [`SHM_UNACKED`].
-    fn overdue(&self) -> bool {
+    /// How long the oldest unacknowledged gradient has waited.
+    fn waited(&self) -> Duration {
         self.oldest_unacked
-            .is_some_and(|(_, at)| at.elapsed() >= SHM_UNACKED)
+            .map_or(Duration::ZERO, |u| u.at.elapsed())
+    }
+
+    /// Whether the server cannot read this worker's gradients: one has
+    /// waited [`SHM_UNACKED`] while the weights held moved on without it
+    /// (the server applies others' gradients), or [`SHM_UNACKED_ANYWAY`]
+    /// whatever they did.
+    fn overdue(&self, held: Option<HeldWeights>) -> bool {
+        self.oldest_unacked.is_some_and(|u| {
+            let waited = u.at.elapsed();
+            let moved_on = held.is_some_and(|h| h.version > u.version);
+            (waited >= SHM_UNACKED && moved_on) || waited >= SHM_UNACKED_ANYWAY
+        })
     }
 }
 
@@ -332,13 +390,16 @@ fn compute_loop(
     // room for every gradient in flight and the one being written, when
     // the memlock limit holds it beside the server's pool (and the server
     // the pools of the run's workers): the plan every process of the run
-    // computes alike
-    let plan = net::shm::Plan::for_run(cfg);
+    // computes alike (before its session opened)
+    let plan = opts.shm;
     plan.say();
-    let mut pool = net::ShmPool::new(plan.gradients, "this worker's gradients");
+    let mut pool =
+        net::ShmPool::new(plan.gradients, "this worker's gradients").patient(SLOT_PATIENCE);
     w.set_wire(plan.gradients_dtype());
     let mut fetcher = Fetcher::default();
     let mut watch = ShmWatch::default();
+    // the pool set aside while the server cannot read it, and since when
+    let mut parked: Option<(net::ShmPool, Instant)> = None;
     let mut shm_log = process::ShmFailureLog::default();
     let mut refetch = false;
     while !stop.load(Ordering::SeqCst) {
@@ -377,17 +438,38 @@ fn compute_loop(
             w.load_parts(&parts, &live, Instant::now());
         }
         fetcher.check(&w, run);
-        watch.acked(w.held.map(|h| h.ack));
-        if watch.overdue() && pool.is_some() {
-            // confirm with the server's current acknowledgements first
-            fetcher.fetch(session, run, &mut w, &live);
-            watch.acked(w.held.map(|h| h.ack));
-            if watch.overdue() {
+        if parked
+            .as_ref()
+            .is_some_and(|(_, at)| at.elapsed() >= SHM_RETRY)
+        {
+            // a server that could not read them may by now (it restarted,
+            // or whatever held it up is over)
+            if let Some((p, _)) = parked.take() {
+                tracing::info!("trying shared memory for this worker's gradients again");
+                pool = p;
+                w.set_wire(plan.gradients_dtype());
+                watch = ShmWatch::default();
+            }
+        }
+        watch.acked(w.held);
+        if watch.overdue(w.held) && pool.is_some() {
+            // confirm with the server's current acknowledgements first; a
+            // server that does not answer is cut off, link and all: what
+            // was sent meanwhile is lost, and says nothing of shared memory
+            if !fetcher.fetch(session, run, &mut w, &live) {
+                watch = ShmWatch::default();
+            }
+            watch.acked(w.held);
+            if watch.overdue(w.held) {
                 tracing::warn!(
-                    "the server has acknowledged none of this worker's gradients sent through shared memory for {} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link from now on",
-                    SHM_UNACKED.as_secs()
+                    "the server has acknowledged none of this worker's gradients sent through shared memory for {:.0} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link for {} s, then trying shared memory again",
+                    watch.waited().as_secs_f64(),
+                    SHM_RETRY.as_secs()
                 );
-                pool = net::ShmPool::none();
+                parked = Some((
+                    std::mem::replace(&mut pool, net::ShmPool::none()),
+                    Instant::now(),
+                ));
                 w.set_wire(plan.demand.link_dtype());
                 watch = ShmWatch::default();
             }
@@ -416,7 +498,7 @@ fn compute_loop(
         };
         if shm_sent {
             // the round went out through shared memory, up to its last seq
-            watch.sent(w.last_seq());
+            watch.sent(w.last_seq(), w.held);
         }
         if w.summary.gradients.is_multiple_of(500) {
             tracing::info!(
