@@ -5,4 +5,5 @@
 mod cluster;
 mod flood;
 mod shm;
+mod trust;
 mod util;

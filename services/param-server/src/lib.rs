@@ -293,9 +293,11 @@ impl Declared {
                 if !episode && net::shm::is_shared(s.payload()) {
                     counts.shm_gradients.fetch_add(1, Ordering::Relaxed);
                 }
-                // zenoh's buffer itself (in shared memory when the sender is
-                // on this host): read in place by the learner, never copied here
-                let bytes = Wire(s.payload().clone());
+                // copied out of shared memory here, before anything reads
+                // it: its sender can still write the segment, so every check
+                // and the step see this private copy; and the sender's slot
+                // is free again as soon as this returns
+                let bytes = Wire(net::shm::plain(s.payload()));
                 inbox.push(if episode {
                     Inbound::Episode(id.to_string(), bytes)
                 } else {
@@ -451,8 +453,9 @@ impl Current {
     }
 }
 
-/// A payload as zenoh delivered it (one contiguous buffer, or fragments
-/// that `to_bytes` joins), held by the inbox until the learner reads it.
+/// A payload as zenoh delivered it over the link (one contiguous buffer,
+/// or fragments that `to_bytes` joins), or a private copy of one that came
+/// in shared memory, held by the inbox until the learner reads it.
 #[derive(Debug, Clone)]
 pub struct Wire(pub ZBytes);
 
