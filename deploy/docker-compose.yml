@@ -1,7 +1,12 @@
-# biped-a3c as a cluster: one param-server and N workers, closed by default:
-# a password per role and access control by role, default deny
+# biped-a3c as a cluster on one host: one param-server and N workers, closed
+# by default: a password per role and access control by role, default deny
 # (deploy/zenoh/server.json5), over TCP (zenoh 1.10's encrypted links fail a
-# cluster: see deploy/zenoh/README.md).
+# cluster: see deploy/zenoh/README.md). The workers join the server's IPC
+# namespace, so the weights and gradients pass through shared memory in
+# pools sized to the containers' memlock limit; only small descriptors cross
+# TCP. For workers that must not share memory with the server, add the
+# tcp/ file: -f deploy/docker-compose.yml -f deploy/docker-compose.tcp.yml
+# (docs/cluster.md, "Shared memory or TCP").
 #
 #   deploy/zenoh/make-certs                              # once, from the repository: the secrets (git-ignored)
 #   deploy/build-image                                   # the image, FROM scratch
@@ -36,6 +41,7 @@ services:
               "--run-dir", "/runs/cluster"]
     volumes:
       - runs:/runs                  # run directory: metrics, checkpoints, model
+      - shm:/dev/shm                # shared with the workers: see the top of this file
       - ../configs:/configs:ro
       - ./zenoh/server.json5:/deploy/zenoh/server.json5:ro
       - ${BIPED_SECRETS:-./zenoh/certs}/ca.pem:/deploy/zenoh/certs/ca.pem:ro
@@ -66,6 +72,7 @@ services:
     command: ["worker", "--config", "/configs/${BIPED_CONFIG:-cluster.toml}",
               "--zenoh-config", "deploy/zenoh/certs/worker.json5"]
     volumes:
+      - shm:/dev/shm                # the server's: see the top of this file
       - ../configs:/configs:ro
       - ${BIPED_SECRETS:-./zenoh/certs}/ca.pem:/deploy/zenoh/certs/ca.pem:ro
       - ${BIPED_SECRETS:-./zenoh/certs}/worker.pem:/deploy/zenoh/certs/worker.pem:ro
@@ -85,3 +92,8 @@ services:
 
 volumes:
   runs:
+  # /dev/shm of the server and the workers: one tmpfs, bounded, owned by the
+  # containers' user; it outlives a restart of any one container, so a
+  # restarted server shares memory with the workers again
+  shm:
+    driver_opts: { type: tmpfs, device: tmpfs, o: "size=256m,uid=10001,gid=10001,mode=0700" }

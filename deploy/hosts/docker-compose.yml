@@ -44,7 +44,7 @@ x-worker: &worker
   <<: *hardening
   # the router of the worker's own host: `router` on its network
   command: ["worker", "--config", "/configs/cluster.toml", "--connect", "tcp/router:7448",
-            "--zenoh-config", "deploy/zenoh/certs/worker.json5"]
+            "--zenoh-config", "deploy/zenoh/certs/worker.json5", "--no-shared-memory"]
   volumes:
     - ../../configs:/configs:ro
     - ${BIPED_SECRETS:-../zenoh/certs}/ca.pem:/deploy/zenoh/certs/ca.pem:ro
@@ -58,7 +58,7 @@ services:
     image: *image
     <<: *hardening
     command: ["param-server", "--config", "/configs/cluster.toml", "--run-dir", "/runs/hosts",
-              "--listen", "quic/0.0.0.0:7447"]
+              "--listen", "quic/0.0.0.0:7447", "--no-shared-memory"]
     networks: [wan]
     volumes:
       - ${BIPED_RUNS:-runs}:/runs

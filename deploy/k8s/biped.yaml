@@ -50,7 +50,7 @@ spec:
           imagePullPolicy: IfNotPresent
           workingDir: /                      # the zenoh configs name deploy/zenoh/... from here
           args: ["param-server", "--config", "/configs/cluster.toml", "--run-dir", "/runs/cluster",
-                 "--listen", "quic/0.0.0.0:7447"]
+                 "--listen", "quic/0.0.0.0:7447", "--no-shared-memory"]
           ports:
             - { name: zenoh-quic, containerPort: 7447, protocol: UDP }
           securityContext:
@@ -179,7 +179,7 @@ spec:
           workingDir: /
           # the worker retries its connection: no ordering against the router
           args: ["worker", "--config", "/configs/cluster.toml", "--connect", "tcp/router:7448",
-                 "--zenoh-config", "deploy/zenoh/certs/worker.json5"]
+                 "--zenoh-config", "deploy/zenoh/certs/worker.json5", "--no-shared-memory"]
           securityContext:
             readOnlyRootFilesystem: true
             allowPrivilegeEscalation: false

@@ -30,7 +30,7 @@ services:
   param-server:
     <<: *hardening
     command: ["param-server", "--config", "/configs/cluster.toml", "--run-dir", "/runs/cluster",
-              "--listen", "quic/0.0.0.0:7447"]
+              "--listen", "quic/0.0.0.0:7447", "--no-shared-memory"]
     stop_grace_period: 20s
     networks: [wan]
     volumes:
@@ -79,7 +79,7 @@ services:
     # node-local routing, so a worker may reach another node's router; the
     # worker retries until one answers (no depends_on: swarm ignores it)
     command: ["worker", "--config", "/configs/cluster.toml", "--connect", "tcp/router:7448",
-              "--zenoh-config", "deploy/zenoh/certs/worker.json5"]
+              "--zenoh-config", "deploy/zenoh/certs/worker.json5", "--no-shared-memory"]
     networks: [wan]
     configs:
       - { source: cluster-toml, target: /configs/cluster.toml, uid: "10001", gid: "10001", mode: 0444 }
