@@ -406,7 +406,17 @@ pub struct ShmPool {
     /// `/dev/shm`, the memlock limit): said once, and from then on every
     /// message is a plain buffer.
     broken: std::sync::atomic::AtomicBool,
+    /// Messages in a row that waited out the patience: from
+    /// [`STARVED_AFTER`] on, the next ones take a free slot or a plain
+    /// buffer at once, until one finds a slot free (a slot a peer never
+    /// released, as a buffer lost with a broken link, must not cost every
+    /// later message the wait).
+    timed_out: std::sync::atomic::AtomicU32,
 }
+
+/// Messages in a row whose wait for a slot ran out before a pool stops
+/// waiting ([`ShmPool::patient`]).
+const STARVED_AFTER: u32 = 3;
 
 /// How long [`ShmPool::wrap`] waits at most between tries for a free slot.
 const SLOT_POLL: std::time::Duration = std::time::Duration::from_micros(100);
@@ -421,6 +431,7 @@ impl ShmPool {
             patience: std::time::Duration::ZERO,
             what: what.to_string(),
             broken: std::sync::atomic::AtomicBool::new(false),
+            timed_out: std::sync::atomic::AtomicU32::new(0),
         }
     }
 
@@ -467,7 +478,9 @@ impl ShmPool {
     /// This pool, waiting up to `patience` for a slot to come free before
     /// a message goes into a plain buffer: a same-host reader frees its
     /// slot a moment after it reads it, and a wait costs the sender no
-    /// CPU, where a copy over the link costs both ends some.
+    /// CPU, where a copy over the link costs both ends some. After
+    /// [`STARVED_AFTER`] waits in a row ran out, messages wait no more
+    /// until one finds a slot free.
     pub fn patient(self, patience: std::time::Duration) -> Self {
         Self { patience, ..self }
     }
@@ -510,14 +523,25 @@ impl ShmPool {
             return None;
         }
         let t0 = std::time::Instant::now();
+        let patience = if self.timed_out.load(Ordering::Relaxed) >= STARVED_AFTER {
+            std::time::Duration::ZERO
+        } else {
+            self.patience
+        };
         loop {
             match p.alloc(len).with_policy::<GarbageCollect>().wait() {
-                Ok(buf) => return Some(buf),
+                Ok(buf) => {
+                    self.timed_out.store(0, Ordering::Relaxed);
+                    return Some(buf);
+                }
                 Err(ZLayoutAllocError::Alloc(
                     ZAllocError::OutOfMemory | ZAllocError::NeedDefragment,
                 )) => {
-                    let left = self.patience.saturating_sub(t0.elapsed());
+                    let left = patience.saturating_sub(t0.elapsed());
                     if left.is_zero() {
+                        if !patience.is_zero() {
+                            self.timed_out.fetch_add(1, Ordering::Relaxed);
+                        }
                         return None;
                     }
                     std::thread::sleep(left.min(SLOT_POLL));
@@ -718,5 +742,32 @@ mod tests {
             assert!(!is_shared(&plain(&held[0])));
             assert_eq!(plain(&held[0]).to_bytes(), &message[..]);
         }
+        // a patient pool stops waiting for a slot that never comes free,
+        // and waits again once one does
+        let pool = d.pool(Dtype::F32, 1);
+        let shm = ShmPool::new(Some(pool), "the test's messages")
+            .patient(std::time::Duration::from_millis(500));
+        let message = vec![7u8; pool.message_bytes];
+        let held = shm.wrap(&message);
+        assert!(is_shared(&held));
+        for _ in 0..STARVED_AFTER {
+            let t0 = std::time::Instant::now();
+            assert!(!is_shared(&shm.wrap(&message)));
+            assert!(t0.elapsed() >= std::time::Duration::from_millis(500));
+        }
+        assert_eq!(
+            shm.timed_out.load(std::sync::atomic::Ordering::Relaxed),
+            STARVED_AFTER
+        );
+        let t0 = std::time::Instant::now();
+        assert!(!is_shared(&shm.wrap(&message)));
+        assert!(
+            t0.elapsed() < std::time::Duration::from_millis(500),
+            "{:?}",
+            t0.elapsed()
+        );
+        drop(held);
+        assert!(is_shared(&shm.wrap(&message)));
+        assert_eq!(shm.timed_out.load(std::sync::atomic::Ordering::Relaxed), 0);
     }
 }

@@ -332,10 +332,10 @@ struct Unacked {
 impl ShmWatch {
     /// A gradient `seq`, computed on `held`, went out through shared
     /// memory.
-    fn sent(&mut self, seq: u64, held: Option<HeldWeights>) {
+    fn sent(&mut self, seq: u64, held: Option<HeldWeights>, now: Instant) {
         self.oldest_unacked.get_or_insert(Unacked {
             seq,
-            at: Instant::now(),
+            at: now,
             incarnation: held.map_or(0, |h| h.incarnation),
             version: held.map_or(0, |h| h.version),
         });
@@ -353,18 +353,18 @@ impl ShmWatch {
     }
 
     /// How long the oldest unacknowledged gradient has waited.
-    fn waited(&self) -> Duration {
+    fn waited(&self, now: Instant) -> Duration {
         self.oldest_unacked
-            .map_or(Duration::ZERO, |u| u.at.elapsed())
+            .map_or(Duration::ZERO, |u| now.saturating_duration_since(u.at))
     }
 
     /// Whether the server cannot read this worker's gradients: one has
     /// waited [`SHM_UNACKED`] while the weights held moved on without it
     /// (the server applies others' gradients), or [`SHM_UNACKED_ANYWAY`]
     /// whatever they did.
-    fn overdue(&self, held: Option<HeldWeights>) -> bool {
+    fn overdue(&self, held: Option<HeldWeights>, now: Instant) -> bool {
         self.oldest_unacked.is_some_and(|u| {
-            let waited = u.at.elapsed();
+            let waited = now.saturating_duration_since(u.at);
             let moved_on = held.is_some_and(|h| h.version > u.version);
             (waited >= SHM_UNACKED && moved_on) || waited >= SHM_UNACKED_ANYWAY
         })
@@ -400,6 +400,8 @@ fn compute_loop(
     let mut watch = ShmWatch::default();
     // the pool set aside while the server cannot read it, and since when
     let mut parked: Option<(net::ShmPool, Instant)> = None;
+    // whether this worker has joined a server before (a rejoin renews its pool)
+    let mut joined = false;
     let mut shm_log = process::ShmFailureLog::default();
     let mut refetch = false;
     while !stop.load(Ordering::SeqCst) {
@@ -426,6 +428,22 @@ fn compute_loop(
             was_alive = true;
             w.forget();
             watch = ShmWatch::default();
+            if joined && plan.gradients.is_some() {
+                // a fresh pool: a server that died holding one of its
+                // buffers (or a link that broke with one in flight) never
+                // gives that slot back. The old segment goes first, so the
+                // new one fits the same memlock limit
+                parked = None;
+                drop(std::mem::replace(&mut pool, net::ShmPool::none()));
+                pool = net::ShmPool::new(plan.gradients, "this worker's gradients")
+                    .patient(SLOT_PATIENCE);
+                w.set_wire(if pool.is_some() {
+                    plan.gradients_dtype()
+                } else {
+                    plan.demand.link_dtype()
+                });
+            }
+            joined = true;
             fetcher.fetch(session, run, &mut w, &live);
         } else if refetch {
             // a broadcast that never came (dropped, or a shared-memory
@@ -452,7 +470,7 @@ fn compute_loop(
             }
         }
         watch.acked(w.held);
-        if watch.overdue(w.held) && pool.is_some() {
+        if watch.overdue(w.held, Instant::now()) && pool.is_some() {
             // confirm with the server's current acknowledgements first; a
             // server that does not answer is cut off, link and all: what
             // was sent meanwhile is lost, and says nothing of shared memory
@@ -460,10 +478,10 @@ fn compute_loop(
                 watch = ShmWatch::default();
             }
             watch.acked(w.held);
-            if watch.overdue(w.held) {
+            if watch.overdue(w.held, Instant::now()) {
                 tracing::warn!(
                     "the server has acknowledged none of this worker's gradients sent through shared memory for {:.0} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link for {} s, then trying shared memory again",
-                    watch.waited().as_secs_f64(),
+                    watch.waited(Instant::now()).as_secs_f64(),
                     SHM_RETRY.as_secs()
                 );
                 parked = Some((
@@ -498,7 +516,7 @@ fn compute_loop(
         };
         if shm_sent {
             // the round went out through shared memory, up to its last seq
-            watch.sent(w.last_seq(), w.held);
+            watch.sent(w.last_seq(), w.held, Instant::now());
         }
         if w.summary.gradients.is_multiple_of(500) {
             tracing::info!(
@@ -532,4 +550,55 @@ fn compute_loop(
         }
     }
     Ok(w.summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn held(incarnation: u64, version: u64, ack: u64) -> Option<HeldWeights> {
+        Some(HeldWeights {
+            version,
+            incarnation,
+            ack,
+        })
+    }
+
+    const S: Duration = Duration::from_secs(1);
+
+    #[test]
+    fn an_unacknowledged_gradient_is_overdue_only_once_the_weights_move_on_without_it() {
+        let t0 = Instant::now();
+        let mut w = ShmWatch::default();
+        w.sent(5, held(1, 100, 4), t0);
+        // the weights have not moved: a server held up, not one that
+        // cannot read this worker
+        assert!(!w.overdue(held(1, 100, 4), t0 + 10 * S));
+        // they moved on without seq 5: before SHM_UNACKED no, after yes
+        assert!(!w.overdue(held(1, 130, 4), t0 + SHM_UNACKED - S));
+        assert!(w.overdue(held(1, 130, 4), t0 + SHM_UNACKED));
+        // and after SHM_UNACKED_ANYWAY whatever the weights did
+        assert!(w.overdue(held(1, 100, 4), t0 + SHM_UNACKED_ANYWAY));
+        assert_eq!(w.waited(t0 + 4 * S), 4 * S);
+    }
+
+    #[test]
+    fn an_acknowledgement_or_another_incarnation_clears_the_watch() {
+        let t0 = Instant::now();
+        let mut w = ShmWatch::default();
+        w.sent(5, held(1, 100, 4), t0);
+        w.sent(6, held(1, 101, 4), t0 + S); // the oldest is kept
+        w.acked(held(1, 120, 4));
+        assert!(w.overdue(held(1, 120, 4), t0 + SHM_UNACKED));
+        w.acked(held(1, 121, 5));
+        assert!(!w.overdue(held(1, 130, 5), t0 + SHM_UNACKED_ANYWAY));
+        // sent to incarnation 1, which is gone: weights of 2 clear it
+        w.sent(7, held(1, 130, 5), t0);
+        w.acked(held(2, 1, 0));
+        assert!(!w.overdue(held(2, 50, 0), t0 + SHM_UNACKED_ANYWAY));
+        // no weights held: nothing is cleared
+        w.sent(8, held(2, 50, 0), t0);
+        w.acked(None);
+        assert!(w.overdue(None, t0 + SHM_UNACKED_ANYWAY));
+    }
 }
