@@ -1,8 +1,8 @@
 //! The trust shared memory changes: a same-host peer that maps a segment
 //! can write it. A rogue client here puts valid gradients through shared
 //! memory, then rewrites each one's vector with NaN and infinities in a
-//! loop while the server reads it. The server copies each gradient out of
-//! shared memory before it checks and applies it, so every rewrite that
+//! loop while the server reads it. The server's learner copies each gradient
+//! out of shared memory as it takes it, before it checks and applies it, so every rewrite that
 //! lands before the copy is refused as non-finite, every one after it is
 //! harmless, and the weights stay finite.
 
@@ -26,8 +26,8 @@ struct Rogue {
     rewrites: u64,
 }
 
-/// Puts valid gradients (the live version and incarnation, read from the
-/// weights) through shared memory until `stop`, rewriting each vector for
+/// Puts valid gradients (the live version and incarnation,
+/// `biped::flood::Live`) through shared memory until `stop`, rewriting each vector for
 /// 2 ms after its put.
 #[allow(unsafe_code)]
 fn rogue(endpoint: &str, run: &str, n: usize, stop: &AtomicBool) -> Rogue {
@@ -40,20 +40,7 @@ fn rogue(endpoint: &str, run: &str, n: usize, stop: &AtomicBool) -> Rogue {
     let session = rt
         .block_on(net::open(&cfg, net::Role::Connect, endpoint))
         .expect("the rogue's session");
-    let version = Arc::new(AtomicU64::new(0));
-    let incarnation = Arc::new(AtomicU64::new(0));
-    let (v2, i2, r2) = (version.clone(), incarnation.clone(), run.to_string());
-    let _weights = session
-        .declare_subscriber(proto::keys::weights(run))
-        .callback(move |s| {
-            let bytes = s.payload().to_bytes();
-            if let Ok((_, w)) = proto::decode_weights_header(&[&bytes[..]], &r2, None) {
-                v2.store(w.version, Ordering::SeqCst);
-                i2.store(w.incarnation, Ordering::SeqCst);
-            }
-        })
-        .wait()
-        .unwrap();
+    let (live, _weights) = biped::flood::Live::follow(&session, run).unwrap();
     let me = proto::Envelope {
         run: run.to_string(),
         sender: ROGUE.into(),
@@ -65,22 +52,12 @@ fn rogue(endpoint: &str, run: &str, n: usize, stop: &AtomicBool) -> Rogue {
     let mut out = Rogue::default();
     let mut seq = 0;
     while !stop.load(Ordering::SeqCst) {
-        if incarnation.load(Ordering::SeqCst) == 0 {
+        if !live.heard() {
             std::thread::sleep(Duration::from_millis(10));
             continue;
         }
         seq += 1;
-        let g = proto::Gradient {
-            base_version: version.load(Ordering::SeqCst),
-            incarnation: incarnation.load(Ordering::SeqCst),
-            seq,
-            steps: 10,
-            period: 10,
-            episode_reward: 0.0,
-            losses: Default::default(),
-            grad: vec![1e-6; n],
-            wants_weights: false,
-        };
+        let g = live.gradient(seq, n, 1e-6);
         let bytes = proto::encode_gradient_as(&me, &g, proto::Dtype::F32);
         // a chunk is free again once the server has dropped its copy
         let t_alloc = Instant::now();

@@ -22,6 +22,59 @@ pub struct FloodStats {
 /// The flooder's worker id.
 pub const FLOOD_ID: &str = "flood";
 
+/// The live server's incarnation and version, as the weights it
+/// broadcasts say (each decoded whole; 0 until the first arrives): what a client
+/// needs for gradients the server would apply.
+#[derive(Debug, Default)]
+pub struct Live {
+    version: AtomicU64,
+    incarnation: AtomicU64,
+}
+
+impl Live {
+    /// Follows `run`'s weights on `session` for as long as the returned
+    /// subscriber lives.
+    pub fn follow(
+        session: &zenoh::Session,
+        run: &str,
+    ) -> Result<(Arc<Self>, zenoh::pubsub::Subscriber<()>)> {
+        let live = Arc::new(Self::default());
+        let (l2, r2) = (live.clone(), run.to_string());
+        let sub = session
+            .declare_subscriber(proto::keys::weights(run))
+            .callback(move |s| {
+                if let Ok((_, w)) = proto::decode_weights(&s.payload().to_bytes(), &r2, None) {
+                    l2.version.store(w.version, Ordering::SeqCst);
+                    l2.incarnation.store(w.incarnation, Ordering::SeqCst);
+                }
+            })
+            .wait()
+            .zerr()?;
+        Ok((live, sub))
+    }
+
+    /// Whether a weights message has arrived.
+    pub fn heard(&self) -> bool {
+        self.incarnation.load(Ordering::SeqCst) != 0
+    }
+
+    /// Gradient `seq` of `n` entries, each `value`, on the live version and
+    /// incarnation: one the server would apply.
+    pub fn gradient(&self, seq: u64, n: usize, value: f32) -> proto::Gradient {
+        proto::Gradient {
+            base_version: self.version.load(Ordering::SeqCst),
+            incarnation: self.incarnation.load(Ordering::SeqCst),
+            seq,
+            steps: 10,
+            period: 10,
+            episode_reward: 0.0,
+            losses: Default::default(),
+            grad: vec![value; n],
+            wants_weights: false,
+        }
+    }
+}
+
 /// Starts the flooder on its own thread (and runtime) until `stop`,
 /// connecting to `net.connect`; it counts the gradients it sends in `sent`.
 pub fn spawn(
@@ -37,19 +90,7 @@ pub fn spawn(
         .spawn(move || -> Result<FloodStats> {
             let rt = process::runtime()?;
             let session = rt.block_on(net::open(&net, net::Role::Connect, &net.connect.clone()))?;
-            let version = Arc::new(AtomicU64::new(0));
-            let incarnation = Arc::new(AtomicU64::new(0));
-            let (v2, i2, r2) = (version.clone(), incarnation.clone(), run.clone());
-            let _w = session
-                .declare_subscriber(proto::keys::weights(&run))
-                .callback(move |s| {
-                    if let Ok((_, w)) = proto::decode_weights(&s.payload().to_bytes(), &r2, None) {
-                        v2.store(w.version, Ordering::SeqCst);
-                        i2.store(w.incarnation, Ordering::SeqCst);
-                    }
-                })
-                .wait()
-                .zerr()?;
+            let (live, _w) = Live::follow(&session, &run)?;
             let progress = session
                 .declare_subscriber(proto::keys::progress(&run))
                 .wait()
@@ -69,17 +110,7 @@ pub fn spawn(
             );
             let mut stats = FloodStats::default();
             while !stop.load(Ordering::SeqCst) {
-                let g = proto::Gradient {
-                    base_version: version.load(Ordering::SeqCst),
-                    incarnation: incarnation.load(Ordering::SeqCst),
-                    seq: sent.load(Ordering::SeqCst) + 1,
-                    steps: 10,
-                    period: 10,
-                    episode_reward: 0.0,
-                    losses: Default::default(),
-                    grad: vec![1e-9; n_params],
-                    wants_weights: false,
-                };
+                let g = live.gradient(sent.load(Ordering::SeqCst) + 1, n_params, 1e-9);
                 session
                     .put(&key, pool.wrap(&proto::encode_gradient(&me, &g)))
                     .congestion_control(zenoh::qos::CongestionControl::Block)
