@@ -371,6 +371,20 @@ impl ShmWatch {
     }
 }
 
+/// This worker's gradient pool under `plan` (none when the plan has none
+/// or its segment cannot be made), with the worker's wire set to what the
+/// gradients will then be written as: the plan's format through the pool,
+/// the link's without one.
+fn gradient_pool(plan: &net::shm::Plan, w: &mut WorkerState) -> net::ShmPool {
+    let pool = net::ShmPool::new(plan.gradients, "this worker's gradients").patient(SLOT_PATIENCE);
+    w.set_wire(if pool.is_some() {
+        plan.gradients_dtype()
+    } else {
+        plan.demand.link_dtype()
+    });
+    pool
+}
+
 fn compute_loop(
     session: &Session,
     opts: &WorkerOptions,
@@ -393,9 +407,7 @@ fn compute_loop(
     // computes alike (before its session opened)
     let plan = opts.shm;
     plan.say();
-    let mut pool =
-        net::ShmPool::new(plan.gradients, "this worker's gradients").patient(SLOT_PATIENCE);
-    w.set_wire(plan.gradients_dtype());
+    let mut pool = gradient_pool(&plan, &mut w);
     let mut fetcher = Fetcher::default();
     let mut watch = ShmWatch::default();
     // the pool set aside while the server cannot read it, and since when
@@ -435,13 +447,7 @@ fn compute_loop(
                 // new one fits the same memlock limit
                 parked = None;
                 drop(std::mem::replace(&mut pool, net::ShmPool::none()));
-                pool = net::ShmPool::new(plan.gradients, "this worker's gradients")
-                    .patient(SLOT_PATIENCE);
-                w.set_wire(if pool.is_some() {
-                    plan.gradients_dtype()
-                } else {
-                    plan.demand.link_dtype()
-                });
+                pool = gradient_pool(&plan, &mut w);
             }
             joined = true;
             fetcher.fetch(session, run, &mut w, &live);
