@@ -175,6 +175,20 @@ impl<P: Payload> Inbox<P> {
         }
     }
 
+    /// Whether `id`'s queue of this kind is full, so that a message of it
+    /// pushed now would push out its oldest: lets a caller put off copying
+    /// a payload that may well be shed (a flood).
+    pub fn is_full(&self, id: &str, episode: bool) -> bool {
+        let s = self.lock();
+        s.peers.get(id).is_some_and(|q| {
+            if episode {
+                q.episodes.len() >= self.limits.episodes_per_worker
+            } else {
+                q.grads.len() >= self.limits.grads_per_worker
+            }
+        })
+    }
+
     /// Counts a message refused before it was copied (see [`Self::admits`]).
     pub fn shed_oversized(&self) {
         self.lock().shed.oversized += 1;

@@ -293,11 +293,15 @@ impl Declared {
                 if !episode && net::shm::is_shared(s.payload()) {
                     counts.shm_gradients.fetch_add(1, Ordering::Relaxed);
                 }
-                // copied out of shared memory here, before anything reads
-                // it: its sender can still write the segment, so every check
-                // and the step see this private copy; and the sender's slot
-                // is free again as soon as this returns
-                let bytes = Wire(net::shm::plain(s.payload()));
+                // a payload in shared memory is copied out here, so that its
+                // sender's slot is free again at once, unless the sender's
+                // queue is full (a flood: the copy waits for the learner,
+                // `Wire::private`, and what the inbox sheds is never copied)
+                let bytes = Wire(if inbox.is_full(id, episode) {
+                    s.payload().clone()
+                } else {
+                    net::shm::plain(s.payload())
+                });
                 inbox.push(if episode {
                     Inbound::Episode(id.to_string(), bytes)
                 } else {
@@ -453,11 +457,23 @@ impl Current {
     }
 }
 
-/// A payload as zenoh delivered it over the link (one contiguous buffer,
-/// or fragments that `to_bytes` joins), or a private copy of one that came
-/// in shared memory, held by the inbox until the learner reads it.
+/// A payload as zenoh delivered it (one contiguous buffer, or fragments
+/// that `to_bytes` joins), or a private copy of one that came through
+/// shared memory; a reference into its sender's segment when the sender's
+/// queue was full (it may be shed uncopied). Held by the inbox until the
+/// learner takes it.
 #[derive(Debug, Clone)]
 pub struct Wire(pub ZBytes);
+
+impl Wire {
+    /// The payload where only this process can write it, taken before
+    /// anything reads it: a sender can still write its shared-memory
+    /// segment, so every check and the step must see one private copy.
+    /// Its slot in the sender's pool is free once this returns.
+    fn private(self) -> ZBytes {
+        net::shm::plain(&self.0)
+    }
+}
 
 impl inbox::Payload for Wire {
     fn len(&self) -> usize {
@@ -713,17 +729,18 @@ impl Compute {
         let mut finished = false;
         for m in batch {
             match m {
-                Inbound::Grad(w, bytes) => {
-                    let parts: Vec<&[u8]> = bytes.0.slices().collect();
+                Inbound::Grad(w, wire) => {
+                    let bytes = wire.private();
+                    let parts: Vec<&[u8]> = bytes.slices().collect();
                     if let GradOutcome::Dropped(why) = self.core.on_gradient_parts(&w, &parts) {
                         tracing::debug!("dropped a gradient from `{w}`: {why}");
                     }
                 }
-                Inbound::Episode(w, bytes) => {
+                Inbound::Episode(w, wire) => {
                     if finished {
                         continue;
                     }
-                    if let Some(line) = self.core.on_episode(&w, &bytes.0.to_bytes()) {
+                    if let Some(line) = self.core.on_episode(&w, &wire.private().to_bytes()) {
                         // kept in memory while the disk refuses it
                         if let Err(e) = files.metrics.push(&line) {
                             files.disk.failed("metrics.jsonl", &e);
