@@ -1,8 +1,8 @@
 //! The trust shared memory changes: a same-host peer that maps a segment
 //! can write it. A rogue client here puts valid gradients through shared
 //! memory, then rewrites each one's vector with NaN and infinities in a
-//! loop while the server reads it. The server's learner copies each gradient
-//! out of shared memory as it takes it, before it checks and applies it, so every rewrite that
+//! loop while the server reads it. The server copies each gradient out of
+//! shared memory before it checks and applies it, so every rewrite that
 //! lands before the copy is refused as non-finite, every one after it is
 //! harmless, and the weights stay finite.
 

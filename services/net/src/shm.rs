@@ -188,9 +188,8 @@ const SLOTS: [(usize, usize); 3] = [(8, 2), (4, 1), (3, 1)];
 
 /// When no gradient pool with room for a round fits: the most gradient
 /// slots (fewer than in flight) beside these weights slots, in the most
-/// exact format that fits. The server copies each gradient out as its
-/// learner takes it from the inbox, so a slot is free again soon after
-/// its put; a gradient
+/// exact format that fits. The server copies each gradient out as it
+/// arrives, so a slot is free again a moment after its put; a gradient
 /// that finds none free within the worker's patience crosses the link
 /// ([`ShmPool::patient`]).
 const FEW_WEIGHTS: [usize; 2] = [3, 2];
