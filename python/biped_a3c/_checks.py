@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 RESET_OPTIONS = ("theta_dot0",)
@@ -54,9 +56,20 @@ def check_render_mode(render_mode, modes) -> None:
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
 
 
-def native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot) -> tuple:
+#: The ``[walker]`` keys that are also arguments of their own, with their
+#: defaults.
+WALKER_ARGUMENTS = {"hip": "servo", "velocity_noise": 0.0, "push_noise": 0.0}
+
+
+def native_args(
+    hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot, walker=None
+) -> tuple:
     """The native walkers' constructor arguments, each converted, or a
-    ``ValueError`` naming the option (the ranges are checked in Rust)."""
+    ``ValueError`` naming the option (the ranges are checked in Rust).
+    ``walker`` is a dict of any ``[walker]`` keys of a run's config (the
+    Rust config's names and types: ``{"hip_accel": 150.0, "vk": {"lo": 0.0,
+    "hi": 1.5}}``); ``hip``, ``velocity_noise`` and ``push_noise`` may be
+    given either way, not both."""
 
     def conv(name, f, v):
         try:
@@ -64,15 +77,30 @@ def native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta
         except (TypeError, ValueError) as e:
             raise ValueError(f"{name} must be {f.__name__}, got {v!r}") from e
 
+    if walker is None:
+        walker = {}
+    if not isinstance(walker, dict):
+        raise ValueError(f"walker must be a dict of [walker] keys, got {walker!r}")
+    walker = dict(walker)
+    given = {"hip": hip, "velocity_noise": velocity_noise, "push_noise": push_noise}
+    for name, v in given.items():
+        if v is not None and name in walker:
+            raise ValueError(f"{name} is given twice: as an argument and in walker")
+        given[name] = walker.pop(name, WALKER_ARGUMENTS[name] if v is None else v)
+    try:
+        keys = json.dumps(walker, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"walker must hold numbers, strings and dicts of them: {e}") from e
     try:
         lo, hi = reset_theta_dot
     except (TypeError, ValueError) as e:
         raise ValueError(f"reset_theta_dot must be (lo, hi), got {reset_theta_dot!r}") from e
     return (
-        conv("hip", str, hip),
+        conv("hip", str, given["hip"]),
         conv("variant", str, variant),
         conv("max_steps", int, max_steps),
-        conv("velocity_noise", float, velocity_noise),
-        conv("push_noise", float, push_noise),
+        conv("velocity_noise", float, given["velocity_noise"]),
+        conv("push_noise", float, given["push_noise"]),
         (conv("reset_theta_dot", float, lo), conv("reset_theta_dot", float, hi)),
+        keys,
     )

@@ -52,26 +52,34 @@ class BipedEnv(gym.Env):
         x})`` starts from ``x`` instead.
     render_mode: ``None`` or ``"rgb_array"`` (a drawn frame of the robot
         at the current step start, ``height × width × 3`` uint8).
+    walker: any ``[walker]`` keys of a run's config, as a dict with the
+        config's names and types (``{"hip_accel": 150.0}``, ``{"vk":
+        {"lo": 0.0, "hi": 1.5}}``); an unknown key or a bad value raises
+        ``ValueError`` naming it. ``hip``, ``velocity_noise`` and
+        ``push_noise`` may be given here or as arguments, not both.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(
         self,
-        hip: str = "servo",
+        hip: str | None = None,
         variant: str = "s4",
         max_steps: int = 150,
-        velocity_noise: float = 0.0,
-        push_noise: float = 0.0,
+        velocity_noise: float | None = None,
+        push_noise: float | None = None,
         reset_theta_dot: tuple[float, float] = (1.25, 1.5),
         render_mode: str | None = None,
         width: int = 480,
         height: int = 320,
+        walker: dict | None = None,
     ):
         check_render_mode(render_mode, self.metadata["render_modes"])
-        args = native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot)
+        args = native_args(
+            hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot, walker
+        )
         self._sim = _native.Walker(*args)
-        self.hip, self.variant = hip, variant
+        self.hip, self.variant = args[0], variant
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
         self.observation_space = spaces.Box(

@@ -37,18 +37,21 @@ class BipedVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 8,
-        hip: str = "servo",
+        hip: str | None = None,
         variant: str = "s4",
         max_steps: int = 150,
-        velocity_noise: float = 0.0,
-        push_noise: float = 0.0,
+        velocity_noise: float | None = None,
+        push_noise: float | None = None,
         reset_theta_dot: tuple[float, float] = (1.25, 1.5),
         render_mode: str | None = None,
         width: int = 480,
         height: int = 320,
+        walker: dict | None = None,
     ):
         check_render_mode(render_mode, self.metadata["render_modes"])
-        args = native_args(hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot)
+        args = native_args(
+            hip, variant, max_steps, velocity_noise, push_noise, reset_theta_dot, walker
+        )
         self._sim = _native.VecWalker(int(num_envs), *args)
         probe = _native.Walker(*args[:2])
         self.num_envs = int(num_envs)

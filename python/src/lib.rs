@@ -32,6 +32,20 @@ fn bad(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
 }
 
+/// The `[walker]` keys given as JSON (`biped_a3c` passes its `walker`
+/// dict so), over the defaults: the Rust config's own keys and types; an
+/// unknown key or a wrong value raises `ValueError` naming it.
+fn walker_keys(json: Option<&str>) -> PyResult<WalkerConfig> {
+    let Some(json) = json else {
+        return Ok(WalkerConfig::default());
+    };
+    let de = &mut serde_json::Deserializer::from_str(json);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        bad(format!("walker: `{key}` {}", e.inner()))
+    })
+}
+
 /// Everything that configures an episode, checked once.
 #[derive(Debug, Clone)]
 struct Opts {
@@ -51,7 +65,9 @@ impl Opts {
         velocity_noise: f64,
         push_noise: f64,
         reset_theta_dot: (f64, f64),
+        walker: Option<&str>,
     ) -> PyResult<Self> {
+        let base = walker_keys(walker)?;
         let hip = match hip {
             "servo" => Hip::Servo,
             "spring" => Hip::Spring,
@@ -87,7 +103,7 @@ impl Opts {
             hip,
             velocity_noise,
             push_noise,
-            ..WalkerConfig::default()
+            ..base
         };
         cfg.validate().map_err(|e| bad(e.to_string()))?;
         Ok(Self {
@@ -355,7 +371,7 @@ struct Walker {
 #[pymethods]
 impl Walker {
     #[new]
-    #[pyo3(signature = (hip="servo", variant="s4", max_steps=150, velocity_noise=0.0, push_noise=0.0, reset_theta_dot=RESET_THETA_DOT))]
+    #[pyo3(signature = (hip="servo", variant="s4", max_steps=150, velocity_noise=0.0, push_noise=0.0, reset_theta_dot=RESET_THETA_DOT, walker=None))]
     fn new(
         hip: &str,
         variant: &str,
@@ -363,6 +379,7 @@ impl Walker {
         velocity_noise: f64,
         push_noise: f64,
         reset_theta_dot: (f64, f64),
+        walker: Option<&str>,
     ) -> PyResult<Self> {
         let opts = Opts::new(
             hip,
@@ -371,6 +388,7 @@ impl Walker {
             velocity_noise,
             push_noise,
             reset_theta_dot,
+            walker,
         )?;
         Ok(Self {
             ep: Episode::new(opts)?,
@@ -466,7 +484,9 @@ struct VecWalker {
 #[pymethods]
 impl VecWalker {
     #[new]
-    #[pyo3(signature = (num_envs, hip="servo", variant="s4", max_steps=150, velocity_noise=0.0, push_noise=0.0, reset_theta_dot=RESET_THETA_DOT))]
+    #[pyo3(signature = (num_envs, hip="servo", variant="s4", max_steps=150, velocity_noise=0.0, push_noise=0.0, reset_theta_dot=RESET_THETA_DOT, walker=None))]
+    // the keyword arguments Python passes, one each
+    #[allow(clippy::too_many_arguments)]
     fn new(
         num_envs: usize,
         hip: &str,
@@ -475,6 +495,7 @@ impl VecWalker {
         velocity_noise: f64,
         push_noise: f64,
         reset_theta_dot: (f64, f64),
+        walker: Option<&str>,
     ) -> PyResult<Self> {
         if !(1..=1 << 20).contains(&num_envs) {
             return Err(bad(format!(
@@ -488,6 +509,7 @@ impl VecWalker {
             velocity_noise,
             push_noise,
             reset_theta_dot,
+            walker,
         )?;
         let one = Episode::new(opts)?;
         Ok(Self {

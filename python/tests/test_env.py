@@ -89,6 +89,24 @@ def test_disturbances_change_the_walk():
     assert walks[0] != walks[1]
 
 
+def first_steps(u=(0.0, 1.0), **kwargs):
+    env = BipedEnv(max_steps=20, **kwargs)
+    env.reset(seed=4, options={"theta_dot0": 1.25})
+    infos = [env.step(np.array(u))[4] for _ in range(5)]
+    return [(i.get("step_time"), i.get("hip_work")) for i in infos]
+
+
+def test_every_walker_key_can_be_set_and_the_named_ones_either_way():
+    # hip_accel (60 by default) moves the servo's swing, so its work
+    assert first_steps(walker={"hip_accel": 120.0}) != first_steps()
+    assert first_steps(walker={"hip_accel": 60.0}) == first_steps()
+    assert first_steps(walker={"leg_length": 0.9}) != first_steps()
+    # hip as an argument or as a [walker] key: the same robot
+    spring = {"u": (0.5, 1.0, -0.75), "variant": "s2"}
+    assert first_steps(walker={"hip": "spring"}, **spring) == first_steps(hip="spring", **spring)
+    assert first_steps(walker={"velocity_noise": 0.05}) == first_steps(velocity_noise=0.05)
+
+
 def simulate(biped_bin, info, hip, steps):
     args = [str(biped_bin), "simulate", "--hip", hip, "--json", "--steps", str(steps)]
     args += ["--vp", repr(info["vp"]), "--vk", repr(info["vk"]), "--sa", repr(info["sa"])]
@@ -201,6 +219,11 @@ def test_stepping_outside_an_episode_is_an_error():
         ({"render_mode": "human"}, "render_mode"),
         ({"max_steps": "many"}, "max_steps must be int"),
         ({"reset_theta_dot": 1.3}, r"reset_theta_dot must be \(lo, hi\)"),
+        ({"walker": {"hip_acel": 150.0}}, "hip_acel"),
+        ({"walker": {"hip_accel": -1.0}}, "hip_accel"),
+        ({"walker": {"vk": {"lo": 0.0}}}, "vk"),
+        ({"walker": {"hip": "spring"}, "hip": "servo"}, "hip is given twice"),
+        ({"walker": [1.0]}, "walker must be a dict"),
     ],
 )
 def test_bad_options_are_refused_by_name(kwargs, message):
