@@ -37,7 +37,7 @@ pub fn biped_output(args: &[&str]) -> std::process::Output {
 /// Parameters of the default config's networks (the length of every
 /// gradient and weights vector).
 pub fn default_params() -> usize {
-    let cfg = runs::RunConfig::default();
+    let cfg = run_config::RunConfig::default();
     agent::Policy::new(&cfg.agent, &cfg.walker, 0)
         .unwrap()
         .net

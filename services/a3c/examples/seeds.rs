@@ -17,7 +17,7 @@ fn main() {
     let (seeds, episodes, workers) = (arg(1, 8), arg(2, 800), arg(3, 2) as usize);
     let mut solved = Vec::new();
     for seed in 1..=seeds {
-        let mut cfg = runs::RunConfig::default();
+        let mut cfg = run_config::RunConfig::default();
         cfg.run.seed = seed;
         cfg.train.episodes = episodes;
         cfg.train.workers = workers;

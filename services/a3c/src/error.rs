@@ -8,7 +8,7 @@ pub enum A3cError {
     Agent(#[from] agent::AgentError),
     /// A configuration value out of its domain (the key is named).
     #[error("config: `{}` {}", .0.key, .0.reason)]
-    Config(#[from] runs::ConfigError),
+    Config(#[from] run_config::ConfigError),
     /// A checkpoint that does not fit this run's configuration.
     #[error("{0}")]
     Checkpoint(String),

@@ -35,9 +35,10 @@ use std::time::Instant;
 use agent::checkpoint::Checkpoint;
 use agent::{Judgement, Policy};
 use proto::{Envelope, Progress};
-use runs::{JudgedLine, MetricLine, RunConfig, Summary};
+use run_config::RunConfig;
+use runs::{JudgedLine, MetricLine, Summary};
 
-use crate::worker::{LiveServers, Message, WorkerState};
+use crate::worker::{LiveServers, Message, PolicyLag, WorkerState};
 use crate::{A3cError, ServerState};
 
 /// The incarnation of an in-process server: fixed, so that its messages
@@ -77,153 +78,53 @@ struct Round {
     grads: Vec<Vec<u8>>,
 }
 
+/// The channels to and from one worker thread: the weights it is sent,
+/// the rounds it sends back.
+struct Link {
+    id: String,
+    weights: mpsc::Sender<Vec<u8>>,
+    rounds: mpsc::Receiver<Result<Round, A3cError>>,
+}
+
+impl Link {
+    fn stopped(&self) -> A3cError {
+        A3cError::Thread(format!("worker {} stopped", self.id))
+    }
+}
+
 /// Trains `cfg` in this process; `on` sees every event as it happens.
 pub fn train_local(
     cfg: &RunConfig,
     mut on: impl FnMut(Event<'_>),
 ) -> Result<LocalOutcome, A3cError> {
-    cfg.validate()?;
-    let t = &cfg.train;
-    if t.wait_for_workers > t.workers {
-        return Err(A3cError::Config(runs::ConfigError {
-            key: "train.wait_for_workers".into(),
-            reason: format!(
-                "is {} but an in-process run has {} workers (train.workers): it would never start",
-                t.wait_for_workers, t.workers
-            ),
-        }));
-    }
+    check(cfg)?;
     let mut server = ServerState::new(cfg.clone(), None, LOCAL_INCARNATION)?;
     let me = Envelope {
         run: cfg.run.name.clone(),
         sender: proto::keys::server_sender(LOCAL_INCARNATION),
     };
-    let ids: Vec<String> = (0..t.workers).map(proto::keys::worker_id).collect();
+    let ids: Vec<String> = (0..cfg.train.workers).map(proto::keys::worker_id).collect();
     for id in &ids {
         server.on_member(id, true);
     }
-    let mut live = LiveServers::default();
-    live.up(&proto::keys::incarnation_id(LOCAL_INCARNATION));
-    let lag = t.max_policy_lag.max(1);
     let judge = Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?;
     let mut judgements = Vec::new();
     std::thread::scope(|scope| -> Result<(), A3cError> {
-        let mut to_workers = Vec::new();
-        let mut from_workers = Vec::new();
         let first = server.encode_weights(&me);
+        let mut links = Vec::with_capacity(ids.len());
         for id in &ids {
-            let (wtx, wrx) = mpsc::channel::<Vec<u8>>();
-            let (rtx, rrx) = mpsc::channel::<Result<Round, A3cError>>();
-            let mut w = WorkerState::new(cfg, id)?;
-            let live = live.clone();
-            let who = id.clone();
-            std::thread::Builder::new()
-                .name(format!("local-{id}"))
-                .spawn_scoped(scope, move || {
-                    // the first weights, as a worker fetches them
-                    let Ok(m) = wrx.recv() else { return };
-                    w.load_fetched(&m, &live, Instant::now());
-                    for round in 1u64.. {
-                        if round > lag {
-                            // the weights sent after its round `round − lag`
-                            let Ok(m) = wrx.recv() else { return };
-                            w.load(&m, &live, Instant::now());
-                        }
-                        let mut r = Round::default();
-                        let sent = w.segment::<A3cError>(0, |m| {
-                            match m {
-                                Message::Episode(e) => r.episodes.push(e.to_vec()),
-                                Message::Gradient(parts) => r.grads.push(parts.concat()),
-                            }
-                            Ok(())
-                        });
-                        let msg = match sent {
-                            Ok(Some(_)) => Ok(r),
-                            Ok(None) => {
-                                Err(A3cError::Thread(format!("worker {who} holds no weights")))
-                            }
-                            Err(e) => Err(e),
-                        };
-                        let failed = msg.is_err();
-                        if rtx.send(msg).is_err() || failed {
-                            return;
-                        }
-                    }
-                })
-                .map_err(|e| A3cError::Thread(format!("cannot start a worker thread: {e}")))?;
-            wtx.send(first.clone()).ok();
-            to_workers.push(wtx);
-            from_workers.push(rrx);
+            links.push(spawn_worker(scope, cfg, id, &first)?);
         }
-        let progress_every = t.progress_every();
-        let checkpoint_every = t.checkpoint_every();
-        let (mut last_progress, mut last_ck) = (Instant::now(), Instant::now());
-        let result = 'run: loop {
-            for (i, id) in ids.iter().enumerate() {
-                let round = match from_workers[i].recv() {
-                    Ok(Ok(r)) => r,
-                    Ok(Err(e)) => break 'run Err(e),
-                    Err(_) => break 'run Err(A3cError::Thread(format!("worker {id} stopped"))),
-                };
-                let mut due = false;
-                let mut finished = false;
-                for e in &round.episodes {
-                    if finished {
-                        break;
-                    }
-                    if let Some(line) = server.on_episode(id, e) {
-                        on(Event::Episode(&line));
-                        due |= server.judge_due();
-                        finished = server.finished();
-                    }
-                }
-                for g in &round.grads {
-                    if let crate::GradOutcome::Dropped(why) = server.on_gradient(id, g) {
-                        tracing::debug!("dropped a gradient from `{id}`: {why}");
-                    }
-                }
-                server.flush();
-                if due {
-                    let at = server.judged_at();
-                    let j = server
-                        .record
-                        .judge(&judge, &cfg.walker, &server.learner.weights, at);
-                    let j = match j {
-                        Ok(j) => j,
-                        Err(e) => break 'run Err(e.into()),
-                    };
-                    let line = JudgedLine {
-                        episode: j.episode,
-                        version: j.version,
-                        steps: j.steps_walked,
-                        env_steps: j.env_steps,
-                        seconds: server.started.elapsed().as_secs_f64(),
-                    };
-                    on(Event::Judged(&line));
-                    judgements.push(j);
-                    finished |= server.finished();
-                }
-                if finished {
-                    break 'run Ok(());
-                }
-                if last_progress.elapsed() >= progress_every {
-                    last_progress = Instant::now();
-                    on(Event::Progress(&server.progress(false)));
-                }
-                if last_ck.elapsed() >= checkpoint_every {
-                    last_ck = Instant::now();
-                    on(Event::Checkpoint(&server.checkpoint()));
-                }
-                server.dirty = false;
-                if to_workers[i].send(server.encode_weights(&me)).is_err() {
-                    break 'run Err(A3cError::Thread(format!("worker {id} stopped")));
-                }
-            }
+        let mut serving = Serving {
+            server: &mut server,
+            judge: &judge,
+            me: &me,
+            judgements: &mut judgements,
+            last_progress: Instant::now(),
+            last_checkpoint: Instant::now(),
         };
-        // the workers stop at their next send or wait
-        drop(to_workers);
-        drop(from_workers);
-        result
+        // the workers stop at their next send or wait once `links` drops
+        serving.serve(&links, &mut on)
     })?;
     on(Event::Progress(&server.progress(true)));
     let mut summary = server.summary(true, None);
@@ -233,4 +134,158 @@ pub fn train_local(
         judgements,
         summary,
     })
+}
+
+/// The config, validated, and a run that can start here.
+fn check(cfg: &RunConfig) -> Result<(), A3cError> {
+    cfg.validate()?;
+    let t = &cfg.train;
+    if t.wait_for_workers > t.workers {
+        return Err(A3cError::Config(run_config::ConfigError {
+            key: "train.wait_for_workers".into(),
+            reason: format!(
+                "is {} but an in-process run has {} workers (train.workers): it would never start",
+                t.wait_for_workers, t.workers
+            ),
+        }));
+    }
+    Ok(())
+}
+
+/// Starts worker `id` on its own thread: it takes the first weights
+/// (`first`, sent here), then sends each round and waits for the weights
+/// the policy lag says it starts the next one on.
+fn spawn_worker<'s>(
+    scope: &'s std::thread::Scope<'s, '_>,
+    cfg: &RunConfig,
+    id: &str,
+    first: &[u8],
+) -> Result<Link, A3cError> {
+    let (wtx, wrx) = mpsc::channel::<Vec<u8>>();
+    let (rtx, rrx) = mpsc::channel::<Result<Round, A3cError>>();
+    let w = WorkerState::new(cfg, id)?;
+    let lag = PolicyLag::of(&cfg.train);
+    std::thread::Builder::new()
+        .name(format!("local-{id}"))
+        .spawn_scoped(scope, move || work(w, lag, &wrx, &rtx))
+        .map_err(|e| A3cError::Thread(format!("cannot start a worker thread: {e}")))?;
+    wtx.send(first.to_vec()).ok();
+    Ok(Link {
+        id: id.to_string(),
+        weights: wtx,
+        rounds: rrx,
+    })
+}
+
+/// A worker thread's life: until a channel closes or a round fails.
+fn work(
+    mut w: WorkerState,
+    lag: PolicyLag,
+    weights: &mpsc::Receiver<Vec<u8>>,
+    rounds: &mpsc::Sender<Result<Round, A3cError>>,
+) {
+    let mut live = LiveServers::default();
+    live.up(&proto::keys::incarnation_id(LOCAL_INCARNATION));
+    // the first weights, as a worker fetches them
+    let Ok(m) = weights.recv() else { return };
+    w.load_fetched(&m, &live, Instant::now());
+    for round in 1u64.. {
+        if lag.waits_before(round) {
+            // the weights sent after its round `round − lag`
+            let Ok(m) = weights.recv() else { return };
+            w.load(&m, &live, Instant::now());
+        }
+        let msg = one_round(&mut w);
+        let failed = msg.is_err();
+        if rounds.send(msg).is_err() || failed {
+            return;
+        }
+    }
+}
+
+/// One round of `w`: its messages as it would send them.
+fn one_round(w: &mut WorkerState) -> Result<Round, A3cError> {
+    let mut r = Round::default();
+    let sent = w.segment::<A3cError>(0, |m| {
+        match m {
+            Message::Episode(e) => r.episodes.push(e.to_vec()),
+            Message::Gradient(parts) => r.grads.push(parts.concat()),
+        }
+        Ok(())
+    })?;
+    match sent {
+        Some(_) => Ok(r),
+        None => Err(A3cError::Thread(format!(
+            "worker {} holds no weights",
+            w.id()
+        ))),
+    }
+}
+
+/// The server's side of an in-process run, turn by turn.
+struct Serving<'a> {
+    server: &'a mut ServerState,
+    judge: &'a Policy,
+    me: &'a Envelope,
+    judgements: &'a mut Vec<Judgement>,
+    last_progress: Instant,
+    last_checkpoint: Instant,
+}
+
+impl Serving<'_> {
+    /// Serves the workers in turn until the cycle is finished.
+    fn serve(&mut self, links: &[Link], on: &mut impl FnMut(Event<'_>)) -> Result<(), A3cError> {
+        loop {
+            for link in links {
+                let round = link.rounds.recv().map_err(|_| link.stopped())??;
+                if self.turn(&link.id, &round, on)? {
+                    return Ok(());
+                }
+                let weights = self.server.encode_weights(self.me);
+                link.weights.send(weights).map_err(|_| link.stopped())?;
+            }
+        }
+    }
+
+    /// Worker `id`'s round: its episodes counted, its gradients applied,
+    /// a judgement if one is due, the progress and the checkpoint on their
+    /// schedules; returns whether the cycle is finished.
+    fn turn(
+        &mut self,
+        id: &str,
+        round: &Round,
+        on: &mut impl FnMut(Event<'_>),
+    ) -> Result<bool, A3cError> {
+        let s = &mut *self.server;
+        for e in &round.episodes {
+            if let Some(line) = s.on_episode(id, e) {
+                on(Event::Episode(&line));
+            }
+        }
+        for g in &round.grads {
+            if let crate::GradOutcome::Dropped(why) = s.on_gradient(id, g) {
+                tracing::debug!("dropped a gradient from `{id}`: {why}");
+            }
+        }
+        s.flush();
+        if let Some(r) = s.judge_wanted_now(self.judge)? {
+            on(Event::Judged(&r.line));
+            self.judgements.push(r.judgement);
+        }
+        if s.finished() {
+            return Ok(true);
+        }
+        let t = &s.config().train;
+        if self.last_progress.elapsed() >= t.progress_every() {
+            self.last_progress = Instant::now();
+            on(Event::Progress(&s.progress(false)));
+        }
+        if self.last_checkpoint.elapsed() >= s.config().train.checkpoint_every() {
+            self.last_checkpoint = Instant::now();
+            on(Event::Checkpoint(&s.checkpoint()));
+        }
+        // every turn ends with the weights sent
+        s.take_broadcast(true, true);
+        Ok(false)
+    }
 }

@@ -6,9 +6,11 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
 use agent::checkpoint::Checkpoint;
-use agent::{Learner, Policy, Record};
+use agent::judge::Evaluate;
+use agent::{Judgement, Learner, Policy, Record};
 use proto::{DecodeError, EpisodeReport, Progress, Rejections};
-use runs::{MetricLine, RunConfig};
+use run_config::RunConfig;
+use runs::{JudgedLine, MetricLine};
 
 use crate::inbox::Shed;
 use crate::A3cError;
@@ -77,33 +79,33 @@ impl Pace {
 #[derive(Debug)]
 pub struct ServerState {
     /// Run configuration.
-    pub cfg: RunConfig,
+    cfg: RunConfig,
     /// Weights, version, optimizer.
-    pub learner: Learner,
+    learner: Learner,
     /// For the final model and σ (judging has its own, on its thread).
-    pub policy: Policy,
+    policy: Policy,
     /// This process's random id.
-    pub incarnation: u64,
+    incarnation: u64,
     /// Episodes counted.
-    pub episodes: u64,
+    episodes: u64,
     /// Dropped messages.
-    pub rejected: Rejections,
+    rejected: Rejections,
     /// Members alive.
-    pub alive: BTreeMap<String, bool>,
+    alive: BTreeMap<String, bool>,
     /// Latest segment length per worker.
-    pub periods: BTreeMap<String, u32>,
+    periods: BTreeMap<String, u32>,
     /// Gradients applied per worker (this incarnation).
-    pub gradients: BTreeMap<String, u64>,
+    gradients: BTreeMap<String, u64>,
     /// Messages each worker has refused, as it last reported.
-    pub worker_dropped: BTreeMap<String, u64>,
+    worker_dropped: BTreeMap<String, u64>,
     /// Weights fetches of each worker that brought none, as it last
     /// reported.
-    pub worker_fetches_failed: BTreeMap<String, u64>,
+    worker_fetches_failed: BTreeMap<String, u64>,
     /// Last gradient seq processed per worker.
-    pub acks: BTreeMap<String, u64>,
+    acks: BTreeMap<String, u64>,
     recent_rewards: VecDeque<f64>,
     /// Rewards and judgements by the one judging rule (`agent::judge`).
-    pub record: Record,
+    record: Record,
     staleness: VecDeque<u64>,
     /// The buffer every gradient is decoded into.
     scratch: Vec<f32>,
@@ -117,17 +119,33 @@ pub struct ServerState {
     rate: VecDeque<(Instant, u64, u64)>,
     steps_total: u64,
     /// Start of this incarnation.
-    pub started: Instant,
-    /// Weights (or acks) changed since the last broadcast.
-    pub dirty: bool,
+    started: Instant,
+    /// Weights (or acks) changed since the last broadcast (the drivers
+    /// send the first weights themselves).
+    dirty: bool,
+    /// A counted episode made a judgement due and none has started since.
+    judge_wanted: bool,
     /// A gradient whose sender wants the weights that include it
     /// (`Gradient::wants_weights`) was acknowledged since the last
     /// broadcast: broadcast now.
-    pub wanted: bool,
-    /// What the inbox shed (set by the compute loop).
-    pub shed: Shed,
-    /// What the weights broadcaster did (set by the compute loop).
-    pub broadcast: BroadcastStats,
+    wanted: bool,
+    /// What the inbox shed (the service's, [`Self::observe`]).
+    shed: Shed,
+    /// What the weights broadcaster did (the service's, [`Self::observe`]).
+    broadcast: BroadcastStats,
+}
+
+/// A judgement recorded: it, its line of `judged.jsonl`, and whether
+/// its weights became the model's.
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    /// The judgement.
+    pub judgement: Judgement,
+    /// Its line.
+    pub line: JudgedLine,
+    /// Whether the model's weights are now its (it walked at least as far
+    /// as any before: write the model).
+    pub better_model: bool,
 }
 
 /// Why a gradient was not applied.
@@ -149,7 +167,7 @@ impl ServerState {
         let policy = Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?;
         let mut learner = Learner::new(&cfg.agent, &policy)?;
         let mut episodes = 0;
-        let mut record = Record::new(cfg.train.judge_rule(), cfg.agent.target_reward);
+        let mut record = Record::new(agent::JudgeRule::of(&cfg.train), cfg.agent.target_reward);
         if let Some(ck) = resume {
             if ck.weights.len() != learner.weights.len() {
                 return Err(A3cError::Checkpoint(format!(
@@ -199,7 +217,8 @@ impl ServerState {
             rate: VecDeque::from([(Instant::now(), version0, 0)]),
             steps_total: 0,
             started: Instant::now(),
-            dirty: true,
+            dirty: false,
+            judge_wanted: false,
             wanted: false,
             shed: Shed::default(),
             broadcast: BroadcastStats::default(),
@@ -275,7 +294,7 @@ impl ServerState {
             self.rejected.stale += 1;
             return GradOutcome::Dropped(format!("staleness {staleness} over {bound}"));
         }
-        if self.cfg.train.apply == runs::ApplyMode::Sum {
+        if self.cfg.train.apply == run_config::ApplyMode::Sum {
             // summed now, applied as one step by `flush` at the end of the
             // round; counted once that step is taken
             if self.sum.len() != grad.len() {
@@ -376,7 +395,13 @@ impl ServerState {
     }
 
     /// An episode report arrived; returns the metrics line if it counted.
+    /// Once the cycle is finished none counts (a round's episodes after
+    /// the cycle's last one); a counted episode that makes a judgement due
+    /// leaves it wanted ([`Self::judge_wanted`]) until one is taken.
     pub fn on_episode(&mut self, worker: &str, bytes: &[u8]) -> Option<MetricLine> {
+        if self.finished() {
+            return None;
+        }
         if !proto::keys::valid_id(worker) {
             self.rejected.malformed += 1;
             return None;
@@ -400,18 +425,120 @@ impl ServerState {
             self.recent_rewards.pop_front();
         }
         self.record.on_episode(self.episodes, rep.reward);
+        self.judge_wanted |= self.record.due(self.episodes);
         Some(MetricLine::of(
             self.episodes,
             worker,
             self.learner.version,
-            self.started.elapsed().as_secs_f64(),
+            self.seconds(),
             &rep,
         ))
     }
 
-    /// Whether a judgement is due after the latest episode.
-    pub fn judge_due(&self) -> bool {
-        self.record.due(self.episodes)
+    /// Whether a counted episode made a judgement due that has not been
+    /// taken ([`Self::take_judgement`]).
+    pub fn judge_wanted(&self) -> bool {
+        self.judge_wanted
+    }
+
+    /// The judgement wanted, if one is: where the current weights stand
+    /// (several due since the last one become this one).
+    pub fn take_judgement(&mut self) -> Option<agent::JudgedAt> {
+        std::mem::take(&mut self.judge_wanted).then(|| self.judged_at())
+    }
+
+    /// Judges the current weights here, if a judgement is wanted, with
+    /// `judge` (a policy of the run's shape, whose weights it overwrites),
+    /// and records it.
+    pub fn judge_wanted_now(&mut self, judge: &Policy) -> Result<Option<Recorded>, A3cError> {
+        let Some(at) = self.take_judgement() else {
+            return Ok(None);
+        };
+        let j = self
+            .record
+            .rule
+            .evaluate(judge, &self.cfg.walker, &self.learner.weights, at)?;
+        let weights = std::mem::take(&mut self.learner.weights);
+        let r = self.record_judgement(j, &weights);
+        self.learner.weights = weights;
+        Ok(Some(r))
+    }
+
+    /// Records a judgement of `weights` (the best ones become the model's)
+    /// and returns its line of `judged.jsonl`.
+    pub fn record_judgement(&mut self, judgement: Judgement, weights: &[f32]) -> Recorded {
+        let before = self.record.model_judged_steps();
+        self.record.note(&judgement, weights);
+        let line = JudgedLine {
+            episode: judgement.episode,
+            version: judgement.version,
+            steps: judgement.steps_walked,
+            env_steps: judgement.env_steps,
+            seconds: self.seconds(),
+        };
+        Recorded {
+            better_model: self.record.model_judged_steps() > before,
+            judgement,
+            line,
+        }
+    }
+
+    /// Seconds since this incarnation started.
+    pub fn seconds(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    /// Whether to send the weights now: always when `force`, else when
+    /// they (or the acks) changed since the last broadcast and a worker
+    /// asked for them (`Gradient::wants_weights`) or `overdue`. A yes
+    /// clears the cue.
+    pub fn take_broadcast(&mut self, force: bool, overdue: bool) -> bool {
+        let due = force || (self.dirty && (self.wanted || overdue));
+        if due {
+            self.dirty = false;
+            self.wanted = false;
+        }
+        due
+    }
+
+    /// What only the service's threads count, for the progress and the
+    /// summary: what its inbox shed and what its broadcaster did.
+    pub fn observe(&mut self, shed: Shed, broadcast: BroadcastStats) {
+        self.shed = shed;
+        self.broadcast = broadcast;
+    }
+
+    /// `model.safetensors`: the best judged weights, else the current ones.
+    pub fn model_bytes(&self) -> Result<Vec<u8>, A3cError> {
+        let weights = self.record.model_weights(&self.learner.weights);
+        self.policy.net.set_weights(weights)?;
+        Ok(agent::model::encode(&self.policy, &self.cfg.hash())?)
+    }
+
+    /// The run's configuration.
+    pub fn config(&self) -> &RunConfig {
+        &self.cfg
+    }
+
+    /// The current weights.
+    pub fn weights(&self) -> &[f32] {
+        &self.learner.weights
+    }
+
+    /// The current weights' version and the episodes counted: where a
+    /// checkpoint would stand.
+    pub fn at(&self) -> (u64, u64) {
+        (self.learner.version, self.episodes)
+    }
+
+    /// Rewards and judgements.
+    pub fn record(&self) -> &Record {
+        &self.record
+    }
+
+    /// Gradients applied per worker (this incarnation).
+    pub fn applied(&self) -> &BTreeMap<String, u64> {
+        &self.gradients
     }
 
     /// A liveliness change of a worker.
@@ -485,7 +612,7 @@ impl ServerState {
             resumed_from,
             rejected: self.rejections(),
             worker_dropped: self.worker_dropped.clone(),
-            wall_s: self.started.elapsed().as_secs_f64(),
+            wall_s: self.seconds(),
         }
     }
 
@@ -644,7 +771,7 @@ mod tests {
     fn apply_sum_takes_one_step_with_the_rounds_sum_and_counts_every_gradient() {
         let mut each = core();
         let mut sum = core();
-        sum.cfg.train.apply = runs::ApplyMode::Sum;
+        sum.cfg.train.apply = run_config::ApplyMode::Sum;
         let mut once = core();
         for (seq, v) in [(1, 0.1f32), (2, -0.3), (3, 0.05)] {
             assert_eq!(

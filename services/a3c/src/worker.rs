@@ -13,7 +13,7 @@ use agent::loss::LossParts;
 use agent::rollout::{self, Rollout};
 use agent::Policy;
 use proto::{Envelope, EpisodeReport, Gradient};
-use runs::RunConfig;
+use run_config::RunConfig;
 use serde::{Deserialize, Serialize};
 
 /// What a worker did.
@@ -228,6 +228,42 @@ fn gradient_meta(
         losses: loss.per_step(steps),
         grad: Vec::new(),
         wants_weights,
+    }
+}
+
+/// The bounded policy lag, `train.max_policy_lag` (0 reads as 1): the one
+/// rule of both drivers. A worker starts its round `r` on weights that
+/// hold its rounds up to `r − L` (its first `L` on the first weights):
+/// the service's worker waits while more are missing
+/// ([`WorkerState::within_lag`]), the in-process driver sends each worker
+/// the weights right after its round `r − L` ([`PolicyLag::waits_before`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PolicyLag(u64);
+
+impl PolicyLag {
+    /// Lag 1: every round on weights that hold the previous one.
+    pub const LOCK_STEP: Self = Self(1);
+
+    /// The run's lag.
+    pub fn of(train: &run_config::TrainConfig) -> Self {
+        Self(train.max_policy_lag.max(1))
+    }
+
+    /// `L`, in rounds.
+    pub fn rounds(self) -> u64 {
+        self.0
+    }
+
+    /// Gradients that may be unacknowledged once a round's last one is
+    /// sent, for rounds of `per_round` gradients: `(L − 1) · per_round`.
+    pub fn unacked(self, per_round: u64) -> u64 {
+        (self.0 - 1).saturating_mul(per_round)
+    }
+
+    /// Whether round `round` (from 1) waits for the weights that hold the
+    /// worker's round `round − L` (the first `L` rounds do not).
+    pub fn waits_before(self, round: u64) -> bool {
+        round > self.0
     }
 }
 
@@ -502,20 +538,23 @@ impl WorkerState {
         episodes
     }
 
+    /// This worker's id.
+    pub fn id(&self) -> &str {
+        &self.me.sender
+    }
+
     /// Whether the weights held include the gradient `sent` (or come from
     /// another incarnation, so that waiting longer is pointless).
     pub fn synced(&self, sent: &Outgoing) -> bool {
-        self.within_lag(sent, 1)
+        self.within_lag(sent, PolicyLag::LOCK_STEP)
     }
 
     /// Whether fewer than `lag` of this worker's rounds up to the one that
     /// sent `sent` are not wholly in the weights held (or those weights
     /// come from another incarnation): then the next round may start (the
-    /// bounded policy lag; `lag` 1 is [`WorkerState::synced`]). A round
-    /// is `per_round` gradients, so this allows `(lag − 1) · per_round`
-    /// unacknowledged gradients after the round's last one is sent.
-    pub fn within_lag(&self, sent: &Outgoing, lag: u64) -> bool {
-        let allowed = lag.max(1).saturating_sub(1).saturating_mul(self.per_round);
+    /// bounded policy lag; lag 1 is [`WorkerState::synced`]).
+    pub fn within_lag(&self, sent: &Outgoing, lag: PolicyLag) -> bool {
+        let allowed = lag.unacked(self.per_round);
         self.held.is_some_and(|h| {
             h.incarnation != sent.incarnation || sent.seq.saturating_sub(h.ack) <= allowed
         })
@@ -671,7 +710,7 @@ mod tests {
     fn each_walker_sends_its_own_segments_gradient_and_the_lag_counts_rounds() {
         let mut c = cfg();
         c.train.walkers_per_worker = 3;
-        assert_eq!(c.train.walker_gradients, runs::WalkerGradients::Each);
+        assert_eq!(c.train.walker_gradients, run_config::WalkerGradients::Each);
         let mut s = WorkerState::new(&c, "w0").unwrap();
         // the same walkers alone, seeded as the worker seeds them
         let mut alone: Vec<Rollout> = (0..3)
@@ -710,9 +749,9 @@ mod tests {
             base_version: 7,
         };
         assert!(s.load(&weights(&s, 8, 42, 8, 0.01), &l, t));
-        assert!(!s.within_lag(&out, 2), "4 unacknowledged");
+        assert!(!s.within_lag(&out, PolicyLag(2)), "4 unacknowledged");
         assert!(s.load(&weights(&s, 9, 42, 9, 0.01), &l, t));
-        assert!(s.within_lag(&out, 2) && !s.synced(&out));
+        assert!(s.within_lag(&out, PolicyLag(2)) && !s.synced(&out));
         assert!(s.load(&weights(&s, 10, 42, 12, 0.01), &l, t));
         assert!(s.synced(&out));
     }
@@ -720,7 +759,7 @@ mod tests {
     #[test]
     fn a_segment_is_a_gradient_on_the_held_weights_and_sync_waits_for_its_ack() {
         let mut c = cfg();
-        c.train.walker_gradients = runs::WalkerGradients::Sum;
+        c.train.walker_gradients = run_config::WalkerGradients::Sum;
         let mut s = WorkerState::new(&c, "w0").unwrap();
         let (l, t) = (live(&[42]), Instant::now());
         assert!(s.load_fetched(&weights(&s, 7, 42, 0, 0.01), &l, t));
@@ -736,7 +775,10 @@ mod tests {
         assert_eq!(env.sender, "w0");
         assert_eq!((g.base_version, g.incarnation, g.seq), (7, 42, 1));
         assert!(!s.synced(&out));
-        assert!(s.within_lag(&out, 2), "one gradient in flight, lag 2");
+        assert!(
+            s.within_lag(&out, PolicyLag(2)),
+            "one gradient in flight, lag 2"
+        );
         assert!(s.load(&weights(&s, 8, 42, 1, 0.01), &l, t));
         assert!(s.synced(&out));
         // episodes end sooner or later; their reports carry the version held
@@ -757,10 +799,10 @@ mod tests {
     #[test]
     fn with_a_bf16_wire_a_gradient_goes_out_rounded_and_bf16_weights_load() {
         let mut c = cfg();
-        c.train.walker_gradients = runs::WalkerGradients::Sum;
+        c.train.walker_gradients = run_config::WalkerGradients::Sum;
         let (l, t) = (live(&[42]), Instant::now());
         let mut exact = WorkerState::new(&c, "w0").unwrap();
-        c.net.wire = runs::Wire::Bf16;
+        c.net.wire = run_config::Wire::Bf16;
         let mut s = WorkerState::new(&c, "w0").unwrap();
         // weights sent as bf16 load as their roundings
         let n = s.policy.net.len();

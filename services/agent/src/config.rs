@@ -1,5 +1,5 @@
 //! The `[agent]` table of a run's TOML: networks, losses, exploration and
-//! the optimizer. It lives in `runs` (which builds no candle), with the
-//! run's other sections; re-exported here, where it is used.
+//! the optimizer. It lives in `run_config` (which builds no candle), with
+//! the run's other sections; re-exported here, where it is used.
 
-pub use runs::agent::{AgentConfig, PolicyKind, MAX_PARAMS};
+pub use run_config::agent::{AgentConfig, PolicyKind, MAX_PARAMS};

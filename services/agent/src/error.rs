@@ -43,8 +43,8 @@ pub enum AgentError {
     Walker(#[from] walker::WalkerError),
 }
 
-impl From<runs::ConfigError> for AgentError {
-    fn from(e: runs::ConfigError) -> Self {
+impl From<run_config::ConfigError> for AgentError {
+    fn from(e: run_config::ConfigError) -> Self {
         AgentError::Config {
             key: e.key,
             reason: e.reason,

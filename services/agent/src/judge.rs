@@ -12,8 +12,42 @@ use crate::error::AgentError;
 use crate::policy::Policy;
 
 /// When the deterministic policy is judged and what counts as solved (the
-/// `judge_*` and `stop_when_solved` keys of `[train]`), held by `runs`.
-pub use runs::agent::JudgeRule;
+/// `judge_*` and `stop_when_solved` keys of `[train]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JudgeRule {
+    /// Judge every this many episodes (0: never).
+    pub every: u64,
+    /// Steps a judged policy must walk to count as solved.
+    pub steps: u64,
+    /// `θ̇₀` of a judged run.
+    pub theta_dot0: f64,
+    /// End training as soon as a judged policy walks `steps`.
+    pub stop_when_solved: bool,
+}
+
+impl Default for JudgeRule {
+    /// Every 5 episodes, 5,500 steps from `θ̇₀ = 1.25`, stop once solved.
+    fn default() -> Self {
+        Self {
+            every: 5,
+            steps: 5500,
+            theta_dot0: 1.25,
+            stop_when_solved: true,
+        }
+    }
+}
+
+impl JudgeRule {
+    /// The rule `[train]`'s `judge_*` and `stop_when_solved` keys describe.
+    pub fn of(train: &run_config::TrainConfig) -> Self {
+        Self {
+            every: train.judge_every,
+            steps: train.judge_steps,
+            theta_dot0: train.judge_theta_dot0,
+            stop_when_solved: train.stop_when_solved,
+        }
+    }
+}
 
 /// Judging by a [`JudgeRule`].
 pub trait Evaluate {

@@ -5,6 +5,26 @@
 //!
 //! Knows nothing of zenoh and does no I/O: model files and checkpoints are
 //! encoded to and decoded from bytes; the services write them.
+//!
+//! - **Flat parameters**, in order: actor `l1.weight, l1.bias, l2.weight,
+//!   l2.bias, head.weight, head.bias`, then critic `l1…, v.weight, v.bias`,
+//!   row-major ([`networks`]). The actor's head has `2·act` rows: the means
+//!   `m`, then σ (softplus plus `sigma_min`). `agent.policy` says what they
+//!   describe: `"squashed"` acts `tanh u`, `u ~ N(m, σ)`; `"gaussian"` (the
+//!   paper's) acts `clip(u, −1, 1)`, `u ~ N(tanh m, σ)`; the deterministic
+//!   action is `tanh m` for both.
+//! - **Losses** per segment, summed over its rows ([`loss`]):
+//!   `−log π(a)·(R − V)` with `V` detached, `−β_e·H`,
+//!   `critic_weight·(R − V)²`, `mu_penalty·Σ max(|m| − mu_bound, 0)²`;
+//!   returns bootstrap from `V` unless the segment ended in a fall (the
+//!   target reward is a time limit, bootstrapped).
+//! - **Acting and gradients** on the workers run on [`kernel`], hand-written
+//!   f32 forward and backward passes over the flat layout, held to candle's
+//!   graph in the tests; candle stays the model format.
+//! - **Optimizers** ([`optim`]) clip the actor's and the critic's gradient
+//!   norms separately, with separate learning rates.
+//! - **Eq. 5** is [`period::steps`]; the judging rule ([`JudgeRule`],
+//!   [`Record`]) is one for the service and the in-process driver.
 
 pub mod checkpoint;
 pub mod config;

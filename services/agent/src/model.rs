@@ -111,6 +111,32 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
         .map_err(|e| file_err(format!("not a safetensors file: {e}")))?;
     let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| file_err(format!("not a safetensors file: {e}")))?;
+    let meta = read_meta(&header)?;
+    let walker = check_meta(&meta)?;
+    let flat = read_weights(&st, &meta, bytes.len())?;
+    let init = Init {
+        seed: 0,
+        mu_scale: 1.0,
+        sigma_init: meta.sigma_min + 1.0,
+        sigma_min: meta.sigma_min,
+        policy: meta.policy,
+    };
+    let net = Net::new(meta.shape.clone(), init, DType::F32)?;
+    net.set_weights(&flat)
+        .map_err(|e| file_err(format!("bad weights: {e}")))?;
+    let policy = Policy::from_parts(
+        net,
+        meta.variant,
+        meta.obs,
+        meta.ranges,
+        meta.nominal_step_time,
+        walker,
+    );
+    Ok((policy, meta))
+}
+
+/// The `biped` metadata of a model file's header, of this format.
+fn read_meta(header: &safetensors::tensor::Metadata) -> Result<ModelMeta, AgentError> {
     let json = header
         .metadata()
         .as_ref()
@@ -133,6 +159,12 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
             meta.shape.act_dim
         )));
     }
+    Ok(meta)
+}
+
+/// The metadata's sizes agree with its variant and its walker is valid;
+/// returns that walker.
+fn check_meta(meta: &ModelMeta) -> Result<WalkerConfig, AgentError> {
     let walker = meta.walker();
     walker
         .validate()
@@ -150,12 +182,23 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
             meta.shape.hidden.len()
         )));
     }
+    Ok(walker)
+}
+
+/// The weights of the tensors `meta`'s shape names, flat, each checked
+/// (dtype, shape); the count is bounded by the file's `len` before
+/// anything is allocated.
+fn read_weights(
+    st: &SafeTensors<'_>,
+    meta: &ModelMeta,
+    len: usize,
+) -> Result<Vec<f32>, AgentError> {
     let n = meta.shape.len();
-    if n > crate::config::MAX_PARAMS || n.saturating_mul(4) > bytes.len() {
+    if n > crate::config::MAX_PARAMS || n.saturating_mul(4) > len {
         return Err(file_err(format!(
             "the metadata claims {n} parameters ({} bytes), but the file has {} bytes",
             n.saturating_mul(4),
-            bytes.len()
+            len
         )));
     }
     let mut flat = Vec::with_capacity(n);
@@ -182,23 +225,5 @@ pub fn decode(bytes: &[u8]) -> Result<(Policy, ModelMeta), AgentError> {
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
         );
     }
-    let init = Init {
-        seed: 0,
-        mu_scale: 1.0,
-        sigma_init: meta.sigma_min + 1.0,
-        sigma_min: meta.sigma_min,
-        policy: meta.policy,
-    };
-    let net = Net::new(meta.shape.clone(), init, DType::F32)?;
-    net.set_weights(&flat)
-        .map_err(|e| file_err(format!("bad weights: {e}")))?;
-    let policy = Policy::from_parts(
-        net,
-        meta.variant,
-        meta.obs,
-        meta.ranges,
-        meta.nominal_step_time,
-        walker,
-    );
-    Ok((policy, meta))
+    Ok(flat)
 }

@@ -7,7 +7,7 @@ use wide::{f32x8, CmpLt};
 
 use crate::error::AgentError;
 
-pub use runs::agent::{OptimizerConfig, OptimizerKind};
+pub use run_config::agent::{OptimizerConfig, OptimizerKind};
 
 /// The optimizer and its moments; serializable for checkpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -87,9 +87,11 @@ impl Rollout {
 
     /// The segment length eq. (5) gives now.
     pub fn period(&self) -> usize {
-        self.cfg
-            .period
-            .steps(self.episode_reward(), self.cfg.target_reward)
+        crate::period::steps(
+            &self.cfg.period,
+            self.episode_reward(),
+            self.cfg.target_reward,
+        )
     }
 
     fn reset(&mut self) -> Result<(), AgentError> {

@@ -1,8 +1,8 @@
 //! `biped`, the command line of biped-a3c, as a library: [`Cli`] parses,
 //! [`run`] dispatches each subcommand to its module's `run(args)`, which
 //! tests call without the binary. The science is in `lab`, the processes in
-//! `cluster`, the services in `param_server` and `worker`, the harnesses
-//! and the watch client in `harness`.
+//! `cluster`, the services in `param_server` and `worker`, the harnesses in
+//! `harness`; the watch client (`watch`, also `biped train`'s view) is here.
 
 use std::process::ExitCode;
 
@@ -17,8 +17,9 @@ pub mod report;
 pub mod router;
 pub mod simulate;
 pub mod train;
+pub mod watch;
 
-pub use harness::{args, bench, bench_train, flood, soak, watch};
+pub use harness::{args, bench, bench_train, flood, soak};
 
 /// The command line.
 #[derive(Debug, Parser)]
@@ -97,8 +98,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Simulate(a) => simulate::run(a),
     }
 }
-
-pub use harness::load_config;
 
 /// `main` of the binary: one compute thread, logging, parse, run, and an
 /// error printed as `error: …` with its causes.

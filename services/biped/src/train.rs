@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use cluster::Supervisor;
-use runs::{RunConfig, RunDir};
+use run_config::RunConfig;
+use runs::RunDir;
 
 use crate::watch::{self, View};
 
@@ -47,8 +48,8 @@ pub struct TrainArgs {
 impl TrainArgs {
     /// The configuration these arguments select.
     pub fn config(&self) -> Result<RunConfig> {
-        let mut cfg = crate::load_config(self.config.as_deref())?;
-        runs::Overrides {
+        let mut cfg = runs::select_config(self.config.as_deref(), None)?.0;
+        run_config::Overrides {
             workers: self.workers.map(|w| w as usize),
             walkers: self.walkers.map(|w| w as usize),
             run: self.run.clone(),
@@ -113,8 +114,33 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(why) = net::shm::Plan::for_run(&cfg).shortfall() {
         eprintln!("{why}");
     }
+    let interrupted = follow(&cfg, view, &mut server)?;
+    if interrupted {
+        eprintln!("interrupted: stopping the server (it writes a checkpoint) and the workers");
+        server.terminate();
+    }
+    server.wait_or_kill(Duration::from_secs(10));
+    for w in &mut workers {
+        if interrupted {
+            w.terminate();
+            w.wait_or_kill(Duration::from_secs(5));
+        } else {
+            // told to stop by the server, in milliseconds; one that joined
+            // after the stop never heard it and is stopped here
+            w.stop_after(Duration::from_secs(1), Duration::from_secs(5));
+        }
+    }
+    let summary = dir
+        .read_summary()
+        .with_context(|| format!("the server left no summary: see {}", server.log.display()))?;
+    print_summary(&summary, &cfg, &dir, t0.elapsed().as_secs_f64())
+}
+
+/// Shows the run's progress until its server ends or the user
+/// interrupts (returned: then the processes are to be stopped).
+fn follow(cfg: &RunConfig, view: View, server: &mut cluster::Proc) -> Result<bool> {
     let rt = process::runtime()?;
-    let interrupted = rt.block_on(async {
+    rt.block_on(async {
         // the view reads small JSON messages: it maps no shared memory
         let view_net = net::NetConfig {
             shared_memory: false,
@@ -138,29 +164,20 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }
         let _ = session.close().await;
         anyhow::Ok(interrupted)
-    })?;
-    if interrupted {
-        eprintln!("interrupted: stopping the server (it writes a checkpoint) and the workers");
-        server.terminate();
-    }
-    server.wait_or_kill(Duration::from_secs(10));
-    for w in &mut workers {
-        if interrupted {
-            w.terminate();
-            w.wait_or_kill(Duration::from_secs(5));
-        } else {
-            // told to stop by the server, in milliseconds; one that joined
-            // after the stop never heard it and is stopped here
-            w.stop_after(Duration::from_secs(1), Duration::from_secs(5));
-        }
-    }
-    let summary = dir
-        .read_summary()
-        .with_context(|| format!("the server left no summary: see {}", server.log.display()))?;
+    })
+}
+
+/// What the run ended with, where its files are, and the model's gait.
+fn print_summary(
+    summary: &runs::Summary,
+    cfg: &RunConfig,
+    dir: &RunDir,
+    seconds: f64,
+) -> Result<()> {
     println!(
         "{} after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; a judged policy walked {} steps at episode {}",
         if summary.completed { "finished" } else { "stopped (resumable)" },
-        t0.elapsed().as_secs_f64(),
+        seconds,
         summary.episodes,
         summary.version,
         cfg.agent.target_reward,
@@ -174,7 +191,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     println!("run directory: {}", dir.path().display());
     if summary.completed {
         println!("model: {}", dir.model_path().display());
-        print_gait(&dir, &cfg)?;
+        print_gait(dir, cfg)?;
     }
     Ok(())
 }

@@ -23,7 +23,7 @@ pub struct WatchArgs {
     pub json: bool,
     /// Give up after this many seconds without a progress message, in
     /// (0, 86400].
-    #[arg(long, value_parser = crate::args::seconds)]
+    #[arg(long, value_parser = harness::args::seconds)]
     pub idle_timeout: Option<f64>,
     /// A zenoh config file (JSON5) for TLS or authentication.
     #[arg(long)]

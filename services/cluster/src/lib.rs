@@ -25,7 +25,7 @@ pub fn free_port() -> Result<u16> {
 
 /// Points `cfg`'s `[net]` at a free loopback port: the server listens
 /// there and the workers connect there. Returns the port.
-pub fn on_free_port(cfg: &mut runs::RunConfig) -> Result<u16> {
+pub fn on_free_port(cfg: &mut run_config::RunConfig) -> Result<u16> {
     let port = free_port()?;
     cfg.net.listen = format!("tcp/127.0.0.1:{port}");
     cfg.net.connect = cfg.net.listen.clone();

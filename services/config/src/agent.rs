@@ -1,8 +1,8 @@
 //! The `[agent]` table of a run's TOML: networks, losses, exploration,
-//! the update period of eq. (5) and the optimizer; and the judging rule
-//! that `[train]`'s `judge_*` keys describe. The `agent` crate learns with
-//! them; this crate only holds and checks them, so that reading a run's
-//! config builds no candle.
+//! the settings of the update period (`[agent.period]`) and the
+//! optimizer. The `agent` crate learns with them (eq. 5 itself is
+//! `agent::period`'s); this crate only holds and checks them, so that
+//! reading a run's config builds no candle.
 
 use serde::{Deserialize, Serialize};
 use walker::{ObsScaling, Range, Variant};
@@ -167,27 +167,7 @@ impl AgentConfig {
                 ),
             ));
         }
-        let o = &self.obs;
-        for (k, v) in [
-            ("agent.obs.theta_scale", o.theta_scale),
-            ("agent.obs.theta_dot_scale", o.theta_dot_scale),
-            ("agent.obs.step_time_scale", o.step_time_scale),
-            ("agent.nominal_step_time", self.nominal_step_time),
-            ("agent.target_reward", self.target_reward),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(k, format!("must be a finite number > 0, got {v}")));
-            }
-        }
-        for (k, v) in [
-            ("agent.obs.theta_center", o.theta_center),
-            ("agent.obs.theta_dot_center", o.theta_dot_center),
-            ("agent.obs.step_time_center", o.step_time_center),
-        ] {
-            if !v.is_finite() {
-                return Err(bad(k, format!("must be finite, got {v}")));
-            }
-        }
+        self.check_obs()?;
         let r = self.reset_theta_dot;
         if !(r.lo.is_finite() && r.hi.is_finite() && r.lo > 0.0 && r.hi >= r.lo && r.hi <= 10.0) {
             return Err(bad(
@@ -210,6 +190,40 @@ impl AgentConfig {
                 format!("must be a finite number >= 0, got {}", self.period.factor),
             ));
         }
+        self.check_size()?;
+        self.optimizer.validate("agent.optimizer")?;
+        Ok(())
+    }
+
+    /// The observation's scales and centres, the nominal step time and the
+    /// target reward.
+    fn check_obs(&self) -> Result<(), ConfigError> {
+        let o = &self.obs;
+        for (k, v) in [
+            ("agent.obs.theta_scale", o.theta_scale),
+            ("agent.obs.theta_dot_scale", o.theta_dot_scale),
+            ("agent.obs.step_time_scale", o.step_time_scale),
+            ("agent.nominal_step_time", self.nominal_step_time),
+            ("agent.target_reward", self.target_reward),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(k, format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        for (k, v) in [
+            ("agent.obs.theta_center", o.theta_center),
+            ("agent.obs.theta_dot_center", o.theta_dot_center),
+            ("agent.obs.step_time_center", o.step_time_center),
+        ] {
+            if !v.is_finite() {
+                return Err(bad(k, format!("must be finite, got {v}")));
+            }
+        }
+        Ok(())
+    }
+
+    /// The networks fit a message.
+    fn check_size(&self) -> Result<(), ConfigError> {
         let params = param_count(self.variant.obs_dim(), self.variant.act_dim(), &self.hidden);
         if params > MAX_PARAMS {
             return Err(bad(
@@ -220,7 +234,6 @@ impl AgentConfig {
                 ),
             ));
         }
-        self.optimizer.validate("agent.optimizer")?;
         Ok(())
     }
 }
@@ -327,85 +340,5 @@ impl Default for UpdatePeriod {
             base: 10,
             factor: 0.8,
         }
-    }
-}
-
-impl UpdatePeriod {
-    /// The segment length for a worker whose current episode has collected
-    /// reward `c_v`, under target reward `t_v`. Rounded up, and at least 1.
-    pub fn steps(&self, c_v: f64, t_v: f64) -> usize {
-        let base = self.base.max(1);
-        match self.mode {
-            PeriodMode::Fixed => base,
-            PeriodMode::Reward => {
-                let knee = self.factor * t_v;
-                if c_v <= knee {
-                    base
-                } else {
-                    base + (c_v - knee).ceil() as usize
-                }
-            }
-        }
-    }
-}
-
-/// When the deterministic policy is judged and what counts as solved (the
-/// `judge_*` and `stop_when_solved` keys of `[train]`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct JudgeRule {
-    /// Judge every this many episodes (0: never).
-    pub every: u64,
-    /// Steps a judged policy must walk to count as solved.
-    pub steps: u64,
-    /// `θ̇₀` of a judged run.
-    pub theta_dot0: f64,
-    /// End training as soon as a judged policy walks `steps`.
-    pub stop_when_solved: bool,
-}
-
-impl Default for JudgeRule {
-    /// Every 5 episodes, 5,500 steps from `θ̇₀ = 1.25`, stop once solved.
-    fn default() -> Self {
-        Self {
-            every: 5,
-            steps: 5500,
-            theta_dot0: 1.25,
-            stop_when_solved: true,
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn eq5_at_and_around_the_knee() {
-        let p = UpdatePeriod::default();
-        // T_v = 150: knee at 120
-        assert_eq!(p.steps(0.0, 150.0), 10);
-        assert_eq!(p.steps(119.0, 150.0), 10);
-        assert_eq!(p.steps(120.0, 150.0), 10);
-        assert_eq!(p.steps(121.0, 150.0), 11);
-        assert_eq!(p.steps(135.0, 150.0), 25);
-        assert_eq!(p.steps(150.0, 150.0), 40);
-        // T_v = 250: knee at 200
-        assert_eq!(p.steps(200.0, 250.0), 10);
-        assert_eq!(p.steps(201.0, 250.0), 11);
-        assert_eq!(p.steps(249.0, 250.0), 59);
-        // fixed period (experiment B)
-        let b = UpdatePeriod {
-            mode: PeriodMode::Fixed,
-            ..UpdatePeriod::default()
-        };
-        assert_eq!(b.steps(240.0, 250.0), 10);
-        // configurable base and factor
-        let c = UpdatePeriod {
-            mode: PeriodMode::Reward,
-            base: 5,
-            factor: 0.5,
-        };
-        assert_eq!(c.steps(75.0, 150.0), 5);
-        assert_eq!(c.steps(80.0, 150.0), 10);
     }
 }

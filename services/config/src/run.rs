@@ -288,7 +288,33 @@ impl RunConfig {
             other => bad("walker", other.to_string()),
         })?;
         self.agent.validate()?;
-        let t = &self.train;
+        self.train.validate()?;
+        for (k, v) in [
+            ("net.listen", &self.net.listen),
+            ("net.connect", &self.net.connect),
+        ] {
+            if !v.contains('/') {
+                return Err(bad(
+                    k,
+                    format!("must be a zenoh endpoint like tcp/127.0.0.1:7447, got `{v}`"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl TrainConfig {
+    /// Checks the `[train]` table.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_counts()?;
+        self.check_judging()?;
+        self.check_schedules()
+    }
+
+    /// Episodes, workers, walkers, the policy lag and the sync timeout.
+    fn check_counts(&self) -> Result<(), ConfigError> {
+        let t = self;
         if t.episodes == 0 {
             return Err(bad("train.episodes", "must be at least 1".into()));
         }
@@ -305,46 +331,6 @@ impl RunConfig {
                     "must be in 0..=256 (0: start at once), got {}",
                     t.wait_for_workers
                 ),
-            ));
-        }
-        if !(t.judge_theta_dot0.is_finite()
-            && t.judge_theta_dot0 > 0.0
-            && t.judge_theta_dot0 <= 10.0)
-        {
-            return Err(bad(
-                "train.judge_theta_dot0",
-                format!("must be in (0, 10], got {}", t.judge_theta_dot0),
-            ));
-        }
-        if t.judge_every > 0 && !(1..=MAX_JUDGE_STEPS).contains(&t.judge_steps) {
-            return Err(bad(
-                "train.judge_steps",
-                format!(
-                    "must be in 1..={MAX_JUDGE_STEPS} when judging, got {}",
-                    t.judge_steps
-                ),
-            ));
-        }
-        if !(t.checkpoint_every_s.is_finite() && (0.01..=86_400.0).contains(&t.checkpoint_every_s))
-        {
-            return Err(bad(
-                "train.checkpoint_every_s",
-                format!(
-                    "must be in [0.01, 86400] seconds, got {}",
-                    t.checkpoint_every_s
-                ),
-            ));
-        }
-        if !(1..=1000).contains(&t.keep_checkpoints) {
-            return Err(bad(
-                "train.keep_checkpoints",
-                format!("must be in 1..=1000, got {}", t.keep_checkpoints),
-            ));
-        }
-        if !(t.progress_hz.is_finite() && (0.01..=100.0).contains(&t.progress_hz)) {
-            return Err(bad(
-                "train.progress_hz",
-                format!("must be in [0.01, 100], got {}", t.progress_hz),
             ));
         }
         if !(1..=MAX_POLICY_LAG).contains(&t.max_policy_lag) {
@@ -368,16 +354,57 @@ impl RunConfig {
                 format!("must be at most 600000 (10 min), got {}", t.sync_timeout_ms),
             ));
         }
-        for (k, v) in [
-            ("net.listen", &self.net.listen),
-            ("net.connect", &self.net.connect),
-        ] {
-            if !v.contains('/') {
-                return Err(bad(
-                    k,
-                    format!("must be a zenoh endpoint like tcp/127.0.0.1:7447, got `{v}`"),
-                ));
-            }
+        Ok(())
+    }
+
+    /// The judge's start and length.
+    fn check_judging(&self) -> Result<(), ConfigError> {
+        let t = self;
+        if !(t.judge_theta_dot0.is_finite()
+            && t.judge_theta_dot0 > 0.0
+            && t.judge_theta_dot0 <= 10.0)
+        {
+            return Err(bad(
+                "train.judge_theta_dot0",
+                format!("must be in (0, 10], got {}", t.judge_theta_dot0),
+            ));
+        }
+        if t.judge_every > 0 && !(1..=MAX_JUDGE_STEPS).contains(&t.judge_steps) {
+            return Err(bad(
+                "train.judge_steps",
+                format!(
+                    "must be in 1..={MAX_JUDGE_STEPS} when judging, got {}",
+                    t.judge_steps
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Checkpoints and progress.
+    fn check_schedules(&self) -> Result<(), ConfigError> {
+        let t = self;
+        if !(t.checkpoint_every_s.is_finite() && (0.01..=86_400.0).contains(&t.checkpoint_every_s))
+        {
+            return Err(bad(
+                "train.checkpoint_every_s",
+                format!(
+                    "must be in [0.01, 86400] seconds, got {}",
+                    t.checkpoint_every_s
+                ),
+            ));
+        }
+        if !(1..=1000).contains(&t.keep_checkpoints) {
+            return Err(bad(
+                "train.keep_checkpoints",
+                format!("must be in 1..=1000, got {}", t.keep_checkpoints),
+            ));
+        }
+        if !(t.progress_hz.is_finite() && (0.01..=100.0).contains(&t.progress_hz)) {
+            return Err(bad(
+                "train.progress_hz",
+                format!("must be in [0.01, 100], got {}", t.progress_hz),
+            ));
         }
         Ok(())
     }
@@ -409,15 +436,5 @@ impl TrainConfig {
     /// A worker's wait for the weights that include its gradient.
     pub fn sync_timeout(&self) -> std::time::Duration {
         std::time::Duration::from_millis(self.sync_timeout_ms)
-    }
-
-    /// The judging rule these keys describe.
-    pub fn judge_rule(&self) -> crate::agent::JudgeRule {
-        crate::agent::JudgeRule {
-            every: self.judge_every,
-            steps: self.judge_steps,
-            theta_dot0: self.judge_theta_dot0,
-            stop_when_solved: self.stop_when_solved,
-        }
     }
 }

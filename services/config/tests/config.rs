@@ -1,7 +1,7 @@
 //! The run configuration: the documented default file, and refusals that
 //! name the key.
 
-use runs::RunConfig;
+use run_config::RunConfig;
 
 #[test]
 fn configs_default_toml_is_the_built_in_default() {
@@ -95,7 +95,7 @@ fn unknown_keys_wrong_types_and_bad_values_name_the_key() {
 /// The experiment configs are the paper's Table 2 and section 4.2.
 #[test]
 fn experiment_configs_are_the_papers() {
-    use runs::agent::PeriodMode;
+    use run_config::agent::PeriodMode;
     use walker::Variant;
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs");
     let load = |name: &str| {
@@ -192,12 +192,12 @@ fn a_round_sends_a_gradient_per_walker_or_one_of_their_sum() {
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (8, 8));
     t.max_policy_lag = 4;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (8, 32));
-    t.walker_gradients = runs::WalkerGradients::Sum;
+    t.walker_gradients = run_config::WalkerGradients::Sum;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (1, 4));
-    t.walker_gradients = runs::WalkerGradients::Each;
+    t.walker_gradients = run_config::WalkerGradients::Each;
     t.walkers_per_worker = 1;
     t.max_policy_lag = 1;
     assert_eq!((t.gradients_per_round(), t.gradients_in_flight()), (1, 1));
     let c = RunConfig::from_toml("[train]\nwalker_gradients = \"sum\"\n").unwrap();
-    assert_eq!(c.train.walker_gradients, runs::WalkerGradients::Sum);
+    assert_eq!(c.train.walker_gradients, run_config::WalkerGradients::Sum);
 }

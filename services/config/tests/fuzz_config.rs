@@ -6,7 +6,7 @@
 //! `FUZZ_CASES` (default 2,000) sets the cases per property; CI runs more.
 
 use proptest::prelude::*;
-use runs::RunConfig;
+use run_config::RunConfig;
 
 fn cases() -> u32 {
     std::env::var("FUZZ_CASES")

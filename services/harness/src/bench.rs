@@ -119,7 +119,7 @@ pub struct Spec {
     /// `net.wire`.
     pub wire: proto::Dtype,
     /// The server's `train.apply`.
-    pub apply: runs::ApplyMode,
+    pub apply: run_config::ApplyMode,
     /// Seconds of publishing.
     pub seconds: f64,
     /// The loopback port.
@@ -153,12 +153,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "--workers: each count must be in 1..=256"
     );
     let apply = match a.apply.as_str() {
-        "each" => runs::ApplyMode::Each,
-        "sum" => runs::ApplyMode::Sum,
+        "each" => run_config::ApplyMode::Each,
+        "sum" => run_config::ApplyMode::Sum,
         other => anyhow::bail!("--apply must be each or sum, got `{other}`"),
     };
     let n = agent::Policy::new(
-        &runs::RunConfig::default().agent,
+        &run_config::RunConfig::default().agent,
         &walker::WalkerConfig::default(),
         0,
     )?
@@ -167,26 +167,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let bytes = sample_gradient(n, proto::Dtype::F32).len();
     let (memcpy_ms, echo_ms) = (memcpy_ms(bytes), tcp_echo_ms(bytes)?);
     if !a.json {
-        println!(
-            "references: memcpy of {bytes} bytes {memcpy_ms:.3} ms, loopback TCP echo {echo_ms:.3} ms"
-        );
-        println!(
-            "{:>7} {:>9} {:>5} {:>12} {:>12} {:>10} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12} {:>9} {:>9}",
-            "workers",
-            "transport",
-            "wire",
-            "applied/s",
-            "zenoh max/s",
-            "cpu ms/msg",
-            "rtt ms",
-            "rtt/echo",
-            "stale",
-            "srv cpu",
-            "proc cpu",
-            "lo B/grad",
-            "grad B",
-            "wts B"
-        );
+        print_header(bytes, memcpy_ms, echo_ms);
     }
     let mut all: Vec<BenchResult> = Vec::new();
     for &w in &a.workers {
@@ -216,51 +197,87 @@ pub fn run(a: BenchArgs) -> Result<()> {
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
-                println!(
-                    "{:>7} {:>9} {:>5} {:>12.0} {:>12.0} {:>10.3} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0} {:>9} {:>9}",
-                    r.workers,
-                    r.transport,
-                    wire_name(r.wire),
-                    r.applied_per_s,
-                    r.limit_applied_per_s,
-                    r.limit_cpu_ms_per_message,
-                    r.round_trip_ms,
-                    r.round_trip_ms / r.limit_round_trip_ms,
-                    r.staleness_mean,
-                    r.server_compute_cpu,
-                    r.process_cpu,
-                    r.lo_bytes_per_gradient,
-                    r.message_bytes,
-                    r.weights_bytes
-                );
+                print_row(&r);
             }
             all.push(r);
         }
     }
     if let Some(path) = &a.svg {
-        let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-        for t in &a.transport {
-            for &d in &a.wire {
-                let pts = all
-                    .iter()
-                    .filter(|r| r.transport == t.name() && r.wire == d)
-                    .map(|r| (r.workers as f64, r.applied_per_s))
-                    .collect();
-                series.push((format!("{} {} ({})", t.name(), wire_name(d), a.apply), pts));
-            }
-        }
-        let refs: Vec<lab::plot::Series> = series
-            .iter()
-            .map(|(n, p)| (n.as_str(), p.as_slice()))
-            .collect();
-        lab::plot::lines(
-            path,
-            "param-server: gradients applied per second",
-            "synthetic workers",
-            "gradients applied / s",
-            &refs,
-        )?;
+        draw(path, &a, &all)?;
     }
+    Ok(())
+}
+
+/// The table's references line and column heads.
+fn print_header(bytes: usize, memcpy_ms: f64, echo_ms: f64) {
+    println!(
+        "references: memcpy of {bytes} bytes {memcpy_ms:.3} ms, loopback TCP echo {echo_ms:.3} ms"
+    );
+    println!(
+        "{:>7} {:>9} {:>5} {:>12} {:>12} {:>10} {:>9} {:>9} {:>8} {:>8} {:>8} {:>12} {:>9} {:>9}",
+        "workers",
+        "transport",
+        "wire",
+        "applied/s",
+        "zenoh max/s",
+        "cpu ms/msg",
+        "rtt ms",
+        "rtt/echo",
+        "stale",
+        "srv cpu",
+        "proc cpu",
+        "lo B/grad",
+        "grad B",
+        "wts B"
+    );
+}
+
+/// One measurement as a row of the table.
+fn print_row(r: &BenchResult) {
+    println!(
+        "{:>7} {:>9} {:>5} {:>12.0} {:>12.0} {:>10.3} {:>9.3} {:>9.1} {:>8.1} {:>8.2} {:>8.2} {:>12.0} {:>9} {:>9}",
+        r.workers,
+        r.transport,
+        wire_name(r.wire),
+        r.applied_per_s,
+        r.limit_applied_per_s,
+        r.limit_cpu_ms_per_message,
+        r.round_trip_ms,
+        r.round_trip_ms / r.limit_round_trip_ms,
+        r.staleness_mean,
+        r.server_compute_cpu,
+        r.process_cpu,
+        r.lo_bytes_per_gradient,
+        r.message_bytes,
+        r.weights_bytes
+    );
+}
+
+/// Gradients applied per second against workers, one line per transport
+/// and wire format, as an SVG at `path`.
+fn draw(path: &std::path::Path, a: &BenchArgs, all: &[BenchResult]) -> Result<()> {
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for t in &a.transport {
+        for &d in &a.wire {
+            let pts = all
+                .iter()
+                .filter(|r| r.transport == t.name() && r.wire == d)
+                .map(|r| (r.workers as f64, r.applied_per_s))
+                .collect();
+            series.push((format!("{} {} ({})", t.name(), wire_name(d), a.apply), pts));
+        }
+    }
+    let refs: Vec<lab::plot::Series> = series
+        .iter()
+        .map(|(n, p)| (n.as_str(), p.as_slice()))
+        .collect();
+    lab::plot::lines(
+        path,
+        "param-server: gradients applied per second",
+        "synthetic workers",
+        "gradients applied / s",
+        &refs,
+    )?;
     Ok(())
 }
 
@@ -451,7 +468,7 @@ async fn current(session: &zenoh::Session, run: &str, n: usize) -> Result<(u64, 
 pub fn zenoh_ceiling(spec: &Spec, bytes: usize) -> Result<(f64, f64)> {
     use std::sync::atomic::{AtomicU64, Ordering};
     use std::sync::Arc;
-    let mut net_cfg = runs::RunConfig::default().net;
+    let mut net_cfg = run_config::RunConfig::default().net;
     net_cfg.listen = format!("tcp/127.0.0.1:{}", spec.port);
     net_cfg.shared_memory = spec.transport == Transport::Shm;
     net_cfg.zenoh_config = spec.zenoh_config.clone();
@@ -529,24 +546,16 @@ pub fn zenoh_ceiling(spec: &Spec, bytes: usize) -> Result<(f64, f64)> {
 /// round of its walkers', `TrainConfig::gradients_in_flight`).
 const SYNTHETIC_IN_FLIGHT: u64 = 4;
 
-/// Measures with `spec.workers` publishers over `spec.transport` for
-/// `spec.seconds`.
-pub fn measure(spec: &Spec) -> Result<BenchResult> {
-    let &Spec {
-        workers,
-        transport,
-        wire,
-        apply,
-        seconds,
-        port,
-        ..
-    } = spec;
-    let mut cfg = runs::RunConfig::default();
+/// The run a measurement serves: the defaults on `spec`'s port and
+/// transport, never finished, judging and checkpoints off.
+fn bench_config(spec: &Spec) -> run_config::RunConfig {
+    let port = spec.port;
+    let mut cfg = run_config::RunConfig::default();
     cfg.run.name = format!("bench{port}");
     cfg.net.listen = format!("tcp/127.0.0.1:{port}");
     cfg.net.connect = cfg.net.listen.clone();
-    cfg.net.shared_memory = transport == Transport::Shm;
-    cfg.net.wire = match wire {
+    cfg.net.shared_memory = spec.transport == Transport::Shm;
+    cfg.net.wire = match spec.wire {
         proto::Dtype::F32 => net::Wire::F32,
         proto::Dtype::Bf16 => net::Wire::Bf16,
     };
@@ -555,8 +564,194 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
     cfg.train.judge_every = 0;
     cfg.train.checkpoint_every_s = 3600.0;
     cfg.train.progress_hz = 10.0;
-    cfg.train.apply = apply;
-    let dir = std::env::temp_dir().join(format!("biped-bench-{}-{port}", std::process::id()));
+    cfg.train.apply = spec.apply;
+    cfg
+}
+
+/// What every synthetic worker of a measurement sends alike.
+#[derive(Debug, Clone)]
+struct Synthetic {
+    run: String,
+    /// The server's incarnation.
+    incarnation: u64,
+    /// Parameters of a gradient.
+    n: usize,
+    /// The longest gradient message.
+    msg_len: usize,
+    wire: proto::Dtype,
+    shared_memory: bool,
+}
+
+impl Synthetic {
+    /// A gradient of `seq` on `version` that asks for the weights.
+    fn gradient(&self, seq: u64, version: u64) -> Gradient {
+        Gradient {
+            base_version: version,
+            incarnation: self.incarnation,
+            seq,
+            steps: 10,
+            period: 10,
+            episode_reward: 0.0,
+            losses: Default::default(),
+            grad: vec![1e-6; self.n],
+            wants_weights: true,
+        }
+    }
+
+    /// The median round trip of one gradient: one publisher waiting for
+    /// the weights that acknowledge each (200 after 20 of warm-up).
+    async fn round_trip(&self, s: &zenoh::Session, v0: u64) -> Result<f64> {
+        let run = &self.run;
+        let sub = s.declare_subscriber(keys::weights(run)).await.zerr()?;
+        let publ = s
+            .declare_publisher(keys::grad(run, "rtt"))
+            .congestion_control(CongestionControl::Block)
+            .await
+            .zerr()?;
+        let me = Envelope {
+            run: run.clone(),
+            sender: "rtt".into(),
+        };
+        let pool =
+            net::ShmPool::with_room(self.shared_memory, self.msg_len, 4, "the bench's gradients");
+        let mut scratch = Vec::new();
+        let mut samples = Vec::new();
+        for seq in 1..=220u64 {
+            let g = self.gradient(seq, v0);
+            let t0 = Instant::now();
+            publ.put(message(&pool, &me, &g, self.wire, &mut scratch))
+                .await
+                .zerr()?;
+            loop {
+                let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
+                    .await
+                    .context("no weights within 5 s")?
+                    .zerr()?;
+                // the version's acks are in the header: no need to decode
+                // the vector to know whether it is ours
+                let (_, w) =
+                    proto::decode_weights_header(&parts(sample.payload()), run, Some(self.n))?;
+                if w.acks.get("rtt").copied().unwrap_or(0) >= seq {
+                    break;
+                }
+            }
+            if seq > 20 {
+                samples.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(median(samples).unwrap_or(f64::NAN))
+    }
+
+    /// Synthetic worker `b<i>` on session `s` until `t0 + deadline`, as a
+    /// worker: each gradient is computed on the newest weights' version
+    /// (read from the header), and at most [`SYNTHETIC_IN_FLIGHT`] of its
+    /// gradients are in flight (not yet acknowledged in the weights).
+    async fn publish(
+        self,
+        s: zenoh::Session,
+        i: usize,
+        va: u64,
+        t0: Instant,
+        deadline: Duration,
+    ) -> Result<()> {
+        let lag = SYNTHETIC_IN_FLIGHT;
+        let id = format!("b{i}");
+        let publ = s
+            .declare_publisher(keys::grad(&self.run, &id))
+            .congestion_control(CongestionControl::Block)
+            .await
+            .zerr()?;
+        let me = Envelope {
+            run: self.run.clone(),
+            sender: id,
+        };
+        let pool = net::ShmPool::with_room(
+            self.shared_memory,
+            self.msg_len,
+            lag as usize + 2,
+            "the bench's gradients",
+        );
+        let mut scratch = Vec::new();
+        let (seen_tx, mut seen) = tokio::sync::watch::channel((va, 0u64));
+        let (run2, id2) = (self.run.clone(), me.sender.clone());
+        let _sub = s
+            .declare_subscriber(keys::weights(&self.run))
+            .callback(move |sample| {
+                if let Ok((_, w)) =
+                    proto::decode_weights_header(&parts(sample.payload()), &run2, None)
+                {
+                    let ack = w.acks.get(&id2).copied().unwrap_or(0);
+                    seen_tx.send_if_modified(|v| {
+                        let new = (v.0.max(w.version), v.1.max(ack));
+                        let changed = new != *v;
+                        *v = new;
+                        changed
+                    });
+                }
+            })
+            .await
+            .zerr()?;
+        // a window of in-flight gradients moves on with every ack: each
+        // gradient asks for the weights
+        let mut g = self.gradient(0, va);
+        while t0.elapsed() < deadline {
+            let (version, ack) = *seen.borrow_and_update();
+            if g.seq.saturating_sub(ack) >= lag {
+                // at the bound: wait for weights (a missed broadcast costs
+                // at most 50 ms, as a worker's refetch would)
+                let _ = tokio::time::timeout(Duration::from_millis(50), seen.changed()).await;
+                continue;
+            }
+            g.seq += 1;
+            g.base_version = version;
+            publ.put(message(&pool, &me, &g, self.wire, &mut scratch))
+                .await
+                .zerr()?;
+        }
+        Ok(())
+    }
+}
+
+/// Gradients applied per second from the server's own counts between the
+/// first and the last progress message received (in `sum` mode a version
+/// is a round, not a gradient), and the last message.
+fn applied_rate(
+    progress: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    run: &str,
+) -> (Option<f64>, Option<Progress>) {
+    let mut seen: Vec<Progress> = Vec::new();
+    while let Ok(Some(s)) = progress.try_recv() {
+        if let Ok((_, p)) = proto::decode_json::<Progress>(&s.payload().to_bytes(), run) {
+            seen.push(p);
+        }
+    }
+    let counted = |p: &Progress| p.gradients.values().sum::<u64>();
+    let rate = match (seen.first(), seen.last()) {
+        (Some(a), Some(b)) if b.elapsed_s > a.elapsed_s => {
+            Some(counted(b).saturating_sub(counted(a)) as f64 / (b.elapsed_s - a.elapsed_s))
+        }
+        _ => None,
+    };
+    (rate, seen.pop())
+}
+
+/// Closes the measurement's sessions and removes its run directory.
+async fn close(sessions: Vec<zenoh::Session>, server: zenoh::Session, dir: &std::path::Path) {
+    for s in sessions {
+        let _ = s.close().await;
+    }
+    let _ = server.close().await;
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Measures with `spec.workers` publishers over `spec.transport` for
+/// `spec.seconds`.
+pub fn measure(spec: &Spec) -> Result<BenchResult> {
+    let cfg = bench_config(spec);
+    let dir =
+        std::env::temp_dir().join(format!("biped-bench-{}-{}", std::process::id(), spec.port));
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot make the run directory {}", dir.display()))?;
     let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
@@ -573,64 +768,19 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
         let server = tokio::spawn(param_server::run(server_session.clone(), opts, stop_rx));
         let run = cfg.run.name.clone();
         let mut sessions = Vec::new();
-        for _ in 0..workers.max(1) {
+        for _ in 0..spec.workers.max(1) {
             sessions.push(net::open(&cfg.net, net::Role::Connect, &cfg.net.connect).await?);
         }
-        let (inc, v0, weights_bytes) = current(&sessions[0], &run, n).await?;
-        let msg_len = proto::max_binary_len(n);
-        // round trip: one publisher waiting for each acknowledgement
-        let rtt = {
-            let s = &sessions[0];
-            let sub = s.declare_subscriber(keys::weights(&run)).await.zerr()?;
-            let publ = s
-                .declare_publisher(keys::grad(&run, "rtt"))
-                .congestion_control(CongestionControl::Block)
-                .await
-                .zerr()?;
-            let me = Envelope {
-                run: run.clone(),
-                sender: "rtt".into(),
-            };
-            let rtt_pool =
-                net::ShmPool::with_room(cfg.net.shared_memory, msg_len, 4, "the bench's gradients");
-            let mut scratch = Vec::new();
-            let mut samples = Vec::new();
-            for seq in 1..=220u64 {
-                let g = Gradient {
-                    base_version: v0,
-                    incarnation: inc,
-                    seq,
-                    steps: 10,
-                    period: 10,
-                    episode_reward: 0.0,
-                    losses: Default::default(),
-                    grad: vec![1e-6; n],
-                    // it waits for each one's weights
-                    wants_weights: true,
-                };
-                let t0 = Instant::now();
-                publ.put(message(&rtt_pool, &me, &g, wire, &mut scratch))
-                    .await
-                    .zerr()?;
-                loop {
-                    let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
-                        .await
-                        .context("no weights within 5 s")?
-                        .zerr()?;
-                    // the version's acks are in the header: no need to
-                    // decode the vector to know whether it is ours
-                    let (_, w) =
-                        proto::decode_weights_header(&parts(sample.payload()), &run, Some(n))?;
-                    if w.acks.get("rtt").copied().unwrap_or(0) >= seq {
-                        break;
-                    }
-                }
-                if seq > 20 {
-                    samples.push(t0.elapsed().as_secs_f64() * 1e3);
-                }
-            }
-            median(samples).unwrap_or(f64::NAN)
+        let (incarnation, v0, weights_bytes) = current(&sessions[0], &run, n).await?;
+        let synthetic = Synthetic {
+            run: run.clone(),
+            incarnation,
+            n,
+            msg_len: proto::max_binary_len(n),
+            wire: spec.wire,
+            shared_memory: cfg.net.shared_memory,
         };
+        let rtt = synthetic.round_trip(&sessions[0], v0).await?;
         // the server's own view: the last progress message
         let progress_sub = sessions[0]
             .declare_subscriber(keys::progress(&run))
@@ -641,85 +791,12 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
         let (cpu0, compute0) = cpu_seconds("param-server-co");
         let lo0 = loopback_bytes();
         let t0 = Instant::now();
-        let deadline = Duration::from_secs_f64(seconds);
-        let lag = SYNTHETIC_IN_FLIGHT;
-        let mut tasks = Vec::new();
-        for (i, s) in sessions.iter().enumerate() {
-            let s = s.clone();
-            let run = run.clone();
-            let net_cfg = cfg.net.clone();
-            tasks.push(tokio::spawn(async move {
-                let id = format!("b{i}");
-                let publ = s
-                    .declare_publisher(keys::grad(&run, &id))
-                    .congestion_control(CongestionControl::Block)
-                    .await
-                    .zerr()?;
-                let me = Envelope {
-                    run: run.clone(),
-                    sender: id,
-                };
-                let pool = net::ShmPool::with_room(
-                    net_cfg.shared_memory,
-                    msg_len,
-                    lag as usize + 2,
-                    "the bench's gradients",
-                );
-                let mut scratch = Vec::new();
-                // as a worker: each gradient is computed on the newest
-                // weights' version (read from the header), and at most
-                // `lag` of this worker's gradients are in flight (not yet
-                // acknowledged in the weights)
-                let (seen_tx, mut seen) = tokio::sync::watch::channel((va, 0u64));
-                let (run2, id2) = (run.clone(), me.sender.clone());
-                let _sub = s
-                    .declare_subscriber(keys::weights(&run))
-                    .callback(move |sample| {
-                        if let Ok((_, w)) =
-                            proto::decode_weights_header(&parts(sample.payload()), &run2, None)
-                        {
-                            let ack = w.acks.get(&id2).copied().unwrap_or(0);
-                            seen_tx.send_if_modified(|v| {
-                                let new = (v.0.max(w.version), v.1.max(ack));
-                                let changed = new != *v;
-                                *v = new;
-                                changed
-                            });
-                        }
-                    })
-                    .await
-                    .zerr()?;
-                let mut g = Gradient {
-                    base_version: va,
-                    incarnation: inc,
-                    seq: 0,
-                    steps: 10,
-                    period: 10,
-                    episode_reward: 0.0,
-                    losses: Default::default(),
-                    grad: vec![1e-6; n],
-                    // a window of in-flight gradients moves on with every
-                    // ack: each gradient asks for the weights
-                    wants_weights: true,
-                };
-                while t0.elapsed() < deadline {
-                    let (version, ack) = *seen.borrow_and_update();
-                    if g.seq.saturating_sub(ack) >= lag {
-                        // at the bound: wait for weights (a missed broadcast
-                        // costs at most 50 ms, as a worker's refetch would)
-                        let _ =
-                            tokio::time::timeout(Duration::from_millis(50), seen.changed()).await;
-                        continue;
-                    }
-                    g.seq += 1;
-                    g.base_version = version;
-                    publ.put(message(&pool, &me, &g, wire, &mut scratch))
-                        .await
-                        .zerr()?;
-                }
-                anyhow::Ok(())
-            }));
-        }
+        let deadline = Duration::from_secs_f64(spec.seconds);
+        let tasks: Vec<_> = sessions
+            .iter()
+            .enumerate()
+            .map(|(i, s)| tokio::spawn(synthetic.clone().publish(s.clone(), i, va, t0, deadline)))
+            .collect();
         for t in tasks {
             t.await??;
         }
@@ -727,38 +804,18 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
         let elapsed = t0.elapsed().as_secs_f64();
         let (cpu1, compute1) = cpu_seconds("param-server-co");
         let lo = loopback_bytes().saturating_sub(lo0);
-        let mut seen: Vec<Progress> = Vec::new();
-        while let Ok(Some(s)) = progress_sub.try_recv() {
-            if let Ok((_, p)) = proto::decode_json::<Progress>(&s.payload().to_bytes(), &run) {
-                seen.push(p);
-            }
-        }
-        // gradients applied, from the server's own counts (in `sum` mode a
-        // version is a round, not a gradient)
-        let counted = |p: &Progress| p.gradients.values().sum::<u64>();
-        let rate = match (seen.first(), seen.last()) {
-            (Some(a), Some(b)) if b.elapsed_s > a.elapsed_s => {
-                Some(counted(b).saturating_sub(counted(a)) as f64 / (b.elapsed_s - a.elapsed_s))
-            }
-            _ => None,
-        };
-        let last = seen.last().cloned();
+        let (rate, last) = applied_rate(&progress_sub, &run);
         let _ = stop_tx.send(true);
         let _ = server.await;
-        for s in sessions {
-            let _ = s.close().await;
-        }
-        let _ = server_session.close().await;
-        let _ = std::fs::remove_dir_all(&dir);
+        close(sessions, server_session, &dir).await;
         let applied = vb.saturating_sub(va);
-        let dropped = last.as_ref().map_or(0, |p| p.rejected.total());
         Ok(BenchResult {
-            workers,
-            transport: transport.name().into(),
-            wire,
-            apply: match apply {
-                runs::ApplyMode::Each => "each".into(),
-                runs::ApplyMode::Sum => "sum".into(),
+            workers: spec.workers,
+            transport: spec.transport.name().into(),
+            wire: spec.wire,
+            apply: match spec.apply {
+                run_config::ApplyMode::Each => "each".into(),
+                run_config::ApplyMode::Sum => "sum".into(),
             },
             applied_per_s: rate.unwrap_or(applied as f64 / elapsed),
             round_trip_ms: rtt,
@@ -766,13 +823,13 @@ pub fn measure(spec: &Spec) -> Result<BenchResult> {
             memcpy_ms: f64::NAN,
             limit_applied_per_s: f64::NAN,
             limit_cpu_ms_per_message: f64::NAN,
-            message_bytes: sample_gradient(n, wire).len(),
+            message_bytes: sample_gradient(n, spec.wire).len(),
             weights_bytes,
             staleness_mean: last.as_ref().map_or(f64::NAN, |p| p.staleness_mean),
             server_compute_cpu: (compute1 - compute0) / elapsed,
             process_cpu: (cpu1 - cpu0) / elapsed,
             lo_bytes_per_gradient: lo as f64 / applied.max(1) as f64,
-            dropped,
+            dropped: last.as_ref().map_or(0, |p| p.rejected.total()),
         })
     })
 }

@@ -19,7 +19,8 @@ use net::ZResultExt;
 use proto::{keys, Progress};
 
 use crate::bench::median;
-use runs::{RunConfig, RunDir};
+use run_config::RunConfig;
+use runs::RunDir;
 
 /// Arguments of `biped bench-train`.
 #[derive(Debug, Clone, clap::Args)]
@@ -99,7 +100,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
         a.workers.iter().all(|&w| (1..=64).contains(&w)),
         "--workers: each count must be in 1..=64"
     );
-    let mut base = crate::load_config(a.config.as_deref())?;
+    let mut base = runs::select_config(a.config.as_deref(), None)?.0;
     if let Some(w) = a.walkers {
         base.train.walkers_per_worker = w as usize;
         base.validate().context("--walkers")?;
@@ -227,6 +228,55 @@ fn cpu_of(pid: u32) -> f64 {
     crate::bench::cpu_seconds_in(std::path::Path::new(&format!("/proc/{pid}/stat")))
 }
 
+/// The progress messages of `seconds` of training after a warm-up of 3 s
+/// from the first one with steps, the seconds they took, and `cpu()` (the
+/// server's and the workers' CPU seconds) when the measurement began.
+async fn measured(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    run: &str,
+    logs: &std::path::Path,
+    seconds: f64,
+    cpu: &dyn Fn() -> (f64, f64),
+) -> Result<(Vec<Progress>, f64, (f64, f64))> {
+    // warm-up: 3 s from the first progress with steps
+    let t_start = Instant::now();
+    let mut warm_from = None;
+    let mut samples: Vec<Progress> = Vec::new();
+    let mut cpu0 = None;
+    let mut t_measure = None;
+    loop {
+        anyhow::ensure!(
+            t_start.elapsed() < Duration::from_secs(120),
+            "no training progress within 120 s: see the logs in {}",
+            logs.display()
+        );
+        let s = tokio::time::timeout(Duration::from_secs(10), sub.recv_async())
+            .await
+            .context("no progress message for 10 s")?
+            .zerr()?;
+        let Ok((_, p)) = proto::decode_json::<Progress>(&s.payload().to_bytes(), run) else {
+            continue;
+        };
+        if warm_from.is_none() && p.steps_per_s > 0.0 {
+            warm_from = Some(Instant::now());
+        }
+        let Some(w0) = warm_from else { continue };
+        if w0.elapsed() < Duration::from_secs(3) {
+            continue;
+        }
+        if cpu0.is_none() {
+            cpu0 = Some(cpu());
+            t_measure = Some(Instant::now());
+        }
+        samples.push(p);
+        if t_measure.is_some_and(|t| t.elapsed().as_secs_f64() >= seconds) {
+            break;
+        }
+    }
+    let dt = t_measure.map_or(1.0, |t| t.elapsed().as_secs_f64());
+    Ok((samples, dt, cpu0.unwrap_or((0.0, 0.0))))
+}
+
 fn throughput(
     base: &RunConfig,
     tmp: &std::path::Path,
@@ -251,51 +301,15 @@ fn throughput(
             .declare_subscriber(keys::progress(&c.run.name))
             .await
             .zerr()?;
-        // warm-up: 3 s from the first progress with steps
-        let t_start = Instant::now();
-        let mut warm_from = None;
-        let mut samples: Vec<Progress> = Vec::new();
-        let mut cpu0 = None;
-        let mut t_measure = None;
-        loop {
-            anyhow::ensure!(
-                t_start.elapsed() < Duration::from_secs(120),
-                "no training progress within 120 s: see the logs in {}",
-                cl.dir.logs().display()
-            );
-            let s = tokio::time::timeout(Duration::from_secs(10), sub.recv_async())
-                .await
-                .context("no progress message for 10 s")?
-                .zerr()?;
-            let Ok((_, p)) = proto::decode_json::<Progress>(&s.payload().to_bytes(), &c.run.name)
-            else {
-                continue;
-            };
-            if warm_from.is_none() && p.steps_per_s > 0.0 {
-                warm_from = Some(Instant::now());
-            }
-            let Some(w0) = warm_from else { continue };
-            if w0.elapsed() < Duration::from_secs(3) {
-                continue;
-            }
-            if cpu0.is_none() {
-                cpu0 = Some((
-                    cpu_of(server_pid),
-                    pids.iter().map(|&p| cpu_of(p)).sum::<f64>(),
-                ));
-                t_measure = Some(Instant::now());
-            }
-            samples.push(p);
-            if t_measure.is_some_and(|t| t.elapsed().as_secs_f64() >= seconds) {
-                break;
-            }
-        }
-        let dt = t_measure.map_or(1.0, |t| t.elapsed().as_secs_f64());
-        let (s0, w0) = cpu0.unwrap_or((0.0, 0.0));
-        let (s1, w1) = (
-            cpu_of(server_pid),
-            pids.iter().map(|&p| cpu_of(p)).sum::<f64>(),
-        );
+        let cpu = || {
+            (
+                cpu_of(server_pid),
+                pids.iter().map(|&p| cpu_of(p)).sum::<f64>(),
+            )
+        };
+        let (samples, dt, (s0, w0)) =
+            measured(&sub, &c.run.name, &cl.dir.logs(), seconds, &cpu).await?;
+        let (s1, w1) = cpu();
         let _ = session.close().await;
         let med =
             |f: &dyn Fn(&Progress) -> f64| median(samples.iter().map(f).collect()).unwrap_or(0.0);

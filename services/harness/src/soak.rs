@@ -75,7 +75,7 @@ impl SoakArgs {
                 self.max_growth
             );
         }
-        let mut cfg = crate::load_config(self.config.as_deref())?;
+        let mut cfg = runs::select_config(self.config.as_deref(), None)?.0;
         cfg.run.name = self.run.clone();
         cfg.validate()?;
         Ok(SoakOpts {
@@ -104,7 +104,7 @@ pub fn run(a: SoakArgs) -> Result<()> {
 #[derive(Debug, Clone)]
 pub struct SoakOpts {
     /// The run's config (its `[net]` is replaced by a free loopback port).
-    pub config: runs::RunConfig,
+    pub config: run_config::RunConfig,
     /// Length of the soak.
     pub duration: Duration,
     /// Worker processes.
@@ -210,6 +210,150 @@ impl Server {
     }
 }
 
+/// The processes of a soak and what is done to them: the server (killed
+/// once, halfway) and the workers (one killed every `kill_every`, in
+/// turn), sampled every half second.
+struct Churn<'a> {
+    sup: &'a Supervisor,
+    server: Server,
+    workers: Vec<Proc>,
+    kills: u32,
+    server_kills: u32,
+    next_kill: Duration,
+    /// Each server incarnation's (first minute, last minute, peak) RSS.
+    rss_done: Vec<(u64, u64, u64)>,
+    /// (t, rss MiB, episodes)
+    samples: Vec<(f64, f64, f64)>,
+}
+
+impl<'a> Churn<'a> {
+    /// The server; the workers come with [`Self::start_workers`].
+    fn start(sup: &'a Supervisor, o: &SoakOpts) -> Result<Self> {
+        Ok(Self {
+            sup,
+            server: Self::server(sup, 0)?,
+            workers: Vec::new(),
+            kills: 0,
+            server_kills: 0,
+            next_kill: o.kill_every,
+            rss_done: Vec::new(),
+            samples: Vec::new(),
+        })
+    }
+
+    fn start_workers(&mut self, o: &SoakOpts) -> Result<()> {
+        self.workers = (0..o.workers)
+            .map(|i| self.worker(i, 0))
+            .collect::<Result<_>>()?;
+        Ok(())
+    }
+
+    fn server(sup: &Supervisor, n: u32) -> Result<Server> {
+        Ok(Server {
+            proc: sup.server(&format!("param-server-{n}"), &[])?,
+            started: Instant::now(),
+            after: Vec::new(),
+        })
+    }
+
+    fn worker(&self, i: usize, n: u32) -> Result<Proc> {
+        self.sup.worker(&format!("w{i}"), &format!("w{i}-{n}"), &[])
+    }
+
+    /// One sample at `now` into the run, and the kills that are due;
+    /// returns the episodes counted and the server's RSS.
+    fn tick(&mut self, o: &SoakOpts, run: &RunDir, now: Duration) -> Result<(u64, Option<u64>)> {
+        let episodes = run.count_metrics();
+        let rss = rss_kib(self.server.proc.pid());
+        if let Some(r) = rss {
+            let up = self.server.started.elapsed();
+            if up >= o.warmup {
+                self.server.after.push((up.as_secs_f64(), r));
+            }
+            self.samples
+                .push((now.as_secs_f64(), r as f64 / 1024.0, episodes as f64));
+        }
+        if self.server_kills == 0 && now >= o.duration / 2 {
+            self.server.proc.kill();
+            self.rss_done.extend(self.server.rss());
+            self.server_kills += 1;
+            self.server = Self::server(self.sup, self.server_kills)?;
+        }
+        if now >= self.next_kill {
+            let i = self.kills as usize % o.workers;
+            self.workers[i].kill();
+            self.kills += 1;
+            self.workers[i] = self.worker(i, self.kills)?;
+            self.next_kill += o.kill_every;
+        }
+        Ok((episodes, rss))
+    }
+
+    /// Stops the server (it writes its summary) and the workers.
+    fn stop(&mut self) {
+        self.server.proc.terminate();
+        self.server.proc.wait_or_kill(Duration::from_secs(20));
+        self.rss_done.extend(self.server.rss());
+        for w in &mut self.workers {
+            w.terminate();
+            w.wait_or_kill(Duration::from_secs(10));
+        }
+    }
+}
+
+/// The checkpoint files, and those that decode.
+fn checkpoints(run: &RunDir) -> (usize, usize) {
+    let mut cks = (0usize, 0usize);
+    for p in run.checkpoint_files() {
+        cks.0 += 1;
+        let ok = fs::read(&p)
+            .ok()
+            .is_some_and(|b| agent::checkpoint::Checkpoint::decode(&b).is_ok());
+        if ok {
+            cks.1 += 1;
+        }
+    }
+    cks
+}
+
+/// The flooder, with `--flood`: its thread, told to stop by `stop`, and
+/// the gradients it sent.
+struct Flood {
+    thread: Option<std::thread::JoinHandle<Result<crate::flood::FloodStats>>>,
+    stop: Arc<AtomicBool>,
+    sent: Arc<AtomicU64>,
+}
+
+impl Flood {
+    fn start(o: &SoakOpts, cfg: &run_config::RunConfig) -> Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let sent = Arc::new(AtomicU64::new(0));
+        let thread = if o.flood {
+            let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
+            Some(crate::flood::spawn(
+                &cfg.net,
+                &cfg.run.name,
+                n,
+                stop.clone(),
+                sent.clone(),
+            )?)
+        } else {
+            None
+        };
+        Ok(Self { thread, stop, sent })
+    }
+
+    fn finish(self) -> Result<Option<crate::flood::FloodStats>> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.thread
+            .map(|h| {
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("the flooder panicked"))?
+            })
+            .transpose()
+    }
+}
+
 /// Runs the soak; returns its report.
 pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
     let mut cfg = o.config.clone();
@@ -224,37 +368,11 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         );
     }
     run.write_config(&cfg)?;
-    let dir = run.path().to_path_buf();
     let exe = std::env::current_exe().context("cannot find the biped executable")?;
     let sup = Supervisor::new(exe, run.clone());
-    let start_server = |n: u32| -> Result<Server> {
-        Ok(Server {
-            proc: sup.server(&format!("param-server-{n}"), &[])?,
-            started: Instant::now(),
-            after: Vec::new(),
-        })
-    };
-    let start_worker = |i: usize, n: u32| -> Result<Proc> {
-        sup.worker(&format!("w{i}"), &format!("w{i}-{n}"), &[])
-    };
-    let mut server = start_server(0)?;
-    let stop_flood = Arc::new(AtomicBool::new(false));
-    let flood_sent = Arc::new(AtomicU64::new(0));
-    let flooder = if o.flood {
-        let n = agent::Policy::new(&cfg.agent, &cfg.walker, 0)?.net.len();
-        Some(crate::flood::spawn(
-            &cfg.net,
-            &cfg.run.name,
-            n,
-            stop_flood.clone(),
-            flood_sent.clone(),
-        )?)
-    } else {
-        None
-    };
-    let mut workers: Vec<Proc> = (0..o.workers)
-        .map(|i| start_worker(i, 0))
-        .collect::<Result<_>>()?;
+    let mut churn = Churn::start(&sup, o)?;
+    let flood = Flood::start(o, &cfg)?;
+    churn.start_workers(o)?;
     let bar = indicatif::ProgressBar::new(o.duration.as_secs());
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -263,69 +381,49 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let t0 = Instant::now();
-    let (mut kills, mut server_kills, mut next_kill) = (0u32, 0u32, o.kill_every);
-    let mut rss_done: Vec<(u64, u64, u64)> = Vec::new();
-    let mut samples: Vec<(f64, f64, f64)> = Vec::new(); // (t, rss MiB, episodes)
     while t0.elapsed() < o.duration {
         std::thread::sleep(Duration::from_millis(500));
         let now = t0.elapsed();
-        let episodes = run.count_metrics();
-        let rss = rss_kib(server.proc.pid());
-        if let Some(r) = rss {
-            if server.started.elapsed() >= o.warmup {
-                server
-                    .after
-                    .push((server.started.elapsed().as_secs_f64(), r));
-            }
-            samples.push((now.as_secs_f64(), r as f64 / 1024.0, episodes as f64));
-        }
-        if server_kills == 0 && now >= o.duration / 2 {
-            server.proc.kill();
-            rss_done.extend(server.rss());
-            server_kills += 1;
-            server = start_server(server_kills)?;
-        }
-        if now >= next_kill {
-            let i = kills as usize % o.workers;
-            workers[i].kill();
-            kills += 1;
-            workers[i] = start_worker(i, kills)?;
-            next_kill += o.kill_every;
-        }
+        let (episodes, rss) = churn.tick(o, &run, now)?;
         bar.set_position(now.as_secs());
         bar.set_message(format!(
-            "{episodes} episodes, {kills} worker kills, {server_kills} server kill, server RSS {:.0} MiB",
+            "{episodes} episodes, {} worker kills, {} server kill, server RSS {:.0} MiB",
+            churn.kills,
+            churn.server_kills,
             rss.unwrap_or(0) as f64 / 1024.0
         ));
     }
     bar.finish_and_clear();
-    stop_flood.store(true, Ordering::SeqCst);
-    let flood = match flooder {
-        Some(h) => Some(
-            h.join()
-                .map_err(|_| anyhow::anyhow!("the flooder panicked"))??,
-        ),
-        None => None,
-    };
-    server.proc.terminate();
-    server.proc.wait_or_kill(Duration::from_secs(20));
-    rss_done.extend(server.rss());
-    for w in &mut workers {
-        w.terminate();
-        w.wait_or_kill(Duration::from_secs(10));
-    }
+    let sent = flood.sent.clone();
+    let flood = flood.finish()?;
+    churn.stop();
+    let seconds = t0.elapsed().as_secs_f64();
+    let flood_sent_per_s = flood
+        .as_ref()
+        .map(|_| sent.load(Ordering::SeqCst) as f64 / seconds);
+    let report = report(o, &run, &churn, seconds, flood.as_ref(), flood_sent_per_s)?;
+    let dir = run.path();
+    fs::write(
+        dir.join("soak.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    draw(&dir.join("soak.svg"), &churn.samples)?;
+    Ok(report)
+}
+
+/// The soak's report from the run's files and what the churn saw.
+fn report(
+    o: &SoakOpts,
+    run: &RunDir,
+    churn: &Churn<'_>,
+    seconds: f64,
+    flood: Option<&crate::flood::FloodStats>,
+    flood_sent_per_s: Option<f64>,
+) -> Result<SoakReport> {
     let summary = run.read_summary().context("the server left no summary")?;
-    let (lines, contiguous) = metrics_lines(&run)?;
-    let mut cks = (0usize, 0usize);
-    for p in run.checkpoint_files() {
-        cks.0 += 1;
-        let ok = fs::read(&p)
-            .ok()
-            .is_some_and(|b| agent::checkpoint::Checkpoint::decode(&b).is_ok());
-        if ok {
-            cks.1 += 1;
-        }
-    }
+    let (lines, contiguous) = metrics_lines(run)?;
+    let cks = checkpoints(run);
+    let rss_done = churn.rss_done.clone();
     let grown = |to: fn(&(u64, u64, u64)) -> u64| {
         rss_done
             .iter()
@@ -340,12 +438,12 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         && cks.0 == cks.1
         && rss_done.len() == 2
         && growth <= o.max_growth
-        && server_kills == 1
+        && churn.server_kills == 1
         && summary.resumed_from.is_some();
-    let report = SoakReport {
-        seconds: t0.elapsed().as_secs_f64(),
-        worker_kills: kills,
-        server_kills,
+    Ok(SoakReport {
+        seconds,
+        worker_kills: churn.kills,
+        server_kills: churn.server_kills,
         episodes: summary.episodes,
         metrics_lines: lines,
         episodes_contiguous: contiguous,
@@ -356,35 +454,29 @@ pub fn soak(o: &SoakOpts) -> Result<SoakReport> {
         rss_growth: growth,
         rss_peak_growth: peak_growth,
         rejected: summary.rejected.total(),
-        flood_sent_per_s: flood
-            .as_ref()
-            .map(|_| flood_sent.load(Ordering::SeqCst) as f64 / t0.elapsed().as_secs_f64()),
-        workers_share: flood
-            .as_ref()
-            .and_then(|f| f.last_progress.as_ref())
-            .map(|p| {
-                let all: u64 = p.gradients.values().sum();
-                let flooder = p
-                    .gradients
-                    .get(crate::flood::FLOOD_ID)
-                    .copied()
-                    .unwrap_or(0);
-                (all - flooder) as f64 / all.max(1) as f64
-            }),
+        flood_sent_per_s,
+        workers_share: flood.and_then(|f| f.last_progress.as_ref()).map(|p| {
+            let all: u64 = p.gradients.values().sum();
+            let flooder = p
+                .gradients
+                .get(crate::flood::FLOOD_ID)
+                .copied()
+                .unwrap_or(0);
+            (all - flooder) as f64 / all.max(1) as f64
+        }),
         passed,
-    };
-    fs::write(
-        dir.join("soak.json"),
-        serde_json::to_string_pretty(&report)?,
-    )?;
+    })
+}
+
+/// The server's RSS and the episodes over time, as an SVG at `path`.
+fn draw(path: &std::path::Path, samples: &[(f64, f64, f64)]) -> Result<()> {
     let rss: Vec<(f64, f64)> = samples.iter().map(|s| (s.0, s.1)).collect();
     let eps: Vec<(f64, f64)> = samples.iter().map(|s| (s.0, s.2 / 1000.0)).collect();
     lab::plot::lines(
-        &dir.join("soak.svg"),
+        path,
         "soak: param-server RSS (MiB) and episodes (thousands) over time",
         "seconds",
         "MiB / thousand episodes",
         &[("server RSS [MiB]", &rss), ("episodes [k]", &eps)],
-    )?;
-    Ok(report)
+    )
 }

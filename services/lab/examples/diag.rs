@@ -24,12 +24,13 @@ fn main() {
         );
     }
     let s = &out.server;
-    let best = s.policy.deep_clone().unwrap();
+    let policy = || agent::Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed).unwrap();
+    let best = policy();
     best.net
-        .set_weights(s.record.model_weights(&s.learner.weights))
+        .set_weights(s.record().model_weights(s.weights()))
         .unwrap();
-    let fin = s.policy.deep_clone().unwrap();
-    fin.net.set_weights(&s.learner.weights).unwrap();
+    let fin = policy();
+    fin.net.set_weights(s.weights()).unwrap();
     for (name, p) in [("best", &best), ("final", &fin)] {
         for thd in [1.1, 1.25, 1.4, 1.6, 1.8] {
             for ts in [0.4, 0.6, 0.8] {

@@ -267,6 +267,15 @@ pub fn comparisons(table: Table, rs: &[ExperimentResult]) -> Vec<Comparison> {
 /// seeds that reached late training) beside the paper's, the paper's
 /// comparisons, then how the models walk.
 pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
+    let mut s = late_table(rs);
+    s.push_str(&comparisons_table(&comparisons(table, rs)));
+    s.push_str(&walking_table(rs));
+    s.push_str(&passage_table(rs));
+    s
+}
+
+/// Ours beside the paper's, late in training.
+fn late_table(rs: &[ExperimentResult]) -> String {
     let mut s = String::from(
         "| exp | T_v | seeds in late training | late mean reward [95 % CI] (paper) | late running reward [95 % CI] | var reward (paper) | var running reward | mean steps (paper) | var steps (paper) | late from | first at T_v |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
@@ -288,14 +297,19 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
             pm(r.stat(|x| x.first_at_target.map(|e| e as f64))),
         ));
     }
-    let cmp = comparisons(table, rs);
+    s
+}
+
+/// The paper's orderings and whether ours hold them (empty without any).
+fn comparisons_table(cmp: &[Comparison]) -> String {
+    let mut s = String::new();
     if !cmp.is_empty() {
         s.push_str("\n| paper's ordering | ours holds | Welch t, df, p (raw late reward) | Welch t, df, p (running reward) |\n|---|---|---|---|\n");
         let w = |x: &Option<Welch>| {
             x.map(|w| format!("t = {:.2}, df = {:.1}, p = {:.3}", w.t, w.df, w.p))
                 .unwrap_or_else(|| "–".into())
         };
-        for c in &cmp {
+        for c in cmp {
             s.push_str(&format!(
                 "| {} > {} | {} | {} | {} |\n",
                 c.a.to_uppercase(),
@@ -306,6 +320,12 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
             ));
         }
     }
+    s
+}
+
+/// How the models walk: judged, evaluated under the presets, the best seed.
+fn walking_table(rs: &[ExperimentResult]) -> String {
+    let mut s = String::new();
     s.push_str(
         "\n| exp | judged policy walked 5,500 (episode) | models walking ≥ eval steps: none | light | heavy | best seed | its steps none / light / heavy | its mean steps on the heavy selection seeds |\n|---|---|---|---|---|---|---|---|\n",
     );
@@ -337,6 +357,12 @@ pub fn markdown(table: Table, rs: &[ExperimentResult]) -> String {
                 .unwrap_or_default(),
         ));
     }
+    s
+}
+
+/// The best models' first-passage times under each disturbance.
+fn passage_table(rs: &[ExperimentResult]) -> String {
+    let mut s = String::new();
     s.push_str(
         "\n| exp (best model) | mean first passage, none | light | heavy | harsh (1.5 × heavy) | seeds walking 5,500: none / light / heavy / harsh |\n|---|---|---|---|---|---|\n",
     );
@@ -433,66 +459,9 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
     );
     let mut results = Vec::new();
     let done = std::sync::atomic::AtomicU64::new(0);
-    // in process, two seeds at a time (one per core); distributed, one:
-    // its server and workers are processes of their own
-    let threads = match o.distributed {
-        Some(_) => 1,
-        None => std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .clamp(1, 2),
-    };
     for (name, paper, base) in cfgs {
-        let next = std::sync::atomic::AtomicU64::new(1);
-        let seeds = std::sync::Mutex::new(Vec::new());
-        std::thread::scope(|scope| -> Result<()> {
-            let mut handles = Vec::new();
-            for _ in 0..threads {
-                handles.push(scope.spawn(|| -> Result<()> {
-                    loop {
-                        let seed = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                        if seed > o.seeds {
-                            return Ok(());
-                        }
-                        let r = one_seed(
-                            &root,
-                            name,
-                            &base,
-                            seed,
-                            &bar,
-                            &done,
-                            o.distributed.as_deref(),
-                        )?;
-                        seeds
-                            .lock()
-                            .map_err(|_| anyhow::anyhow!("a seed thread panicked"))?
-                            .push(r);
-                    }
-                }));
-            }
-            for h in handles {
-                h.join()
-                    .map_err(|_| anyhow::anyhow!("a seed thread panicked"))??;
-            }
-            Ok(())
-        })?;
-        let mut seeds = seeds
-            .into_inner()
-            .map_err(|_| anyhow::anyhow!("a seed thread panicked"))?;
-        seeds.sort_by_key(|s| s.seed);
-        let best_seed = seeds
-            .iter()
-            .max_by(|a, b| {
-                let key =
-                    |s: &SeedResult| (s.heavy_score, s.walked_heavy, s.walked_light, s.walked_none);
-                key(a).cmp(&key(b)).then(
-                    a.report
-                        .late_reward_mean
-                        .unwrap_or(0.0)
-                        .total_cmp(&b.report.late_reward_mean.unwrap_or(0.0)),
-                )
-            })
-            .map(|s| s.seed)
-            .unwrap_or(1);
+        let seeds = all_seeds(o, &root, name, &base, &bar, &done)?;
+        let best_seed = best_seed(&seeds);
         bar.set_message(format!("{name}: first-passage times of seed {best_seed}"));
         let model = root
             .join(format!("{name}-seed{best_seed}"))
@@ -524,7 +493,78 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
         });
     }
     bar.finish_and_clear();
-    let md = markdown(o.table, &results);
+    write_results(o, &root, &results)?;
+    Ok(results)
+}
+
+/// Every seed of experiment `name`, in order: in process, two at a time
+/// (one per core); distributed, one (its server and workers are
+/// processes of their own).
+fn all_seeds(
+    o: &ExperimentOpts,
+    root: &Path,
+    name: &str,
+    base: &run_config::RunConfig,
+    bar: &indicatif::ProgressBar,
+    done: &std::sync::atomic::AtomicU64,
+) -> Result<Vec<SeedResult>> {
+    let threads = match o.distributed {
+        Some(_) => 1,
+        None => std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, 2),
+    };
+    let next = std::sync::atomic::AtomicU64::new(1);
+    let seeds = std::sync::Mutex::new(Vec::new());
+    let panicked = || anyhow::anyhow!("a seed thread panicked");
+    std::thread::scope(|scope| -> Result<()> {
+        let mut handles = Vec::new();
+        for _ in 0..threads {
+            handles.push(scope.spawn(|| -> Result<()> {
+                loop {
+                    let seed = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    if seed > o.seeds {
+                        return Ok(());
+                    }
+                    let r = one_seed(root, name, base, seed, bar, done, o.distributed.as_deref())?;
+                    seeds.lock().map_err(|_| panicked())?.push(r);
+                }
+            }));
+        }
+        for h in handles {
+            h.join().map_err(|_| panicked())??;
+        }
+        Ok(())
+    })?;
+    let mut seeds = seeds.into_inner().map_err(|_| panicked())?;
+    seeds.sort_by_key(|s| s.seed);
+    Ok(seeds)
+}
+
+/// The seed whose model walks best: the heavy selection score, then the
+/// presets' steps, then the late mean reward.
+fn best_seed(seeds: &[SeedResult]) -> u64 {
+    seeds
+        .iter()
+        .max_by(|a, b| {
+            let key =
+                |s: &SeedResult| (s.heavy_score, s.walked_heavy, s.walked_light, s.walked_none);
+            key(a).cmp(&key(b)).then(
+                a.report
+                    .late_reward_mean
+                    .unwrap_or(0.0)
+                    .total_cmp(&b.report.late_reward_mean.unwrap_or(0.0)),
+            )
+        })
+        .map(|s| s.seed)
+        .unwrap_or(1)
+}
+
+/// `table.md`, `results.json`, `comparisons.json` and the curves into
+/// `root`; distributed, also `agreement.md` against the in-process results
+/// when they are there.
+fn write_results(o: &ExperimentOpts, root: &Path, results: &[ExperimentResult]) -> Result<()> {
+    let md = markdown(o.table, results);
     fs::write(root.join("table.md"), &md)?;
     fs::write(
         root.join("results.json"),
@@ -532,19 +572,19 @@ pub fn run(o: &ExperimentOpts) -> Result<Vec<ExperimentResult>> {
     )?;
     fs::write(
         root.join("comparisons.json"),
-        serde_json::to_string_pretty(&comparisons(o.table, &results))?,
+        serde_json::to_string_pretty(&comparisons(o.table, results))?,
     )?;
-    curves(&root, o.table, &results)?;
+    curves(root, o.table, results)?;
     if o.distributed.is_some() {
         let local = o.out.join(o.table.name()).join("results.json");
         if let Ok(text) = fs::read_to_string(&local) {
             let theirs: Vec<ExperimentResult> = serde_json::from_str::<serde_json::Value>(&text)
                 .map(|v| of_json(&v))
                 .with_context(|| format!("cannot read {}", local.display()))?;
-            fs::write(root.join("agreement.md"), agreement(&theirs, &results))?;
+            fs::write(root.join("agreement.md"), agreement(&theirs, results))?;
         }
     }
-    Ok(results)
+    Ok(())
 }
 
 /// A per-seed statistic of [`agreement`]'s rows.
@@ -630,7 +670,7 @@ pub fn agreement(local: &[ExperimentResult], served: &[ExperimentResult]) -> Str
 fn one_seed(
     root: &Path,
     name: &str,
-    base: &runs::RunConfig,
+    base: &run_config::RunConfig,
     seed: u64,
     bar: &indicatif::ProgressBar,
     done: &std::sync::atomic::AtomicU64,
@@ -698,7 +738,7 @@ fn one_seed(
 /// so far. Returns the server's summary.
 fn on_processes(
     exe: &Path,
-    cfg: &mut runs::RunConfig,
+    cfg: &mut run_config::RunConfig,
     run: &runs::RunDir,
     progress: impl Fn(u64),
 ) -> Result<runs::Summary> {

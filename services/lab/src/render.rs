@@ -172,22 +172,7 @@ pub fn svg(g: &Gait, caption: &str) -> String {
         cam.first().map(String::as_str).unwrap_or("0,0"),
         cam.join(";")
     );
-    let x_max = fr.iter().map(|f| f.pose.hip.0).fold(0.0, f64::max) + 2.0;
-    let _ = writeln!(
-        s,
-        r##"<line x1="-400" y1="{GROUND}" x2="{:.0}" y2="{GROUND}" stroke="#555" stroke-width="2"/>"##,
-        x_max * PX
-    );
-    let mut tick = -1.0;
-    while tick < x_max {
-        let _ = writeln!(
-            s,
-            r##"<line x1="{0:.1}" y1="{GROUND}" x2="{0:.1}" y2="{1}" stroke="#999" stroke-width="1"/>"##,
-            tick * PX,
-            GROUND + 8.0
-        );
-        tick += 0.1;
-    }
+    ground(&mut s, fr);
     // the first frame as the static attributes (what a viewer without
     // animation shows), the whole walk as the animation
     let f0 = fr.first().copied();
@@ -219,6 +204,26 @@ pub fn svg(g: &Gait, caption: &str) -> String {
     );
     s.push_str("</g>\n</svg>\n");
     s
+}
+
+/// The ground line and its ticks every 10 cm, to past the last hip.
+fn ground(s: &mut String, fr: &[Frame]) {
+    let x_max = fr.iter().map(|f| f.pose.hip.0).fold(0.0, f64::max) + 2.0;
+    let _ = writeln!(
+        s,
+        r##"<line x1="-400" y1="{GROUND}" x2="{:.0}" y2="{GROUND}" stroke="#555" stroke-width="2"/>"##,
+        x_max * PX
+    );
+    let mut tick = -1.0;
+    while tick < x_max {
+        let _ = writeln!(
+            s,
+            r##"<line x1="{0:.1}" y1="{GROUND}" x2="{0:.1}" y2="{1}" stroke="#999" stroke-width="1"/>"##,
+            tick * PX,
+            GROUND + 8.0
+        );
+        tick += 0.1;
+    }
 }
 
 fn xml_escape(t: &str) -> String {

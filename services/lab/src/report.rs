@@ -184,7 +184,7 @@ mod tests {
     #[test]
     fn late_training_statistics_by_hand() {
         let dir = tempfile::tempdir().unwrap();
-        let mut cfg = runs::RunConfig::default();
+        let mut cfg = run_config::RunConfig::default();
         cfg.agent.target_reward = 10.0;
         std::fs::write(dir.path().join("config.toml"), cfg.to_toml()).unwrap();
         // rewards 1, 3, 7 (= 70 % of 10: late training starts here), 5, 10

@@ -39,7 +39,7 @@ pub const ZENOH_RUNTIME: &str =
 
 /// The `[net]` table and its wire format live with the run's other
 /// sections, in `runs`, which builds no zenoh.
-pub use runs::{NetConfig, Wire};
+pub use run_config::{NetConfig, Wire};
 
 /// zenoh's errors (boxed `dyn Error + Send + Sync`) as `anyhow` errors.
 pub trait ZResultExt<T> {

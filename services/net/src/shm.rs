@@ -14,7 +14,7 @@
 //! computes the same plan from the run's config and its own limit.
 
 use proto::Dtype;
-use runs::{RunConfig, Wire};
+use run_config::{RunConfig, Wire};
 
 /// The bytes of zenoh-shm's bookkeeping segment (32,768 buffer headers
 /// and their watchdogs, 40 bytes each), which every process that allocates
@@ -110,7 +110,11 @@ impl Demand {
         Self {
             enabled: cfg.net.shared_memory,
             wire: cfg.net.wire,
-            params: runs::agent::param_count(a.variant.obs_dim(), a.variant.act_dim(), &a.hidden),
+            params: run_config::agent::param_count(
+                a.variant.obs_dim(),
+                a.variant.act_dim(),
+                &a.hidden,
+            ),
             workers: cfg.train.workers.max(1),
             in_flight: cfg.train.gradients_in_flight().max(1),
         }
@@ -357,8 +361,8 @@ impl Plan {
     /// through it ([`Plan::session`]). A process computes its plan once,
     /// before it opens the session: what the session maps is locked, and
     /// a plan computed after it would see less room than its peers'.
-    pub fn net_config(&self, cfg: &RunConfig) -> runs::NetConfig {
-        runs::NetConfig {
+    pub fn net_config(&self, cfg: &RunConfig) -> run_config::NetConfig {
+        run_config::NetConfig {
             shared_memory: self.session(),
             ..cfg.net.clone()
         }

@@ -1,19 +1,13 @@
-//! Checkpoint files: written atomically (write, fsync, rename, fsync the
-//! directory), loaded newest-valid-first, corrupt ones named and skipped.
+//! Checkpoint files, loaded newest-valid-first, corrupt ones named and
+//! skipped, and the resume from them (the run writer, `runs::RunWriter`,
+//! writes them atomically).
 
 use std::fs;
 use std::path::PathBuf;
 
 use agent::checkpoint::Checkpoint;
-use anyhow::{Context, Result};
+use run_config::RunConfig;
 use runs::RunDir;
-
-/// Writes `ck` into the run's `checkpoints/` atomically and keeps the
-/// newest `keep` files.
-pub fn save(dir: &RunDir, ck: &Checkpoint, keep: usize) -> Result<PathBuf> {
-    let bytes = ck.encode().context("cannot encode checkpoint")?;
-    Ok(dir.save_checkpoint(ck.version, &bytes, keep)?)
-}
 
 /// What [`load_newest`] found.
 pub type Found = (Option<(PathBuf, Checkpoint)>, Vec<(PathBuf, String)>);
@@ -35,10 +29,55 @@ pub fn load_newest(dir: &RunDir) -> Found {
     (None, skipped)
 }
 
+/// The newest checkpoint that decodes (corrupt ones named and skipped),
+/// after removing what interrupted writes left; a config that changed
+/// since is named key by key.
+pub fn resume(dir: &RunDir, cfg: &RunConfig) -> Option<Checkpoint> {
+    for p in dir.remove_stale_tmp() {
+        tracing::info!("removed {}, left by an interrupted write", p.display());
+    }
+    let (resume, skipped) = load_newest(dir);
+    for (p, why) in &skipped {
+        tracing::warn!("skipping corrupt checkpoint {}: {why}", p.display());
+    }
+    let (p, c) = resume?;
+    tracing::info!(
+        "resuming from {} (version {}, {} episodes)",
+        p.display(),
+        c.version,
+        c.episodes
+    );
+    if c.config_hash != cfg.hash() {
+        // the config is honoured (the optimizer's moments carry over,
+        // its settings are the config's); the differences are named
+        let diffs = cfg.differences(&c.config);
+        if c.config.is_empty() || diffs.is_empty() {
+            tracing::warn!(
+                "checkpoint {} was written under another config (hash {} vs {}); resuming under this one",
+                p.display(),
+                c.config_hash,
+                cfg.hash()
+            );
+        } else {
+            tracing::warn!(
+                "checkpoint {} was written under another config; resuming under this one, which changes {}",
+                p.display(),
+                diffs.join(", ")
+            );
+        }
+    }
+    Some(c)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use agent::optim::Optimizer;
+
+    fn save(dir: &RunDir, ck: &Checkpoint, keep: usize) -> PathBuf {
+        dir.save_checkpoint(ck.version, &ck.encode().unwrap(), keep)
+            .unwrap()
+    }
 
     fn ck(version: u64) -> Checkpoint {
         let cfg = agent::AgentConfig::default();
@@ -62,8 +101,8 @@ mod tests {
     fn a_corrupt_newest_checkpoint_is_named_and_the_previous_one_used() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = RunDir::new(tmp.path());
-        save(&dir, &ck(10), 5).unwrap();
-        let newest = save(&dir, &ck(20), 5).unwrap();
+        save(&dir, &ck(10), 5);
+        let newest = save(&dir, &ck(20), 5);
         let good = fs::read(&newest).unwrap();
         for (what, bytes) in [
             ("truncated", good[..good.len() / 3].to_vec()),

@@ -7,7 +7,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use runs::{RunConfig, RunDir};
+use run_config::RunConfig;
+use runs::RunDir;
 
 /// Options of the parameter server.
 #[derive(Debug, Clone, Parser)]
@@ -46,13 +47,7 @@ pub struct Args {
 /// then holds it already).
 fn resolve(args: &Args) -> Result<(RunConfig, bool)> {
     let (mut cfg, source) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
-    if source == runs::ConfigSource::BuiltIn {
-        tracing::info!(
-            "{} not found here; using the built-in defaults",
-            runs::DEFAULT_CONFIG
-        );
-    }
-    let changed = runs::Overrides {
+    let changed = run_config::Overrides {
         listen: args.listen.clone(),
         run: args.run.clone(),
         zenoh_config: args.zenoh_config.clone(),

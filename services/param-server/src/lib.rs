@@ -1,36 +1,85 @@
-//! The A3C parameter server: applies each valid gradient with the
-//! configured optimizer, broadcasts the weights, answers weight queries,
-//! tracks members by liveliness, counts episodes to the training cycle,
-//! publishes progress, checkpoints, and at the end writes
-//! `model.safetensors` and tells the workers to stop.
+//! The A3C parameter server: the zenoh adapter of `a3c`'s server. It
+//! applies each valid gradient with the configured optimizer, broadcasts
+//! the weights, answers weight queries, tracks members by liveliness,
+//! counts episodes to the training cycle, publishes progress, and at the
+//! end tells the workers to stop; the run's files go through the one run
+//! writer (`runs::RunWriter`).
 //!
 //! [`run`] is the whole service over a zenoh session, so that tests can
-//! start it in-process; `main` is a thin shell around it.
+//! start it in-process; `main` is a thin shell around it. In order:
+//!
+//! - **Claim and resume.** One server per run directory (`RunDir::lock`)
+//!   and per run on the network (a live `alive/server/*` token refuses the
+//!   start); the newest checkpoint that decodes ([`checkpoints`]), corrupt
+//!   ones named and skipped; lines past its episodes trimmed, so that
+//!   episode numbers never repeat. The server never writes `config.toml`:
+//!   its `cli` writes it when started with `--config` and reads it when
+//!   started with `--run-dir`, as `biped train` starts it.
+//! - **zenoh's threads** (the `declared` module) only check a message's id
+//!   and size and queue it in `a3c::inbox::Inbox` (bounded per worker and in
+//!   all, served one message per worker in turn; what does not fit is shed
+//!   and counted). A gradient that came through shared memory is copied out
+//!   there, so that its sender's slot is free at once, unless the sender's
+//!   queue is full (a flood): then the learner copies it as it takes it
+//!   (`Wire::private`), and what the inbox sheds is never copied. Every
+//!   check sees the private copy: the sender can still write its segment.
+//!   Weight queries are answered from a tokio task with a plain copy of the
+//!   last broadcast (the query is how a worker recovers, so never a
+//!   shared-memory buffer); before the run starts
+//!   (`train.wait_for_workers`) with an error that says what it waits for.
+//! - **The compute thread** (`Compute`, not a tokio or zenoh thread) takes
+//!   up to [`BATCH`] messages a turn (waiting at most [`BATCH_WAIT`]),
+//!   decodes each gradient from the fragments zenoh delivered into one
+//!   buffer it keeps, applies it (`train.apply = "sum"`: one step with the
+//!   turn's sum), then encodes the weights once (as `net.wire`, into the
+//!   server's own shared-memory pool when the plan has one) when a
+//!   gradient it acknowledged asked for them (`Gradient::wants_weights`: a
+//!   worker's round's last one) or, the weights having changed, once
+//!   [`BROADCAST_EVERY`] has passed. A current message whose buffer's
+//!   watchdog fired is encoded afresh (`Progress.weights_dead`).
+//! - **The broadcaster** ([`broadcast`]) publishes the newest weights
+//!   offered from its own thread, with `CongestionControl::Drop`: a
+//!   subscriber that stops reading holds up only it, never the learner.
+//! - **The judge** (`a3c::judging::Judge`) has its own thread and a copy of
+//!   the weights, paced to [`JUDGE_SHARE`] of a core by its CPU clock; a
+//!   judgement due meanwhile waits (several become one), the last one of a
+//!   run is never put off. A better model is written at once.
+//! - **Trust.** Weights carry the server's random incarnation and the
+//!   workers' acknowledged sequence numbers (`proto::MAX_ACKS` of them);
+//!   gradients of another incarnation, or staler than `train.max_staleness`,
+//!   are dropped as stale, one that claims a version above the current one
+//!   as malformed (`a3c::ServerState`).
+//! - **Files** go through `runs::RunWriter`: a full disk holds them back,
+//!   never training; checkpoints every `train.checkpoint_every_s` once
+//!   every line they count is on disk; at the end a last checkpoint, the
+//!   model when the cycle completed, and `summary.json`.
 
 pub mod broadcast;
 pub mod checkpoints;
 pub mod cli;
+mod declared;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use net::ZResultExt;
 use proto::{keys, Control, Envelope};
-use runs::{JudgedLine, RunConfig, RunDir, Summary};
+use run_config::RunConfig;
+use runs::writer::Disk;
+use runs::{Final, RunDir, RunWriter, Summary};
 use tokio::sync::watch;
 use zenoh::bytes::ZBytes;
-use zenoh::qos::CongestionControl;
-use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use a3c::inbox::{self, Inbound, Inbox, Limits};
+use a3c::inbox::{Inbound, Inbox, Limits};
 use a3c::judging;
 use a3c::{GradOutcome, ServerState};
 
 use crate::broadcast::Latest;
+use crate::declared::{Counts, Current, Declared, Wire};
 
 /// The share of a core the judge thread may keep busy. A third: with a
 /// fifth the runs to a walking model took about a fifth longer in wall
@@ -41,10 +90,17 @@ const JUDGE_SHARE: f64 = 1.0 / 3.0;
 
 /// Changed weights that no worker asked for (`Gradient::wants_weights`)
 /// are broadcast once this long has passed since the last broadcast (at
-/// the compute loop's next turn, which comes at least every 20 ms): fresh
-/// enough for a worker that starts its round between other workers'
-/// rounds, for watchers, and for gradients whose sender asked for nothing.
+/// the compute loop's next turn, which comes at least every
+/// [`BATCH_WAIT`]): fresh enough for a worker that starts its round
+/// between other workers' rounds, for watchers, and for gradients whose
+/// sender asked for nothing.
 const BROADCAST_EVERY: Duration = Duration::from_millis(10);
+
+/// The most queued messages one turn of the compute loop takes (one per
+/// worker in turn).
+const BATCH: usize = 256;
+/// How long a turn waits for its first message: the loop's longest sleep.
+const BATCH_WAIT: Duration = Duration::from_millis(20);
 
 /// What the server is started with.
 #[derive(Debug, Clone)]
@@ -70,22 +126,19 @@ pub async fn run(
     let cfg = opts.config.clone();
     let dir = RunDir::new(&opts.run_dir);
     let _lock = claim(&session, &dir, &cfg.run.name).await?;
-    let resume = resume(&dir, &cfg);
+    let resume = checkpoints::resume(&dir, &cfg);
     let resumed_from = resume.as_ref().map(|c| (c.version, c.episodes));
-    trim_lines(
-        &dir,
-        resume.as_ref().map_or(0, |c| c.episodes),
-        &mut shutdown,
-    )
-    .await?;
+    let kept = resume.as_ref().map_or(0, |c| c.episodes);
+    trim_lines(&dir, kept, &mut shutdown).await?;
     let incarnation: u64 = rand::random();
     let core = ServerState::new(cfg.clone(), resume, incarnation)?;
+    let files = RunWriter::open(dir, &cfg.train, core.at())?;
     let me = Envelope {
         run: cfg.run.name.clone(),
         sender: keys::server_sender(incarnation),
     };
     let inbox: Arc<Inbox<Wire>> = Arc::new(Inbox::new(Limits::for_gradients_of(
-        proto::max_binary_len(core.learner.weights.len()),
+        proto::max_binary_len(core.weights().len()),
         cfg.train.gradients_in_flight(),
     )));
     // weights are written once into shared memory when same-host peers can
@@ -111,31 +164,20 @@ pub async fn run(
         &counts,
     )
     .await?;
-    // the weights go out from their own thread, newest only: a subscriber
-    // that stops reading holds up the broadcaster, never the learner; a
-    // message whose shared-memory buffer died while it waited goes out as
-    // a plain copy
-    let weights_pub = keys.weights;
-    let counts_b = counts.clone();
-    let (latest, broadcaster) = broadcast::spawn("param-server-broadcast", move |bytes: ZBytes| {
-        let bytes = if net::shm::is_dead(&bytes) {
-            counts_b.dead_weights.fetch_add(1, Ordering::Relaxed);
-            net::shm::plain(&bytes)
-        } else {
-            bytes
-        };
-        weights_pub.put(bytes).wait().zerr()
-    })
-    .context("cannot start the broadcast thread")?;
+    let (latest, broadcaster) = spawn_broadcaster(keys.weights, counts.clone())?;
+    let judge = spawn_judge(&core)?;
     let stop = Arc::new(AtomicBool::new(false));
     let mut compute = Compute {
         core,
+        files,
+        judge,
+        last_steps: u64::MAX,
         inbox: inbox.clone(),
-        dir,
         me,
         current,
         shm,
         wire,
+        scratch,
         plan,
         counts,
         shm_log: process::ShmFailureLog::default(),
@@ -144,6 +186,8 @@ pub async fn run(
         weights: latest.clone(),
         progress: keys.progress,
         control: keys.control,
+        last_progress: Instant::now() - cfg.train.progress_every(),
+        last_broadcast: Instant::now(),
     };
     let result = process::compute_thread("param-server-compute", stop, &mut shutdown, move || {
         let completed = compute.run()?;
@@ -157,14 +201,37 @@ pub async fn run(
     result
 }
 
-/// What zenoh's threads count for the progress.
-#[derive(Debug, Default)]
-struct Counts {
-    /// Gradients that arrived through shared memory.
-    shm_gradients: std::sync::atomic::AtomicU64,
-    /// Weights messages whose shared-memory buffer's watchdog had fired
-    /// when they were to go out (re-encoded, or sent as a plain copy).
-    dead_weights: std::sync::atomic::AtomicU64,
+/// The weights go out from their own thread, newest only: a subscriber
+/// that stops reading holds up the broadcaster, never the learner; a
+/// message whose shared-memory buffer died while it waited goes out as a
+/// plain copy.
+fn spawn_broadcaster(
+    publisher: zenoh::pubsub::Publisher<'static>,
+    counts: Arc<Counts>,
+) -> Result<(Arc<Latest<ZBytes>>, std::thread::JoinHandle<()>)> {
+    broadcast::spawn("param-server-broadcast", move |bytes: ZBytes| {
+        let bytes = if net::shm::is_dead(&bytes) {
+            counts.dead_weights.fetch_add(1, Ordering::Relaxed);
+            net::shm::plain(&bytes)
+        } else {
+            bytes
+        };
+        publisher.put(bytes).wait().zerr()
+    })
+    .context("cannot start the broadcast thread")
+}
+
+/// The judge thread, at most [`JUDGE_SHARE`] of a core.
+fn spawn_judge(core: &ServerState) -> Result<judging::Judge> {
+    let cfg = core.config();
+    judging::Judge::spawn(
+        "param-server-judge",
+        core.record().rule,
+        agent::Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed)?,
+        cfg.walker.clone(),
+        JUDGE_SHARE,
+    )
+    .context("cannot start the judge thread")
 }
 
 /// Takes the run: one server per run directory (an OS lock, gone with the
@@ -188,46 +255,6 @@ async fn claim(session: &Session, dir: &RunDir, run: &str) -> Result<runs::RunLo
     Ok(lock)
 }
 
-/// The newest checkpoint that decodes (corrupt ones named and skipped),
-/// after removing what interrupted writes left; a config that changed
-/// since is named key by key.
-fn resume(dir: &RunDir, cfg: &RunConfig) -> Option<agent::checkpoint::Checkpoint> {
-    for p in dir.remove_stale_tmp() {
-        tracing::info!("removed {}, left by an interrupted write", p.display());
-    }
-    let (resume, skipped) = checkpoints::load_newest(dir);
-    for (p, why) in &skipped {
-        tracing::warn!("skipping corrupt checkpoint {}: {why}", p.display());
-    }
-    let (p, c) = resume?;
-    tracing::info!(
-        "resuming from {} (version {}, {} episodes)",
-        p.display(),
-        c.version,
-        c.episodes
-    );
-    if c.config_hash != cfg.hash() {
-        // the config is honoured (the optimizer's moments carry over,
-        // its settings are the config's); the differences are named
-        let diffs = cfg.differences(&c.config);
-        if c.config.is_empty() || diffs.is_empty() {
-            tracing::warn!(
-                "checkpoint {} was written under another config (hash {} vs {}); resuming under this one",
-                p.display(),
-                c.config_hash,
-                cfg.hash()
-            );
-        } else {
-            tracing::warn!(
-                "checkpoint {} was written under another config; resuming under this one, which changes {}",
-                p.display(),
-                diffs.join(", ")
-            );
-        }
-    }
-    Some(c)
-}
-
 /// Episode numbers never repeat: lines past the checkpoint's `kept`
 /// episodes (or every line, when there is none: a crash before the first
 /// one) belong to weights that are gone. A full disk is waited out here
@@ -240,7 +267,7 @@ async fn trim_lines(dir: &RunDir, kept: u64, shutdown: &mut watch::Receiver<bool
             Err(e) => {
                 disk.failed("the run's lines", &e);
                 tokio::select! {
-                    _ = tokio::time::sleep(disk.backoff) => {}
+                    _ = tokio::time::sleep(disk.backoff()) => {}
                     _ = process::wait_true(shutdown) => anyhow::bail!("stopped while the disk refused writes: {e}"),
                 }
             }
@@ -248,237 +275,6 @@ async fn trim_lines(dir: &RunDir, kept: u64, shutdown: &mut watch::Receiver<bool
     }
     disk.ok();
     Ok(())
-}
-
-/// What the server declares on zenoh: the publishers the compute and
-/// broadcast threads use, and what only has to stay declared (`held`).
-struct Declared {
-    weights: zenoh::pubsub::Publisher<'static>,
-    progress: zenoh::pubsub::Publisher<'static>,
-    control: zenoh::pubsub::Publisher<'static>,
-    held: Held,
-}
-
-/// The subscribers, the queryable and the liveliness token: undeclared
-/// when dropped.
-#[allow(dead_code)]
-struct Held {
-    grads: zenoh::pubsub::Subscriber<()>,
-    episodes: zenoh::pubsub::Subscriber<()>,
-    members: zenoh::pubsub::Subscriber<()>,
-    queryable: zenoh::query::Queryable<()>,
-    token: zenoh::liveliness::LivelinessToken,
-}
-
-impl Declared {
-    async fn on(
-        session: &Session,
-        run: &str,
-        incarnation: u64,
-        inbox: &Arc<Inbox<Wire>>,
-        current: &Arc<Current>,
-        counts: &Arc<Counts>,
-    ) -> Result<Self> {
-        // zenoh's callbacks only check the id and the size, and queue:
-        // nothing is parsed on zenoh's threads
-        let on_message = |episode: bool| {
-            let inbox = inbox.clone();
-            let counts = counts.clone();
-            move |s: zenoh::sample::Sample| {
-                let id = keys::last(s.key_expr().as_str());
-                if !inbox.admits(episode, s.payload().len()) {
-                    inbox.shed_oversized();
-                    return;
-                }
-                if !episode && net::shm::is_shared(s.payload()) {
-                    counts.shm_gradients.fetch_add(1, Ordering::Relaxed);
-                }
-                // a payload in shared memory is copied out here, so that its
-                // sender's slot is free again at once, unless the sender's
-                // queue is full (a flood: the copy waits for the learner,
-                // `Wire::private`, and what the inbox sheds is never copied)
-                let bytes = Wire(if inbox.is_full(id, episode) {
-                    s.payload().clone()
-                } else {
-                    net::shm::plain(s.payload())
-                });
-                inbox.push(if episode {
-                    Inbound::Episode(id.to_string(), bytes)
-                } else {
-                    Inbound::Grad(id.to_string(), bytes)
-                });
-            }
-        };
-        let grads = session
-            .declare_subscriber(keys::grad_all(run))
-            .callback(on_message(false))
-            .await
-            .zerr()?;
-        let episodes = session
-            .declare_subscriber(keys::episode_all(run))
-            .callback(on_message(true))
-            .await
-            .zerr()?;
-        let inbox_m = inbox.clone();
-        let members = session
-            .liveliness()
-            .declare_subscriber(keys::alive_all(run, "worker"))
-            .history(true)
-            .callback(move |s| {
-                let id = keys::last(s.key_expr().as_str()).to_string();
-                inbox_m.push(Inbound::Member(id, s.kind() == SampleKind::Put));
-            })
-            .await
-            .zerr()?;
-        let cur_q = current.clone();
-        let replies = tokio::runtime::Handle::current();
-        let wkey = keys::weights(run);
-        let wkey_q = wkey.clone();
-        let queryable = session
-            .declare_queryable(&wkey)
-            .callback(move |q| {
-                // replied from a task: a querier that stopped reading must
-                // not hold up a zenoh thread. Before the run starts
-                // (`train.wait_for_workers`) the reply is an error that says
-                // so. A reply is always a plain copy: the query is how a
-                // worker recovers from a broadcast it missed, so it never
-                // depends on a shared-memory buffer staying valid
-                let key = wkey_q.clone();
-                match cur_q.get() {
-                    Ok(bytes) => {
-                        let bytes = net::shm::plain(&bytes);
-                        replies.spawn(async move {
-                            let _ = q.reply(&key, bytes).await;
-                        });
-                    }
-                    Err(why) => {
-                        replies.spawn(async move {
-                            let _ = q.reply_err(why).await;
-                        });
-                    }
-                }
-            })
-            .await
-            .zerr()?;
-        // Drop, not Block: a subscriber that stopped reading (a worker killed
-        // behind a QUIC link, which no reset announces) must not hold a zenoh
-        // queue lock while zenoh closes its transport (eclipse-zenoh/zenoh#1876,
-        // #2709: with Block every new session then stalls); a worker that misses
-        // a broadcast fetches the weights by query after its sync timeout
-        let weights = session
-            .declare_publisher(wkey)
-            .congestion_control(CongestionControl::Drop)
-            .await
-            .zerr()?;
-        let progress = session
-            .declare_publisher(keys::progress(run))
-            .await
-            .zerr()?;
-        let control = session
-            .declare_publisher(keys::control(run))
-            .congestion_control(CongestionControl::Block)
-            .await
-            .zerr()?;
-        let token = session
-            .liveliness()
-            .declare_token(keys::alive(
-                run,
-                "server",
-                &keys::incarnation_id(incarnation),
-            ))
-            .await
-            .zerr()?;
-        Ok(Self {
-            weights,
-            progress,
-            control,
-            held: Held {
-                grads,
-                episodes,
-                members,
-                queryable,
-                token,
-            },
-        })
-    }
-}
-
-/// The current weights message, shared by the broadcaster's source (the
-/// compute loop) and the queryable (`ZBytes` clones share the buffer);
-/// withheld until the run starts (`train.wait_for_workers`), with the
-/// reason a query is then told.
-#[derive(Debug)]
-pub struct Current {
-    bytes: Mutex<ZBytes>,
-    open: AtomicBool,
-    waiting: Mutex<String>,
-}
-
-impl Current {
-    fn new(bytes: ZBytes) -> Self {
-        Self {
-            bytes: Mutex::new(bytes),
-            open: AtomicBool::new(false),
-            waiting: Mutex::new("the server has not started the run yet".into()),
-        }
-    }
-
-    /// The message once the run has started, else why not.
-    fn get(&self) -> Result<ZBytes, String> {
-        if !self.is_open() {
-            return Err(self
-                .waiting
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .clone());
-        }
-        Ok(self.message())
-    }
-
-    /// The message, open or not.
-    fn message(&self) -> ZBytes {
-        self.bytes.lock().unwrap_or_else(|p| p.into_inner()).clone()
-    }
-
-    fn set(&self, bytes: ZBytes) {
-        *self.bytes.lock().unwrap_or_else(|p| p.into_inner()) = bytes;
-    }
-
-    fn set_waiting(&self, why: String) {
-        *self.waiting.lock().unwrap_or_else(|p| p.into_inner()) = why;
-    }
-
-    fn open(&self) {
-        self.open.store(true, Ordering::SeqCst);
-    }
-
-    fn is_open(&self) -> bool {
-        self.open.load(Ordering::SeqCst)
-    }
-}
-
-/// A payload as zenoh delivered it (one contiguous buffer, or fragments
-/// that `to_bytes` joins), or a private copy of one that came through
-/// shared memory; a reference into its sender's segment when the sender's
-/// queue was full (it may be shed uncopied). Held by the inbox until the
-/// learner takes it.
-#[derive(Debug, Clone)]
-pub struct Wire(pub ZBytes);
-
-impl Wire {
-    /// The payload where only this process can write it, taken before
-    /// anything reads it: a sender can still write its shared-memory
-    /// segment, so every check and the step must see one private copy.
-    /// Its slot in the sender's pool is free once this returns.
-    fn private(self) -> ZBytes {
-        net::shm::plain(&self.0)
-    }
-}
-
-impl inbox::Payload for Wire {
-    fn len(&self) -> usize {
-        self.0.len()
-    }
 }
 
 /// The current weights message written once, straight into `shm` (or a
@@ -491,79 +287,28 @@ fn weights_message(
     dtype: proto::Dtype,
     scratch: &mut Vec<u8>,
 ) -> ZBytes {
-    let w = &core.learner.weights;
+    let w = core.weights();
     let header = proto::weights_header(me, &core.weights_meta(), w.len(), dtype);
     shm.wrap_parts(&[&header, proto::vector_bytes(w, dtype, scratch)])
 }
 
-/// `model.safetensors`: the best judged weights, else the current ones,
-/// written atomically.
-fn write_model(dir: &RunDir, core: &ServerState) -> Result<()> {
-    let weights = core.record.model_weights(&core.learner.weights);
-    core.policy.net.set_weights(weights)?;
-    dir.write_model(&agent::model::encode(&core.policy, &core.cfg.hash())?)?;
-    Ok(())
-}
-
-/// Writes the disk refused (a full disk): the server keeps training, keeps
-/// what it could not write, retries with a backoff (0.1 s doubling to
-/// 30 s) and logs it at most once a minute.
-#[derive(Debug, Default)]
-struct Disk {
-    failures: u64,
-    last_log: Option<Instant>,
-    next_try: Option<Instant>,
-    backoff: Duration,
-}
-
-impl Disk {
-    fn failed(&mut self, what: &str, e: &dyn std::fmt::Display) {
-        self.failures += 1;
-        if self
-            .last_log
-            .is_none_or(|t| t.elapsed() >= Duration::from_secs(60))
-        {
-            self.last_log = Some(Instant::now());
-            tracing::warn!(
-                "cannot write {what}: {e}; training goes on, what was not written is kept and retried ({} failed writes so far; logged at most once a minute)",
-                self.failures
-            );
-        }
-        self.backoff =
-            (self.backoff * 2).clamp(Duration::from_millis(100), Duration::from_secs(30));
-        self.next_try = Some(Instant::now() + self.backoff);
-    }
-
-    fn ok(&mut self) {
-        if self.failures > 0 {
-            tracing::info!(
-                "the run directory takes writes again (after {} failed writes)",
-                self.failures
-            );
-        }
-        *self = Self::default();
-    }
-
-    fn due(&self) -> bool {
-        self.next_try.is_none_or(|t| Instant::now() >= t)
-    }
-
-    fn troubled(&self) -> bool {
-        self.failures > 0
-    }
-}
-
-/// The compute thread: the server's state and everything it feeds and
-/// is fed by, served in named steps (as mini-redis's `Handler`).
+/// The compute thread: the server's state, the run's files, and
+/// everything it feeds and is fed by, served in named steps (as
+/// mini-redis's `Handler`).
 struct Compute {
     core: ServerState,
+    files: RunWriter,
+    judge: judging::Judge,
+    /// The steps the last judgement walked (for the log).
+    last_steps: u64,
     inbox: Arc<Inbox<Wire>>,
-    dir: RunDir,
     me: Envelope,
     current: Arc<Current>,
     shm: net::ShmPool,
     /// How the weights write their numbers (the plan's).
     wire: proto::Dtype,
+    /// bf16 roundings of the weights.
+    scratch: Vec<u8>,
     plan: net::shm::Plan,
     counts: Arc<Counts>,
     shm_log: process::ShmFailureLog,
@@ -572,67 +317,8 @@ struct Compute {
     weights: Arc<Latest<ZBytes>>,
     progress: zenoh::pubsub::Publisher<'static>,
     control: zenoh::pubsub::Publisher<'static>,
-}
-
-/// The run directory's writers: one line per counted episode, one per
-/// judgement, the TensorBoard curves (a view of those lines and of the
-/// progress: a disk that refuses them costs the curves, not the run), and
-/// what the disk refused.
-struct Files {
-    metrics: runs::dir::Appender,
-    judged: runs::dir::Appender,
-    curves: Option<runs::tensorboard::Curves>,
-    disk: Disk,
-    model_pending: bool,
-    started: Instant,
-}
-
-impl Files {
-    fn open(dir: &RunDir) -> Result<Self> {
-        let (metrics, judged) = dir.appenders()?;
-        let curves = match runs::tensorboard::Curves::create(dir.path()) {
-            Ok(c) => Some(c),
-            Err(e) => {
-                tracing::warn!("no TensorBoard curves for this run: {e}");
-                None
-            }
-        };
-        Ok(Self {
-            metrics,
-            judged,
-            curves,
-            disk: Disk::default(),
-            model_pending: false,
-            started: Instant::now(),
-        })
-    }
-
-    /// Writes to the curves; a refusal is the disk's.
-    fn curves(
-        &mut self,
-        write: impl FnOnce(&mut runs::tensorboard::Curves) -> Result<(), runs::RunError>,
-    ) {
-        if let Some(Err(e)) = self.curves.as_mut().map(write) {
-            self.disk.failed("the TensorBoard event file", &e);
-        }
-    }
-}
-
-/// The judge thread, whether a judgement is due, and the steps the last
-/// one walked (for the log).
-struct Judging {
-    judge: judging::Judge,
-    pending: bool,
-    last_steps: u64,
-}
-
-/// When the periodic steps last ran.
-struct Clocks {
-    progress: Instant,
-    checkpoint: Instant,
-    broadcast: Instant,
-    /// The version and episodes of the last checkpoint.
-    checkpointed: (u64, u64),
+    last_progress: Instant,
+    last_broadcast: Instant,
 }
 
 impl Compute {
@@ -640,58 +326,36 @@ impl Compute {
     /// progress, retry what the disk refused, checkpoint; returns whether
     /// the training cycle completed (false: stopped).
     fn run(&mut self) -> Result<bool> {
-        let t = self.core.cfg.train.clone();
-        let mut files = Files::open(&self.dir)?;
-        let mut judging = Judging {
-            judge: judging::Judge::spawn(
-                "param-server-judge",
-                self.core.record.rule,
-                agent::Policy::new(
-                    &self.core.cfg.agent,
-                    &self.core.cfg.walker,
-                    self.core.cfg.run.seed,
-                )?,
-                self.core.cfg.walker.clone(),
-                JUDGE_SHARE,
-            )
-            .context("cannot start the judge thread")?,
-            pending: false,
-            last_steps: u64::MAX,
-        };
-        let mut clocks = Clocks {
-            progress: Instant::now() - t.progress_every(),
-            checkpoint: Instant::now(),
-            broadcast: Instant::now(),
-            checkpointed: (self.core.learner.version, self.core.episodes),
-        };
         // a fresh run may wait for its workers (`train.wait_for_workers`); a
         // resumed one starts at once
         let wait_for = if self.resumed_from.is_some() {
             0
         } else {
-            t.wait_for_workers
+            self.core.config().train.wait_for_workers
         };
         let mut said_waiting = false;
-        let mut wire_scratch = Vec::new();
-        self.core.dirty = false;
         let completed = loop {
             if self.stop.load(Ordering::SeqCst) {
                 break false;
             }
             self.open_when_ready(wait_for, &mut said_waiting);
-            let mut finished = self.take_batch(&mut files, &mut judging);
+            let mut finished = self.take_batch();
             // `train.apply = "sum"`: the round's gradients as one step
             self.core.flush();
-            finished |= self.judge(&mut files, &mut judging, finished)?;
-            self.broadcast_if_due(&mut clocks, &mut wire_scratch);
+            finished |= self.judge(finished)?;
+            self.broadcast_if_due();
             if finished {
                 break true;
             }
-            self.progress_if_due(&mut files, &mut clocks, t.progress_every())?;
-            self.retry_refused(&mut files);
-            self.checkpoint_if_due(&mut files, &mut clocks, &t);
+            self.progress_if_due()?;
+            self.files.retry_if_due();
+            let at = self.core.at();
+            if self.files.checkpoint_due(at) {
+                self.files
+                    .checkpoint(at, || self.core.checkpoint().encode());
+            }
         };
-        self.finish(&mut files, completed, &t)?;
+        self.finish(completed)?;
         Ok(completed)
     }
 
@@ -721,13 +385,11 @@ impl Compute {
         }
     }
 
-    /// Coalesces: applies up to 256 queued messages, one per worker in
-    /// turn; returns whether the cycle is finished (the episodes after
+    /// Coalesces: applies up to [`BATCH`] queued messages, one per worker
+    /// in turn; returns whether the cycle is finished (the episodes after
     /// the last one are not counted).
-    fn take_batch(&mut self, files: &mut Files, judging: &mut Judging) -> bool {
-        let batch = self.inbox.pop_batch(256, Duration::from_millis(20));
-        let mut finished = false;
-        for m in batch {
+    fn take_batch(&mut self) -> bool {
+        for m in self.inbox.pop_batch(BATCH, BATCH_WAIT) {
             match m {
                 Inbound::Grad(w, wire) => {
                     let bytes = wire.private();
@@ -737,23 +399,14 @@ impl Compute {
                     }
                 }
                 Inbound::Episode(w, wire) => {
-                    if finished {
-                        continue;
-                    }
                     if let Some(line) = self.core.on_episode(&w, &wire.private().to_bytes()) {
-                        // kept in memory while the disk refuses it
-                        if let Err(e) = files.metrics.push(&line) {
-                            files.disk.failed("metrics.jsonl", &e);
-                        }
-                        files.curves(|c| c.episode(&line));
-                        judging.pending |= self.core.judge_due();
-                        finished |= self.core.finished();
+                        self.files.episode(&line);
                     }
                 }
                 Inbound::Member(id, up) => self.core.on_member(&id, up),
             }
         }
-        finished
+        self.core.finished()
     }
 
     /// Judging runs on its own thread, at most a third of a core whatever
@@ -761,29 +414,29 @@ impl Compute {
     /// (several become one), none is skipped; the last one is never put
     /// off, and the run ends only once it is recorded. Returns whether the
     /// cycle is finished (`stop_when_solved`).
-    fn judge(&mut self, files: &mut Files, judging: &mut Judging, finished: bool) -> Result<bool> {
-        let judge = &mut judging.judge;
+    fn judge(&mut self, finished: bool) -> Result<bool> {
         let mut results = Vec::new();
         results.extend(if finished {
-            judge.wait()?
+            self.judge.wait()?
         } else {
-            judge.poll()?
+            self.judge.poll()?
         });
         let may_start = if finished {
-            judge.idle()
+            self.judge.idle()
         } else {
-            judge.may_start(Instant::now())
+            self.judge.may_start(Instant::now())
         };
-        if judging.pending && may_start {
-            judging.pending = false;
-            judge.start(&self.core.learner.weights, self.core.judged_at())?;
-            if finished {
-                results.extend(judge.wait()?);
+        if may_start {
+            if let Some(at) = self.core.take_judgement() {
+                self.judge.start(self.core.weights(), at)?;
+                if finished {
+                    results.extend(self.judge.wait()?);
+                }
             }
         }
         let mut done = false;
         for r in results {
-            self.record(files, judging, &r);
+            self.record(r);
             done |= self.core.finished();
         }
         Ok(done)
@@ -792,54 +445,30 @@ impl Compute {
     /// Records one judgement: a better model goes to disk at once (so that
     /// a run that never ends still yields one), its line to `judged.jsonl`
     /// and the curves.
-    fn record(&mut self, files: &mut Files, judging: &mut Judging, done: &judging::Done) {
-        let j = &done.judgement;
-        let steps = j.steps_walked;
-        let best_before = self.core.record.model_judged_steps();
-        self.core.record.note(j, &done.weights);
-        if self.core.record.model_judged_steps() > best_before {
-            files.model_pending = match write_model(&self.dir, &self.core) {
-                Ok(()) => false,
-                Err(e) => {
-                    files.disk.failed("model.safetensors", &e);
-                    true
-                }
-            };
+    fn record(&mut self, done: judging::Done) {
+        let r = self.core.record_judgement(done.judgement, &done.weights);
+        if r.better_model {
+            self.files.model(self.core.model_bytes());
         }
-        let line = JudgedLine {
-            episode: j.episode,
-            version: j.version,
-            steps,
-            env_steps: j.env_steps,
-            seconds: files.started.elapsed().as_secs_f64(),
-        };
-        if let Err(e) = files.judged.push(&line) {
-            files.disk.failed("judged.jsonl", &e);
-        }
-        files.curves(|c| c.judged(&line));
+        self.files.judged(&r.line);
         // every 100 episodes, and whenever it changes, at info
-        if steps != judging.last_steps || j.episode.is_multiple_of(100) {
-            tracing::info!(
-                "episode {}: the deterministic policy walks {steps} steps",
-                j.episode
-            );
+        let (episode, steps) = (r.line.episode, r.line.steps);
+        if steps != self.last_steps || episode.is_multiple_of(100) {
+            tracing::info!("episode {episode}: the deterministic policy walks {steps} steps");
         } else {
-            tracing::debug!(
-                "episode {}: the deterministic policy walks {steps} steps",
-                j.episode
-            );
+            tracing::debug!("episode {episode}: the deterministic policy walks {steps} steps");
         }
-        judging.last_steps = steps;
+        self.last_steps = steps;
     }
 
     /// Broadcasts when a worker wants the weights (the last gradient of its
-    /// round is in them), and otherwise at most every BROADCAST_EVERY: a
-    /// gradient in the middle of a round is no worker's cue, and each
+    /// round is in them), and otherwise at most every [`BROADCAST_EVERY`]:
+    /// a gradient in the middle of a round is no worker's cue, and each
     /// broadcast goes to every worker.
     /// A `current` whose shared-memory buffer died (its watchdog fired:
     /// this process's confirmations stopped for a while, e.g. a starved
     /// thread) is encoded afresh at once: no peer can read the old one.
-    fn broadcast_if_due(&mut self, clocks: &mut Clocks, scratch: &mut Vec<u8>) {
+    fn broadcast_if_due(&mut self) {
         let dead = net::shm::is_dead(&self.current.message());
         if dead {
             let n = self.counts.dead_weights.fetch_add(1, Ordering::Relaxed) + 1;
@@ -849,47 +478,44 @@ impl Compute {
                 );
             }
         }
-        if !dead
-            && !(self.core.dirty
-                && (self.core.wanted || clocks.broadcast.elapsed() >= BROADCAST_EVERY))
-        {
+        let overdue = self.last_broadcast.elapsed() >= BROADCAST_EVERY;
+        if !self.core.take_broadcast(dead, overdue) {
             return;
         }
-        clocks.broadcast = Instant::now();
-        self.core.wanted = false;
-        let w = weights_message(&self.me, &self.core, &self.shm, self.wire, scratch);
+        self.last_broadcast = Instant::now();
+        let w = weights_message(
+            &self.me,
+            &self.core,
+            &self.shm,
+            self.wire,
+            &mut self.scratch,
+        );
         self.current.set(w.clone());
         if self.current.is_open() {
             self.weights.offer(w);
         }
-        self.core.dirty = false;
     }
 
     /// The progress message, every `1 / progress_hz`.
-    fn progress_if_due(
-        &mut self,
-        files: &mut Files,
-        clocks: &mut Clocks,
-        every: Duration,
-    ) -> Result<()> {
-        if clocks.progress.elapsed() < every {
+    fn progress_if_due(&mut self) -> Result<()> {
+        if self.last_progress.elapsed() < self.core.config().train.progress_every() {
             return Ok(());
         }
-        clocks.progress = Instant::now();
-        self.core.shed = self.inbox.shed();
-        self.core.broadcast = self.weights.stats();
+        self.last_progress = Instant::now();
         let p = self.progress(false);
-        files.curves(|c| c.tick(p.episodes, &(&p).into()));
+        self.files.tick(&p);
         self.progress
             .put(proto::encode_json(&self.me, &p))
             .wait()
             .zerr()
     }
 
-    /// The core's progress, with what only the zenoh adapter knows: the
-    /// shared-memory plan and what went through it, and zenoh's failed
-    /// reads in this process (said at warn, at a bounded rate).
+    /// The core's progress, with what only the zenoh adapter knows: what
+    /// its inbox shed and its broadcaster did, the shared-memory plan and
+    /// what went through it, and zenoh's failed reads in this process
+    /// (said at warn, at a bounded rate).
     fn progress(&mut self, done: bool) -> proto::Progress {
+        self.core.observe(self.inbox.shed(), self.weights.stats());
         let mut p = self.core.progress(done);
         p.shared_memory = self.plan.describe();
         p.shared_memory_cut = self.plan.shortfall().is_some();
@@ -900,100 +526,20 @@ impl Compute {
         p
     }
 
-    /// Retries what the disk refused, with its backoff.
-    fn retry_refused(&mut self, files: &mut Files) {
-        if !(files.disk.troubled() && files.disk.due()) {
-            return;
-        }
-        let r = files
-            .metrics
-            .retry()
-            .and_then(|()| files.judged.retry())
-            .map_err(anyhow::Error::from)
-            .and_then(|()| {
-                if files.model_pending {
-                    write_model(&self.dir, &self.core)
-                } else {
-                    Ok(())
-                }
-            });
-        match r {
-            Ok(()) => {
-                files.model_pending = false;
-                files.disk.ok();
-            }
-            Err(e) => files.disk.failed("the run directory", &e),
-        }
-    }
-
-    /// A checkpoint every `checkpoint_every_s`, only once every episode it
-    /// counts is on disk (fsynced), so that a resume never leaves a gap in
-    /// the numbering.
-    fn checkpoint_if_due(&mut self, files: &mut Files, clocks: &mut Clocks, t: &runs::TrainConfig) {
-        let now = (self.core.learner.version, self.core.episodes);
-        if clocks.checkpoint.elapsed() < t.checkpoint_every()
-            || now == clocks.checkpointed
-            || files.metrics.pending() != 0
-        {
-            return;
-        }
-        clocks.checkpoint = Instant::now();
-        let r = files
-            .metrics
-            .sync()
-            .and_then(|()| files.judged.sync())
-            .map_err(anyhow::Error::from)
-            .and_then(|()| {
-                checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints)
-                    .map(|_| ())
-            });
-        match r {
-            Ok(()) => clocks.checkpointed = now,
-            Err(e) => files.disk.failed("a checkpoint", &e),
-        }
-    }
-
-    /// The last writes (a few tries before giving up with the error), the
-    /// stop to the workers when the cycle completed, and the last progress.
-    fn finish(&mut self, files: &mut Files, completed: bool, t: &runs::TrainConfig) -> Result<()> {
+    /// The last files (the lines, a checkpoint, the model when the cycle
+    /// completed, the summary), the stop to the workers when the cycle
+    /// completed, and the last progress.
+    fn finish(&mut self, completed: bool) -> Result<()> {
         self.weights.close();
-        self.core.shed = self.inbox.shed();
-        self.core.broadcast = self.weights.stats();
-        let mut tries = 0;
-        loop {
-            let r = files
-                .metrics
-                .retry()
-                .and_then(|()| files.judged.retry())
-                .and_then(|()| files.metrics.sync())
-                .and_then(|()| files.judged.sync())
-                .map_err(anyhow::Error::from)
-                .and_then(|()| {
-                    checkpoints::save(&self.dir, &self.core.checkpoint(), t.keep_checkpoints)
-                        .map(|_| ())
-                })
-                .and_then(|()| {
-                    if completed || files.model_pending {
-                        write_model(&self.dir, &self.core)
-                    } else {
-                        Ok(())
-                    }
-                })
-                .and_then(|()| {
-                    Ok(self
-                        .dir
-                        .write_summary(&self.core.summary(completed, self.resumed_from))?)
-                });
-            match r {
-                Ok(()) => break,
-                Err(e) if tries < 5 => {
-                    tries += 1;
-                    files.disk.failed("the run's last files", &e);
-                    std::thread::sleep(Duration::from_secs(1));
-                }
-                Err(e) => return Err(e.context("cannot write the run's last files")),
-            }
-        }
+        self.core.observe(self.inbox.shed(), self.weights.stats());
+        let last = Final {
+            checkpoint: Some((self.core.at().0, self.core.checkpoint().encode()?)),
+            model: completed.then(|| self.core.model_bytes()).transpose()?,
+            summary: self.core.summary(completed, self.resumed_from),
+        };
+        self.files
+            .finish(&last)
+            .context("cannot write the run's last files")?;
         if completed {
             self.control
                 .put(proto::encode_json(&self.me, &Control::Stop))
@@ -1001,13 +547,7 @@ impl Compute {
                 .zerr()?;
         }
         let last = self.progress(completed);
-        if let Some(Err(e)) = files
-            .curves
-            .as_mut()
-            .map(|c| c.tick(last.episodes, &(&last).into()))
-        {
-            tracing::warn!("the last TensorBoard tick was not written: {e}");
-        }
+        self.files.tick(&last);
         // the last progress, a few times so that every watcher sees it
         let last = proto::encode_json(&self.me, &last);
         for _ in 0..3 {

@@ -17,8 +17,8 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
 use crate::error::RunError;
+use run_config::RunConfig;
 
 /// One line of `metrics.jsonl`: one counted episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -7,6 +7,24 @@
 //! No I/O and no global state; every random draw comes from a generator
 //! seeded through [`Walker::reset`].
 //!
+//! - `walker.hip` picks the model; [`Walker::step`] dispatches to the servo
+//!   or the spring step, which share the action check, the push and its
+//!   noise, and the impact's noise draws (push first, then θ̇⁺), so that a
+//!   seed gives the same disturbance sequence on both.
+//! - **Servo** ([`servo`]): the hip follows the time-optimal rest-to-rest
+//!   profile from `φ₀ = 2θ⁺` to the strike angle (`|φ̈| ≤ hip_accel`,
+//!   `|φ̇| ≤ V_k`) in closed form; the swing integrates `(θ, θ̇, φ, φ̇, W)`
+//!   piece by piece, the strike is the first `θ = φ_T/2` from below (located
+//!   on the dense output, refined by Newton on exact steps); the impact is
+//!   eq. (4) with `α = φ_T`.
+//! - **Spring** ([`dynamics`]): eqs. (1)–(2) as a 2×2 system in closed form
+//!   (determinant `1 + β sin² φ`, never zero); the heel strike is the first
+//!   `+ → ≤ 0` crossing of `φ − 2θ` with `θ > θ_min`, located and refined
+//!   the same way (`|φ − 2θ| < 1e-13`). Its trajectories are unchanged bit
+//!   for bit since the servo model was added (a fingerprint test holds it).
+//! - [`ode`] is Dormand–Prince 5(4) with Hairer's dense output, generic over
+//!   the state's size. Falls are checked at each accepted step.
+//!
 //! ```
 //! use walker::{Action, StepOutcome, Walker, WalkerConfig};
 //! let mut w = Walker::new(WalkerConfig::default()).unwrap();

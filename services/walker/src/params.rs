@@ -231,6 +231,11 @@ impl WalkerConfig {
                 ),
             });
         }
+        self.check_ranges()
+    }
+
+    /// The action ranges, and the servo's strike angle and acceleration.
+    fn check_ranges(&self) -> Result<(), WalkerError> {
         for (name, r) in [("vp", self.vp), ("vk", self.vk), ("sa", self.sa_range())] {
             if !(r.lo.is_finite() && r.hi.is_finite() && r.lo >= 0.0 && r.hi > r.lo) {
                 return Err(WalkerError::Config {

@@ -42,14 +42,8 @@ pub struct Args {
 
 /// Runs a worker with already-parsed arguments until told to stop or signalled.
 pub fn main_with(args: Args) -> Result<()> {
-    let (mut cfg, source) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
-    if source == runs::ConfigSource::BuiltIn {
-        tracing::info!(
-            "{} not found here; using the built-in defaults",
-            runs::DEFAULT_CONFIG
-        );
-    }
-    runs::Overrides {
+    let (mut cfg, _) = runs::select_config(args.config.as_deref(), args.run_dir.as_deref())?;
+    run_config::Overrides {
         connect: args.connect.clone(),
         run: args.run.clone(),
         zenoh_config: args.zenoh_config.clone(),

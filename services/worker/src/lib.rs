@@ -1,7 +1,39 @@
-//! An A3C worker: fetches the weights, runs segments of the eq. (5) length
-//! on its own walker, publishes gradients and episode reports, takes new
-//! weights as they arrive without blocking its walker, pauses while no
-//! server is alive (and refetches when one is back), stops when told.
+//! An A3C worker: the zenoh adapter of `a3c`'s worker. It fetches the
+//! weights, runs rounds of eq. (5) segments on its walkers, publishes
+//! gradients and episode reports, takes new weights as they arrive without
+//! blocking its walkers, pauses while no server is alive (and refetches
+//! when one is back), stops when told.
+//!
+//! - **What it trusts.** zenoh's callbacks check a weights message's frame
+//!   (magic, version, kind, run, lengths) and put the newest that passes in
+//!   the `Mailbox` (zenoh's buffer: one superseded before the walker thread
+//!   takes it is never copied). `a3c::WorkerState` loads it only from a
+//!   live incarnation (`LiveServers`) whose weights it first fetched by
+//!   query, at most `a3c::worker::MAX_UPDATES_PER_S` versions a second
+//!   ahead; a stop counts only from a live server. Refused messages are
+//!   counted and reported in its episode reports.
+//! - **A round** (the walker thread, `Walking`): its episode reports go
+//!   first, so that the server counts them at the version before the
+//!   round's gradients whatever the timing; then each gradient as soon as
+//!   it is computed, written once into this worker's shared-memory pool
+//!   when the plan has one (waiting up to [`SLOT_PATIENCE`] for a free
+//!   slot, not at all after a few waits in a row ran out), else over the
+//!   link.
+//! - **The policy lag** (`a3c::worker::PolicyLag`, the one rule of both
+//!   drivers): the next round starts at once while fewer than
+//!   `train.max_policy_lag` rounds are not wholly in the weights held, and
+//!   waits up to `train.sync_timeout_ms` at the bound; a wait that times out
+//!   refetches the weights by query.
+//! - **Shared memory that does not work.** A rejoin renews the gradient
+//!   pool (a server that died holding a buffer never gives its slot back).
+//!   A gradient sent through it that no weights acknowledge within
+//!   [`SHM_UNACKED`] while the weights move on (or [`SHM_UNACKED_ANYWAY`])
+//!   sets the pool aside for [`SHM_RETRY`], the gradients crossing the link
+//!   meanwhile; gradients to another incarnation, or while the server does
+//!   not answer a fetch, do not count.
+//! - **No weights.** A worker beside a live server that holds none for
+//!   [`NO_WEIGHTS_WARN`] says so, with its empty fetches and the server's
+//!   last answer, then every [`NO_WEIGHTS_AGAIN`].
 
 pub mod cli;
 
@@ -12,7 +44,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use net::ZResultExt;
 use proto::{keys, Control};
-use runs::RunConfig;
+use run_config::RunConfig;
 use tokio::sync::watch;
 
 use a3c::worker::{HeldWeights, LiveServers, Mailbox, Message, WorkerState};
@@ -57,90 +89,9 @@ pub async fn run(
     let told = Arc::new(AtomicBool::new(false));
     let signals = Arc::new(Signals::default());
 
-    let l2 = latest.clone();
-    let (bad1, run1) = (signals.clone(), run.clone());
-    let _wsub = session
-        .declare_subscriber(keys::weights(&run))
-        .callback(move |s| {
-            // a message that is not even a weights frame of this run is
-            // counted here and never reaches the slot (where a newer message
-            // could replace it unseen); one that is stays in zenoh's buffer
-            // (shared memory, same host) until the walker thread takes it
-            let parts: Vec<&[u8]> = s.payload().slices().collect();
-            match proto::check_weights_frame_parts(&parts, &run1, None) {
-                Ok(()) => l2.put(s.payload().clone()),
-                Err(e) => {
-                    let n = bad1.bad_weights.fetch_add(1, Ordering::SeqCst) + 1;
-                    if n.is_power_of_two() {
-                        tracing::warn!("refused a weights message ({n} so far): {e}");
-                    }
-                }
-            }
-        })
-        .await
-        .zerr()?;
-    let (stop2, told2, run2) = (stop.clone(), told.clone(), run.clone());
-    let bad2 = signals.clone();
-    let live2 = signals.clone();
-    let _csub = session
-        .declare_subscriber(keys::control(&run))
-        .callback(move |s| {
-            // a control message is a few dozen bytes: anything over 4 KiB is
-            // refused before it is copied or parsed
-            let decoded = if s.payload().len() > MAX_CONTROL_BYTES {
-                Err(proto::DecodeError::Oversized(s.payload().len()))
-            } else {
-                proto::decode_json::<Control>(&s.payload().to_bytes(), &run2)
-            };
-            match decoded {
-                Ok((env, Control::Stop)) if live2.sent_by_live_server(&env.sender) => {
-                    told2.store(true, Ordering::SeqCst);
-                    stop2.store(true, Ordering::SeqCst);
-                }
-                Ok((env, Control::Stop)) => {
-                    let n = bad2.bad_control.fetch_add(1, Ordering::SeqCst) + 1;
-                    if n.is_power_of_two() {
-                        tracing::warn!(
-                            "refused a stop from `{}`, no live server ({n} refused so far)",
-                            env.sender
-                        );
-                    }
-                }
-                Err(e) => {
-                    let n = bad2.bad_control.fetch_add(1, Ordering::SeqCst) + 1;
-                    if n.is_power_of_two() {
-                        tracing::warn!("refused a control message ({n} so far): {e}");
-                    }
-                }
-            }
-        })
-        .await
-        .zerr()?;
-    let sv = signals.clone();
-    let _ssub = session
-        .liveliness()
-        .declare_subscriber(keys::alive_all(&run, "server"))
-        .history(true)
-        .callback(move |s| {
-            let chunk = keys::last(s.key_expr().as_str());
-            let Ok(mut live) = sv.servers.lock() else {
-                return;
-            };
-            if s.kind() == SampleKind::Put {
-                if live.up(chunk) {
-                    tracing::info!("server {chunk} alive ({} known)", live.len());
-                } else {
-                    tracing::warn!(
-                        "ignored a server token `{chunk}`: not an incarnation, or too many"
-                    );
-                }
-            } else {
-                live.down(chunk);
-                tracing::info!("server {chunk} gone");
-            }
-        })
-        .await
-        .zerr()?;
+    let _wsub = weights_subscriber(&session, &run, latest.clone(), signals.clone()).await?;
+    let _csub = control_subscriber(&session, &run, &stop, &told, signals.clone()).await?;
+    let _ssub = servers_subscriber(&session, &run, signals.clone()).await?;
     let _token = session
         .liveliness()
         .declare_token(keys::alive(&run, "worker", &opts.id))
@@ -163,11 +114,122 @@ pub async fn run(
         &format!("worker-{}", opts.id),
         stop.clone(),
         &mut shutdown,
-        move || compute_loop(&s2, &opts, &latest, &stop3, &signals, &grad_pub, &ep_pub),
+        move || {
+            let links = Links {
+                session: &s2,
+                latest: &latest,
+                stop: &stop3,
+                signals: &signals,
+                grad_pub: &grad_pub,
+                ep_pub: &ep_pub,
+            };
+            compute_loop(&opts, links)
+        },
     )
     .await?;
     s.told_to_stop = told.load(Ordering::SeqCst);
     Ok(s)
+}
+
+/// The weights' subscriber: a message that is not even a weights frame of
+/// this run is counted here and never reaches the slot (where a newer
+/// message could replace it unseen); one that is stays in zenoh's buffer
+/// (shared memory, same host) until the walker thread takes it.
+async fn weights_subscriber(
+    session: &Session,
+    run: &str,
+    latest: Arc<Mailbox<ZBytes>>,
+    signals: Arc<Signals>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let run1 = run.to_string();
+    session
+        .declare_subscriber(keys::weights(run))
+        .callback(move |s| {
+            let parts: Vec<&[u8]> = s.payload().slices().collect();
+            match proto::check_weights_frame_parts(&parts, &run1, None) {
+                Ok(()) => latest.put(s.payload().clone()),
+                Err(e) => {
+                    let n = signals.bad_weights.fetch_add(1, Ordering::SeqCst) + 1;
+                    if n.is_power_of_two() {
+                        tracing::warn!("refused a weights message ({n} so far): {e}");
+                    }
+                }
+            }
+        })
+        .await
+        .zerr()
+}
+
+/// The control subscriber: a stop from a live server sets `told` and
+/// `stop`; anything else is counted and refused.
+async fn control_subscriber(
+    session: &Session,
+    run: &str,
+    stop: &Arc<AtomicBool>,
+    told: &Arc<AtomicBool>,
+    signals: Arc<Signals>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let (stop, told, run2) = (stop.clone(), told.clone(), run.to_string());
+    session
+        .declare_subscriber(keys::control(run))
+        .callback(move |s| {
+            // a control message is a few dozen bytes: anything over 4 KiB is
+            // refused before it is copied or parsed
+            let decoded = if s.payload().len() > MAX_CONTROL_BYTES {
+                Err(proto::DecodeError::Oversized(s.payload().len()))
+            } else {
+                proto::decode_json::<Control>(&s.payload().to_bytes(), &run2)
+            };
+            let refused = match decoded {
+                Ok((env, Control::Stop)) if signals.sent_by_live_server(&env.sender) => {
+                    told.store(true, Ordering::SeqCst);
+                    stop.store(true, Ordering::SeqCst);
+                    return;
+                }
+                Ok((env, Control::Stop)) => {
+                    format!("a stop from `{}`, no live server", env.sender)
+                }
+                Err(e) => format!("a control message: {e}"),
+            };
+            let n = signals.bad_control.fetch_add(1, Ordering::SeqCst) + 1;
+            if n.is_power_of_two() {
+                tracing::warn!("refused {refused} ({n} refused so far)");
+            }
+        })
+        .await
+        .zerr()
+}
+
+/// The servers' liveliness, with history: which incarnations are alive.
+async fn servers_subscriber(
+    session: &Session,
+    run: &str,
+    signals: Arc<Signals>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    session
+        .liveliness()
+        .declare_subscriber(keys::alive_all(run, "server"))
+        .history(true)
+        .callback(move |s| {
+            let chunk = keys::last(s.key_expr().as_str());
+            let Ok(mut live) = signals.servers.lock() else {
+                return;
+            };
+            if s.kind() == SampleKind::Put {
+                if live.up(chunk) {
+                    tracing::info!("server {chunk} alive ({} known)", live.len());
+                } else {
+                    tracing::warn!(
+                        "ignored a server token `{chunk}`: not an incarnation, or too many"
+                    );
+                }
+            } else {
+                live.down(chunk);
+                tracing::info!("server {chunk} gone");
+            }
+        })
+        .await
+        .zerr()
 }
 
 /// What the zenoh callbacks tell the walker thread.
@@ -385,126 +447,201 @@ fn gradient_pool(plan: &net::shm::Plan, w: &mut WorkerState) -> net::ShmPool {
     pool
 }
 
-fn compute_loop(
-    session: &Session,
-    opts: &WorkerOptions,
-    latest: &Mailbox<ZBytes>,
-    stop: &AtomicBool,
-    signals: &Signals,
-    grad_pub: &zenoh::pubsub::Publisher<'_>,
-    ep_pub: &zenoh::pubsub::Publisher<'_>,
-) -> Result<WorkerSummary> {
+/// What the walker thread is fed by and sends through: zenoh's side.
+struct Links<'a> {
+    session: &'a Session,
+    latest: &'a Mailbox<ZBytes>,
+    stop: &'a AtomicBool,
+    signals: &'a Signals,
+    grad_pub: &'a zenoh::pubsub::Publisher<'a>,
+    ep_pub: &'a zenoh::pubsub::Publisher<'a>,
+}
+
+/// The walker thread: the worker's state and what it keeps of the
+/// server and of shared memory, served in named steps.
+struct Walking<'a> {
+    links: Links<'a>,
+    cfg: &'a RunConfig,
+    w: WorkerState,
+    plan: net::shm::Plan,
+    pool: net::ShmPool,
+    fetcher: Fetcher,
+    watch: ShmWatch,
+    /// The pool set aside while the server cannot read it, and since when.
+    parked: Option<(net::ShmPool, Instant)>,
+    /// Whether this worker has joined a server before (a rejoin renews
+    /// its pool).
+    joined: bool,
+    was_alive: bool,
+    said_waiting: bool,
+    /// A broadcast never came within the sync timeout: fetch the weights.
+    refetch: bool,
+    shm_log: process::ShmFailureLog,
+}
+
+fn compute_loop(opts: &WorkerOptions, links: Links<'_>) -> Result<WorkerSummary> {
     let cfg = &opts.config;
-    let run = &cfg.run.name;
     let mut w = WorkerState::new(cfg, &opts.id)?;
-    let mut was_alive = false;
-    let mut said_waiting = false;
-    let sync = cfg.train.sync_timeout();
-    let lag = cfg.train.max_policy_lag;
     // room for every gradient in flight and the one being written, when
     // the memlock limit holds it beside the server's pool (and the server
     // the pools of the run's workers): the plan every process of the run
     // computes alike (before its session opened)
     let plan = opts.shm;
     plan.say();
-    let mut pool = gradient_pool(&plan, &mut w);
-    let mut fetcher = Fetcher::default();
-    let mut watch = ShmWatch::default();
-    // the pool set aside while the server cannot read it, and since when
-    let mut parked: Option<(net::ShmPool, Instant)> = None;
-    // whether this worker has joined a server before (a rejoin renews its pool)
-    let mut joined = false;
-    let mut shm_log = process::ShmFailureLog::default();
-    let mut refetch = false;
-    while !stop.load(Ordering::SeqCst) {
-        shm_log.poll();
-        let live = signals.live();
-        let alive = !live.is_empty();
-        if !alive {
-            if was_alive {
-                tracing::warn!("no parameter server alive: pausing");
-            } else if !said_waiting {
-                tracing::info!(
-                    "waiting for a parameter server of run `{run}` at {}",
-                    cfg.net.connect
-                );
-                said_waiting = true;
+    let pool = gradient_pool(&plan, &mut w);
+    Walking {
+        links,
+        cfg,
+        w,
+        plan,
+        pool,
+        fetcher: Fetcher::default(),
+        watch: ShmWatch::default(),
+        parked: None,
+        joined: false,
+        was_alive: false,
+        said_waiting: false,
+        refetch: false,
+        shm_log: process::ShmFailureLog::default(),
+    }
+    .run()
+}
+
+impl Walking<'_> {
+    /// Rounds until told to stop: wait for a live server, (re)join it,
+    /// take the newest weights, look after shared memory, run a round,
+    /// then keep within the policy lag.
+    fn run(mut self) -> Result<WorkerSummary> {
+        let lag = a3c::worker::PolicyLag::of(&self.cfg.train);
+        while !self.links.stop.load(Ordering::SeqCst) {
+            self.shm_log.poll();
+            let live = self.links.signals.live();
+            if !self.server_alive(&live) {
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
             }
-            was_alive = false;
-            std::thread::sleep(Duration::from_millis(50));
-            continue;
+            self.join(&live);
+            if let Some(bytes) = self.links.latest.take() {
+                let parts: Vec<&[u8]> = bytes.slices().collect();
+                self.w.load_parts(&parts, &live, Instant::now());
+            }
+            self.fetcher.check(&self.w, &self.cfg.run.name);
+            self.unpark_if_due();
+            self.park_if_unread(&live);
+            let Some(out) = self.round()? else {
+                std::thread::sleep(Duration::from_millis(50));
+                self.was_alive = false;
+                continue;
+            };
+            self.keep_within(lag, &out);
         }
-        if !was_alive || w.fetched().is_none_or(|i| !live.contains(i)) {
-            // (re)joined, or the server we fetched from is gone: fetch the
-            // current weights of the live one at once
-            was_alive = true;
-            w.forget();
-            watch = ShmWatch::default();
-            if joined && plan.gradients.is_some() {
+        Ok(self.w.summary)
+    }
+
+    /// Whether a server is alive; says when none is (once per wait).
+    fn server_alive(&mut self, live: &LiveServers) -> bool {
+        if !live.is_empty() {
+            return true;
+        }
+        if self.was_alive {
+            tracing::warn!("no parameter server alive: pausing");
+        } else if !self.said_waiting {
+            tracing::info!(
+                "waiting for a parameter server of run `{}` at {}",
+                self.cfg.run.name,
+                self.cfg.net.connect
+            );
+            self.said_waiting = true;
+        }
+        self.was_alive = false;
+        false
+    }
+
+    /// (Re)joined, or the server fetched from is gone: the current weights
+    /// of the live one, fetched at once (and a fresh gradient pool at a
+    /// rejoin); or a broadcast that never came: fetched as a plain copy.
+    fn join(&mut self, live: &LiveServers) {
+        let run = &self.cfg.run.name;
+        if !self.was_alive || self.w.fetched().is_none_or(|i| !live.contains(i)) {
+            self.was_alive = true;
+            self.w.forget();
+            self.watch = ShmWatch::default();
+            if self.joined && self.plan.gradients.is_some() {
                 // a fresh pool: a server that died holding one of its
                 // buffers (or a link that broke with one in flight) never
                 // gives that slot back. The old segment goes first, so the
                 // new one fits the same memlock limit
-                parked = None;
-                drop(std::mem::replace(&mut pool, net::ShmPool::none()));
-                pool = gradient_pool(&plan, &mut w);
+                self.parked = None;
+                drop(std::mem::replace(&mut self.pool, net::ShmPool::none()));
+                self.pool = gradient_pool(&self.plan, &mut self.w);
             }
-            joined = true;
-            fetcher.fetch(session, run, &mut w, &live);
-        } else if refetch {
+            self.joined = true;
+            self.fetcher
+                .fetch(self.links.session, run, &mut self.w, live);
+        } else if self.refetch {
             // a broadcast that never came (dropped, or a shared-memory
             // buffer that died): the weights by query, as a plain copy
-            fetcher.fetch(session, run, &mut w, &live);
+            self.fetcher
+                .fetch(self.links.session, run, &mut self.w, live);
         }
-        refetch = false;
-        if let Some(bytes) = latest.take() {
-            let parts: Vec<&[u8]> = bytes.slices().collect();
-            w.load_parts(&parts, &live, Instant::now());
+        self.refetch = false;
+    }
+
+    /// A pool parked for [`SHM_RETRY`] is tried again: a server that could
+    /// not read it may by now (it restarted, or whatever held it up is
+    /// over).
+    fn unpark_if_due(&mut self) {
+        let Some((p, _)) = self.parked.take_if(|(_, at)| at.elapsed() >= SHM_RETRY) else {
+            return;
+        };
+        tracing::info!("trying shared memory for this worker's gradients again");
+        self.pool = p;
+        self.w.set_wire(self.plan.gradients_dtype());
+        self.watch = ShmWatch::default();
+    }
+
+    /// Parks the pool when the server has acknowledged none of the
+    /// gradients sent through it for too long ([`ShmWatch::overdue`]),
+    /// after confirming with the server's current acknowledgements; a
+    /// server that does not answer is cut off, link and all: what was sent
+    /// meanwhile is lost, and says nothing of shared memory.
+    fn park_if_unread(&mut self, live: &LiveServers) {
+        self.watch.acked(self.w.held);
+        if !(self.watch.overdue(self.w.held, Instant::now()) && self.pool.is_some()) {
+            return;
         }
-        fetcher.check(&w, run);
-        if parked
-            .as_ref()
-            .is_some_and(|(_, at)| at.elapsed() >= SHM_RETRY)
+        if !self
+            .fetcher
+            .fetch(self.links.session, &self.cfg.run.name, &mut self.w, live)
         {
-            // a server that could not read them may by now (it restarted,
-            // or whatever held it up is over)
-            if let Some((p, _)) = parked.take() {
-                tracing::info!("trying shared memory for this worker's gradients again");
-                pool = p;
-                w.set_wire(plan.gradients_dtype());
-                watch = ShmWatch::default();
-            }
+            self.watch = ShmWatch::default();
         }
-        watch.acked(w.held);
-        if watch.overdue(w.held, Instant::now()) && pool.is_some() {
-            // confirm with the server's current acknowledgements first; a
-            // server that does not answer is cut off, link and all: what
-            // was sent meanwhile is lost, and says nothing of shared memory
-            if !fetcher.fetch(session, run, &mut w, &live) {
-                watch = ShmWatch::default();
-            }
-            watch.acked(w.held);
-            if watch.overdue(w.held, Instant::now()) {
-                tracing::warn!(
-                    "the server has acknowledged none of this worker's gradients sent through shared memory for {:.0} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link for {} s, then trying shared memory again",
-                    watch.waited(Instant::now()).as_secs_f64(),
-                    SHM_RETRY.as_secs()
-                );
-                parked = Some((
-                    std::mem::replace(&mut pool, net::ShmPool::none()),
-                    Instant::now(),
-                ));
-                w.set_wire(plan.demand.link_dtype());
-                watch = ShmWatch::default();
-            }
+        self.watch.acked(self.w.held);
+        if self.watch.overdue(self.w.held, Instant::now()) {
+            tracing::warn!(
+                "the server has acknowledged none of this worker's gradients sent through shared memory for {:.0} s: it cannot read them (its memlock limit, or buffers whose watchdog fired; see its log). Sending them over the link for {} s, then trying shared memory again",
+                self.watch.waited(Instant::now()).as_secs_f64(),
+                SHM_RETRY.as_secs()
+            );
+            self.parked = Some((
+                std::mem::replace(&mut self.pool, net::ShmPool::none()),
+                Instant::now(),
+            ));
+            self.w.set_wire(self.plan.demand.link_dtype());
+            self.watch = ShmWatch::default();
         }
+    }
+
+    /// One round, its episode reports first (tiny, over the link), then
+    /// each gradient as soon as it is computed, written once into this
+    /// worker's shared memory (same-host server) or sent over the link;
+    /// `None` when no weights are held.
+    fn round(&mut self) -> Result<Option<a3c::worker::Outgoing>> {
+        let signals = self.links.signals;
         let dropped =
             signals.bad_weights.load(Ordering::SeqCst) + signals.bad_control.load(Ordering::SeqCst);
-        // each gradient goes out as soon as it is computed, written once
-        // into this worker's shared memory (same-host server) or sent
-        // over the link
-        // a round's episode reports go first (tiny, over the link)
         let mut shm_sent = false;
+        let (pool, ep_pub, grad_pub) = (&self.pool, self.links.ep_pub, self.links.grad_pub);
         let send = |m: Message<'_>| -> Result<()> {
             match m {
                 Message::Episode(e) => ep_pub.put(e.to_vec()).wait().zerr(),
@@ -515,47 +652,56 @@ fn compute_loop(
                 }
             }
         };
-        let Some(out) = w.segment::<anyhow::Error>(dropped, send)? else {
-            std::thread::sleep(Duration::from_millis(50));
-            was_alive = false;
-            continue;
+        let Some(out) = self.w.segment::<anyhow::Error>(dropped, send)? else {
+            return Ok(None);
         };
         if shm_sent {
             // the round went out through shared memory, up to its last seq
-            watch.sent(w.last_seq(), w.held, Instant::now());
+            self.watch
+                .sent(self.w.last_seq(), self.w.held, Instant::now());
         }
-        if w.summary.gradients.is_multiple_of(500) {
+        let s = &self.w.summary;
+        if s.gradients.is_multiple_of(500) {
             tracing::info!(
                 "{} gradients sent, {} episodes, weights version {}",
-                w.summary.gradients,
-                w.summary.episodes,
+                s.gradients,
+                s.episodes,
                 out.base_version
             );
         }
-        // the bounded policy lag: go on at once while fewer than
-        // `max_policy_lag` of this worker's rounds are not wholly in the
-        // weights held; at the bound, wait (up to the sync timeout) for the
-        // weights that include the oldest
-        if !sync.is_zero() && !w.within_lag(&out, lag) {
-            let t0 = std::time::Instant::now();
-            while !stop.load(Ordering::SeqCst) {
-                let left = sync.saturating_sub(t0.elapsed());
-                if left.is_zero() {
-                    // timed out: fetch the weights at the next turn
-                    refetch = true;
-                    break;
-                }
-                if let Some(bytes) = latest.wait_take(left.min(Duration::from_millis(50))) {
-                    let parts: Vec<&[u8]> = bytes.slices().collect();
-                    w.load_parts(&parts, &signals.live(), Instant::now());
-                }
-                if w.within_lag(&out, lag) {
-                    break;
-                }
+        Ok(Some(out))
+    }
+
+    /// The bounded policy lag: go on at once while fewer than
+    /// `max_policy_lag` of this worker's rounds are not wholly in the
+    /// weights held; at the bound, wait (up to the sync timeout) for the
+    /// weights that include the oldest, else fetch them at the next turn.
+    fn keep_within(&mut self, lag: a3c::worker::PolicyLag, out: &a3c::worker::Outgoing) {
+        let sync = self.cfg.train.sync_timeout();
+        if sync.is_zero() || self.w.within_lag(out, lag) {
+            return;
+        }
+        let t0 = Instant::now();
+        while !self.links.stop.load(Ordering::SeqCst) {
+            let left = sync.saturating_sub(t0.elapsed());
+            if left.is_zero() {
+                self.refetch = true;
+                return;
+            }
+            if let Some(bytes) = self
+                .links
+                .latest
+                .wait_take(left.min(Duration::from_millis(50)))
+            {
+                let parts: Vec<&[u8]> = bytes.slices().collect();
+                self.w
+                    .load_parts(&parts, &self.links.signals.live(), Instant::now());
+            }
+            if self.w.within_lag(out, lag) {
+                return;
             }
         }
     }
-    Ok(w.summary)
 }
 
 #[cfg(test)]

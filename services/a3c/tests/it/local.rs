@@ -2,7 +2,8 @@
 
 use a3c::local::Event;
 use a3c::{train_local, LocalOutcome};
-use runs::{MetricLine, RunConfig};
+use run_config::RunConfig;
+use runs::MetricLine;
 
 /// A small run: narrow networks, a short cycle, judged now and then.
 fn small(workers: usize, episodes: u64) -> RunConfig {
@@ -40,7 +41,7 @@ fn a_seed_gives_the_same_run_twice_and_another_seed_another() {
     let (b, lb) = run(&cfg);
     assert_eq!(la.len(), 40);
     assert_eq!(la, lb);
-    assert_eq!(a.server.learner.weights, b.server.learner.weights);
+    assert_eq!(a.server.weights(), b.server.weights());
     assert_eq!(a.judgements, b.judgements);
     // every worker took part, named as `biped train` names its processes
     for w in ["w0", "w1", "w2"] {
@@ -50,7 +51,7 @@ fn a_seed_gives_the_same_run_twice_and_another_seed_another() {
     other.run.seed += 1;
     let (c, lc) = run(&other);
     assert_ne!(la, lc);
-    assert_ne!(a.server.learner.weights, c.server.learner.weights);
+    assert_ne!(a.server.weights(), c.server.weights());
 }
 
 #[test]
@@ -79,18 +80,18 @@ fn the_policy_lag_and_the_staleness_bound_shape_the_run() {
 fn walkers_per_worker_and_apply_sum_take_one_step_per_round() {
     let mut cfg = small(1, 30);
     cfg.train.walkers_per_worker = 2;
-    cfg.train.walker_gradients = runs::WalkerGradients::Each;
+    cfg.train.walker_gradients = run_config::WalkerGradients::Each;
     let (each, _) = run(&cfg);
     // two gradients a round, each its own step
-    assert_eq!(each.server.gradients["w0"], each.summary.version);
+    assert_eq!(each.server.applied()["w0"], each.summary.version);
     assert_eq!(each.summary.version % 2, 0);
-    cfg.train.apply = runs::ApplyMode::Sum;
+    cfg.train.apply = run_config::ApplyMode::Sum;
     let (sum, _) = run(&cfg);
     // both counted, one optimizer step with their sum
-    assert_eq!(sum.server.gradients["w0"], 2 * sum.summary.version);
-    cfg.train.walker_gradients = runs::WalkerGradients::Sum;
+    assert_eq!(sum.server.applied()["w0"], 2 * sum.summary.version);
+    cfg.train.walker_gradients = run_config::WalkerGradients::Sum;
     let (joint, _) = run(&cfg);
-    assert_eq!(joint.server.gradients["w0"], joint.summary.version);
+    assert_eq!(joint.server.applied()["w0"], joint.summary.version);
 }
 
 #[test]
@@ -180,10 +181,10 @@ fn the_default_robot_learns_a_policy_that_walks_5500_steps() {
     assert_eq!(out.summary.solved_env_steps, Some(out.summary.steps));
     // judged independently: the deterministic run of the model
     let s = &out.server;
-    let model = s.policy.deep_clone().unwrap();
+    let model = agent::Policy::new(&cfg.agent, &cfg.walker, cfg.run.seed).unwrap();
     model
         .net
-        .set_weights(s.record.model_weights(&s.learner.weights))
+        .set_weights(s.record().model_weights(s.weights()))
         .unwrap();
     let r = agent::evaluate(&model, &cfg.walker, 1.25, 5500, 0, None).unwrap();
     assert_eq!(r.steps_walked, 5500, "fell: {:?}", r.fell);
