@@ -13,7 +13,6 @@ use crate::util::*;
 
 #[test]
 fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
-    let _g = lock();
     // the run starts once all three workers are alive
     // (train.wait_for_workers), so that each takes part whatever the
     // trainer's speed (the servo robot can be solved in 20 episodes, and a
@@ -92,7 +91,6 @@ fn three_workers_train_s4_to_a_model_that_walks_5500_steps() {
 
 #[test]
 fn one_worker_in_lock_step_writes_the_metrics_of_the_in_process_driver() {
-    let _g = lock();
     // 1 worker × 1 walker, max_policy_lag = 1: the worker computes each
     // round on the weights that include its previous one, and sends the
     // round's episode reports before its gradient, so that the server
@@ -151,7 +149,6 @@ fn one_worker_in_lock_step_writes_the_metrics_of_the_in_process_driver() {
 
 #[test]
 fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
-    let _g = lock();
     let mut c =
         Cluster::new("episodes = 100000000\nstop_when_solved = false\nwait_for_workers = 2");
     let server = c.server();
@@ -217,9 +214,8 @@ fn a_run_waiting_for_its_workers_sends_no_weights_until_they_are_alive() {
 
 #[test]
 fn a_worker_killed_with_sigkill_does_not_stop_training() {
-    let _g = lock();
     // a run that cannot end by itself: the test stops it
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let mut c = Cluster::new(ENDLESS);
     let server = c.server();
     let victim = c.worker("w0");
     c.worker("w1");
@@ -256,12 +252,8 @@ fn a_worker_killed_with_sigkill_does_not_stop_training() {
 
 #[test]
 fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
-    let _g = lock();
     // a run that cannot end by itself: the test stops it
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
-    let server = c.server();
-    c.worker("w0");
-    c.worker("w1");
+    let (mut c, server) = Cluster::serving(ENDLESS, 2);
     c.wait_for("80 episodes and a checkpoint", 120, || {
         (c.episodes() >= 80)
             .then(|| c.newest_checkpoint())
@@ -306,7 +298,6 @@ fn the_param_server_killed_and_restarted_resumes_from_its_checkpoint() {
 
 #[test]
 fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistently() {
-    let _g = lock();
     // no periodic checkpoint within the test, and a run that cannot end by
     // itself: the only checkpoint is the one the test's stop writes
     let mut c =
@@ -351,10 +342,7 @@ fn a_server_killed_before_its_first_checkpoint_restarts_the_numbering_consistent
 
 #[test]
 fn a_second_server_or_train_on_a_running_run_is_refused_and_touches_nothing() {
-    let _g = lock();
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
-    let server = c.server();
-    c.worker("w0");
+    let (mut c, server) = Cluster::serving(ENDLESS, 1);
     c.wait_episodes(20, 120);
     let config = fs::read(c.dir().config_path()).unwrap();
     let dir = c.dir().path().display().to_string();
@@ -393,11 +381,10 @@ fn a_second_server_or_train_on_a_running_run_is_refused_and_touches_nothing() {
 
 #[test]
 fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
-    let _g = lock();
     // the bad messages go first, before any worker starts, so that they are
     // all processed; a run that cannot end by itself (the test stops it)
     // leaves time for the forgeries aimed at the workers
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let mut c = Cluster::new(ENDLESS);
     let server = c.server();
     let n = default_params();
     let run = c.run.clone();
@@ -602,10 +589,7 @@ fn garbage_foreign_and_nan_messages_are_rejected_and_counted() {
 
 #[test]
 fn a_run_that_never_ends_still_leaves_its_best_model() {
-    let _g = lock();
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
-    c.server();
-    c.worker("w0");
+    let (mut c, _) = Cluster::serving(ENDLESS, 1);
     // the server writes the model whenever the judged policy improves, before
     // it appends the judgement
     c.wait_for("a judged policy that walks 5,500 steps", 180, || {
@@ -623,13 +607,9 @@ fn a_run_that_never_ends_still_leaves_its_best_model() {
 
 #[test]
 fn watch_attached_mid_run_sees_the_servers_episode_count() {
-    let _g = lock();
     // a run that cannot end by itself: the test stops the server, then the
     // watcher
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
-    let server = c.server();
-    c.worker("w0");
-    c.worker("w1");
+    let (mut c, server) = Cluster::serving(ENDLESS, 2);
     c.wait_episodes(30, 120);
     let mut watch = Command::new(biped())
         .args([
@@ -730,8 +710,7 @@ fn without_the_access_control_the_same_forgeries_get_through() {
 }
 
 fn roles(acl: bool, via_router: bool) {
-    let _g = lock();
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
+    let mut c = Cluster::new(ENDLESS);
     let d = c.tmp().to_path_buf();
     let repo = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
     let make = |dir: &std::path::Path| {
@@ -1106,10 +1085,7 @@ fn pinning_weights(me: &proto::Envelope, incarnation: u64, n: usize) -> Vec<u8> 
 
 #[test]
 fn a_full_disk_holds_back_the_run_files_but_not_training_and_loses_no_episode() {
-    let _g = lock();
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
-    let server = c.server();
-    c.worker("w0");
+    let (mut c, server) = Cluster::serving(ENDLESS, 1);
     c.wait_episodes(20, 120);
     let pid = c.procs[server].pid().to_string();
     let metrics = c.dir().metrics_path();

@@ -21,11 +21,7 @@ fn applied(p: &proto::Progress, w: &str) -> u64 {
 
 #[test]
 fn a_client_flooding_gradients_cannot_starve_the_workers_nor_grow_the_server() {
-    let _g = lock();
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false");
-    let server = c.server();
-    c.worker("w0");
-    c.worker("w1");
+    let (c, server) = Cluster::serving(ENDLESS, 2);
     let pid = c.procs[server].pid();
     let n = default_params();
     let run = c.run.clone();

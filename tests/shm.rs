@@ -240,7 +240,6 @@ fn locked(pid: u32) -> u64 {
 
 #[test]
 fn what_each_process_locks_stays_within_the_plan_and_the_pools_are_real() {
-    let _g = lock();
     let mut c = Cluster::new(
         "episodes = 100000000\nstop_when_solved = false\nwait_for_workers = 3\nworkers = 3",
     );
@@ -343,7 +342,6 @@ fn starve(tid: u32, d: Duration) {
 
 #[test]
 fn a_server_starved_of_its_watchdog_at_the_start_and_at_a_rejoin_trains_within_10_s() {
-    let _g = lock();
     let mut c = Cluster::new(
         "episodes = 100000000\nstop_when_solved = false\nwait_for_workers = 3\nworkers = 3",
     );
@@ -394,7 +392,6 @@ fn a_server_starved_of_its_watchdog_at_the_start_and_at_a_rejoin_trains_within_1
 
 #[test]
 fn a_worker_starved_of_its_watchdog_mid_run_trains_on() {
-    let _g = lock();
     let mut c = Cluster::new(
         "episodes = 100000000\nstop_when_solved = false\nwait_for_workers = 2\nworkers = 2",
     );

@@ -105,10 +105,10 @@ fn rogue(endpoint: &str, run: &str, n: usize, stop: &AtomicBool) -> Rogue {
 
 #[test]
 fn a_worker_that_rewrites_its_shared_gradient_after_each_put_cannot_make_the_weights_non_finite() {
-    let _g = lock();
-    let mut c = Cluster::new("episodes = 100000000\nstop_when_solved = false\nworkers = 2");
-    let server = c.server();
-    c.worker("w0");
+    let (mut c, server) = Cluster::serving(
+        "episodes = 100000000\nstop_when_solved = false\nworkers = 2",
+        1,
+    );
     let n = default_params();
     let (endpoint, run) = (c.endpoint(), c.run.clone());
     let stop = AtomicBool::new(false);

@@ -54,12 +54,19 @@ pub struct Cluster {
     pub run: String,
     /// Every process started, in order.
     pub procs: Vec<Proc>,
+    /// One test's cluster at a time (dropped last, after its processes).
+    _one: std::sync::MutexGuard<'static, ()>,
 }
+
+/// `[train]` lines of a run that cannot end by itself: the test stops it.
+pub const ENDLESS: &str = "episodes = 100000000\nstop_when_solved = false";
 
 impl Cluster {
     /// A run with `[train]` lines `train` on a free port; its config.toml
-    /// is in the run directory, where the children read it.
+    /// is in the run directory, where the children read it. It holds the
+    /// tests' [`lock`] until dropped.
     pub fn new(train: &str) -> Self {
+        let one = lock();
         let tmp = tempfile::tempdir().expect("temp dir");
         let port = cluster::free_port().expect("a free port");
         let run = format!("t{port}");
@@ -86,7 +93,19 @@ impl Cluster {
             port,
             run,
             procs: Vec::new(),
+            _one: one,
         }
+    }
+
+    /// [`Self::new`] with its server and `workers` workers (`w0`, …)
+    /// started; the server's index in `procs`.
+    pub fn serving(train: &str, workers: usize) -> (Self, usize) {
+        let mut c = Self::new(train);
+        let server = c.server();
+        for i in 0..workers {
+            c.worker(&format!("w{i}"));
+        }
+        (c, server)
     }
 
     /// The temporary folder that holds the run directory and the logs.
