@@ -201,69 +201,6 @@ impl Dense {
     /// with the same operations in the same order, so a row of a batch is
     /// bit for bit that row alone (`rollout`'s lockstep test).
     fn forward(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32], relu: bool) {
-        if self.n_in < 8 {
-            self.forward_narrow(p, x, n, y, relu);
-        } else {
-            self.forward_wide(p, x, n, y, relu);
-        }
-    }
-
-    /// [`Self::forward`] of a narrow input (the observation): 8 outputs in
-    /// the lanes, each the chain of FMAs over its inputs from 0 that a
-    /// plain product gives; an 8-output block's weights are gathered once
-    /// for all rows.
-    #[inline(always)]
-    fn forward_narrow(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32], relu: bool) {
-        let (ni, no) = (self.n_in, self.n_out);
-        let xr = |r: usize| &x[r * ni..(r + 1) * ni];
-        let mut j = 0;
-        while n >= 2 && j + 8 <= no {
-            // lane k of wv[i] is W[j + k][i]
-            let mut t = [[0.0f32; 8]; 8];
-            let blk = &p[self.w + j * ni..self.w + (j + 8) * ni];
-            for (k, row) in blk.chunks_exact(ni).enumerate() {
-                for (t, &v) in t.iter_mut().zip(row) {
-                    t[k & 7] = v;
-                }
-            }
-            let wv: [f32x8; 8] = t.map(f32x8::from);
-            let (bc, _) = p[self.b + j..self.b + j + 8].as_chunks::<8>();
-            let bv = f32x8::from(bc[0]);
-            for r in 0..n {
-                let mut s = f32x8::ZERO;
-                for (wv, &x) in wv.iter().zip(xr(r)) {
-                    s = wv.mul_add(f32x8::splat(x), s);
-                }
-                let v = s + bv;
-                let v = if relu { v.max(f32x8::ZERO) } else { v };
-                store(&mut y[r * no + j..r * no + j + 8], v);
-            }
-            j += 8;
-        }
-        // the outputs left (all of them for one row): plain products,
-        // unrolled for the input's width
-        let (wl, bl) = (
-            &p[self.w + j * ni..self.w + no * ni],
-            &p[self.b + j..self.b + no],
-        );
-        for r in 0..n {
-            let (x, y) = (xr(r), &mut y[r * no + j..(r + 1) * no]);
-            match ni {
-                1 => narrow_row::<1>(wl, bl, x, y, relu),
-                2 => narrow_row::<2>(wl, bl, x, y, relu),
-                3 => narrow_row::<3>(wl, bl, x, y, relu),
-                4 => narrow_row::<4>(wl, bl, x, y, relu),
-                5 => narrow_row::<5>(wl, bl, x, y, relu),
-                6 => narrow_row::<6>(wl, bl, x, y, relu),
-                _ => narrow_row::<7>(wl, bl, x, y, relu),
-            }
-        }
-    }
-
-    /// [`Self::forward`] of an input of 8 or more: blocks of 4 rows × 2
-    /// outputs, then single rows against 8 outputs at a time.
-    #[inline(always)]
-    fn forward_wide(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32], relu: bool) {
         let (ni, no) = (self.n_in, self.n_out);
         let w = |j: usize| &p[self.w + j * ni..self.w + (j + 1) * ni];
         let xr = |r: usize| &x[r * ni..(r + 1) * ni];
@@ -271,6 +208,55 @@ impl Dense {
             let v = v + p[self.b + j];
             y[r * no + j] = if relu { v.max(0.0) } else { v };
         };
+        if ni < 8 {
+            // a narrow input (the observation): 8 outputs in the lanes, each
+            // the chain of FMAs over its inputs from 0 that a plain product
+            // gives; an 8-output block's weights are gathered once for all
+            // rows
+            let mut j = 0;
+            while n >= 2 && j + 8 <= no {
+                // lane k of wv[i] is W[j + k][i]
+                let mut t = [[0.0f32; 8]; 8];
+                let blk = &p[self.w + j * ni..self.w + (j + 8) * ni];
+                for (k, row) in blk.chunks_exact(ni).enumerate() {
+                    for (t, &v) in t.iter_mut().zip(row) {
+                        t[k & 7] = v;
+                    }
+                }
+                let wv: [f32x8; 8] = t.map(f32x8::from);
+                let (bc, _) = p[self.b + j..self.b + j + 8].as_chunks::<8>();
+                let bv = f32x8::from(bc[0]);
+                for r in 0..n {
+                    let mut s = f32x8::ZERO;
+                    for (wv, &x) in wv.iter().zip(xr(r)) {
+                        s = wv.mul_add(f32x8::splat(x), s);
+                    }
+                    let v = s + bv;
+                    let v = if relu { v.max(f32x8::ZERO) } else { v };
+                    store(&mut y[r * no + j..r * no + j + 8], v);
+                }
+                j += 8;
+            }
+            // the outputs left (all of them for one row): plain products,
+            // unrolled for the input's width
+            let (wl, bl) = (
+                &p[self.w + j * ni..self.w + no * ni],
+                &p[self.b + j..self.b + no],
+            );
+            for r in 0..n {
+                let (x, y) = (xr(r), &mut y[r * no + j..(r + 1) * no]);
+                match ni {
+                    1 => narrow_row::<1>(wl, bl, x, y, relu),
+                    2 => narrow_row::<2>(wl, bl, x, y, relu),
+                    3 => narrow_row::<3>(wl, bl, x, y, relu),
+                    4 => narrow_row::<4>(wl, bl, x, y, relu),
+                    5 => narrow_row::<5>(wl, bl, x, y, relu),
+                    6 => narrow_row::<6>(wl, bl, x, y, relu),
+                    _ => narrow_row::<7>(wl, bl, x, y, relu),
+                }
+            }
+            return;
+        }
         let mut put = |r: usize, j: usize, v: f32| put(y, r, j, v);
         let mut r = 0;
         while r + 4 <= n {
