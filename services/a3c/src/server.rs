@@ -6,7 +6,6 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
 use agent::checkpoint::Checkpoint;
-use agent::judge::Evaluate;
 use agent::{Judgement, Learner, Policy, Record};
 use proto::{DecodeError, EpisodeReport, Progress, Rejections};
 use run_config::RunConfig;
@@ -123,7 +122,7 @@ pub struct ServerState {
     /// Weights (or acks) changed since the last broadcast (the drivers
     /// send the first weights themselves).
     dirty: bool,
-    /// A counted episode made a judgement due and none has started since.
+    /// A counted episode made a judgement due and none has been taken since.
     judge_wanted: bool,
     /// A gradient whose sender wants the weights that include it
     /// (`Gradient::wants_weights`) was acknowledged since the last
@@ -397,7 +396,7 @@ impl ServerState {
     /// An episode report arrived; returns the metrics line if it counted.
     /// Once the cycle is finished none counts (a round's episodes after
     /// the cycle's last one); a counted episode that makes a judgement due
-    /// leaves it wanted ([`Self::judge_wanted`]) until one is taken.
+    /// leaves it wanted until one is taken ([`Self::take_judgement`]).
     pub fn on_episode(&mut self, worker: &str, bytes: &[u8]) -> Option<MetricLine> {
         if self.finished() {
             return None;
@@ -435,12 +434,6 @@ impl ServerState {
         ))
     }
 
-    /// Whether a counted episode made a judgement due that has not been
-    /// taken ([`Self::take_judgement`]).
-    pub fn judge_wanted(&self) -> bool {
-        self.judge_wanted
-    }
-
     /// The judgement wanted, if one is: where the current weights stand
     /// (several due since the last one become this one).
     pub fn take_judgement(&mut self) -> Option<agent::JudgedAt> {
@@ -449,26 +442,29 @@ impl ServerState {
 
     /// Judges the current weights here, if a judgement is wanted, with
     /// `judge` (a policy of the run's shape, whose weights it overwrites),
-    /// and records it.
+    /// and records it ([`Record::judge`]).
     pub fn judge_wanted_now(&mut self, judge: &Policy) -> Result<Option<Recorded>, A3cError> {
         let Some(at) = self.take_judgement() else {
             return Ok(None);
         };
+        let before = self.record.model_judged_steps();
         let j = self
             .record
-            .rule
-            .evaluate(judge, &self.cfg.walker, &self.learner.weights, at)?;
-        let weights = std::mem::take(&mut self.learner.weights);
-        let r = self.record_judgement(j, &weights);
-        self.learner.weights = weights;
-        Ok(Some(r))
+            .judge(judge, &self.cfg.walker, &self.learner.weights, at)?;
+        Ok(Some(self.recorded(j, before)))
     }
 
-    /// Records a judgement of `weights` (the best ones become the model's)
-    /// and returns its line of `judged.jsonl`.
+    /// Records a judgement of `weights` made elsewhere (the judge thread):
+    /// the best ones become the model's ([`Record::note`]).
     pub fn record_judgement(&mut self, judgement: Judgement, weights: &[f32]) -> Recorded {
         let before = self.record.model_judged_steps();
         self.record.note(&judgement, weights);
+        self.recorded(judgement, before)
+    }
+
+    /// A judgement just noted, with its line of `judged.jsonl`; `before`
+    /// is the model's judged steps before it.
+    fn recorded(&self, judgement: Judgement, before: Option<u64>) -> Recorded {
         let line = JudgedLine {
             episode: judgement.episode,
             version: judgement.version,

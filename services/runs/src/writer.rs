@@ -146,11 +146,6 @@ impl RunWriter {
         Self::open(dir, train, (0, 0))
     }
 
-    /// The run directory.
-    pub fn dir(&self) -> &RunDir {
-        &self.dir
-    }
-
     /// Writes to the curves while they take writes.
     fn curves(&mut self, write: impl FnOnce(&mut Curves) -> Result<(), RunError>) {
         if let Some(Err(e)) = self.curves.as_mut().map(write) {
