@@ -43,10 +43,35 @@ pub fn evaluate(
     seed: u64,
     sample_seed: Option<u64>,
 ) -> Result<EvalResult, AgentError> {
+    let mut rng = sample_seed.map(ChaCha8Rng::seed_from_u64);
+    walk(
+        walker,
+        theta_dot0,
+        max_steps,
+        seed,
+        policy.nominal_step_time,
+        |s, last_t| {
+            let o = policy.observe(s, last_t);
+            Ok(policy.act(&o, rng.as_mut())?.action)
+        },
+    )
+}
+
+/// Walks at most `max_steps` from the reset `θ̇₀` (disturbance seed
+/// `seed`) with the actions `act` gives for the step start and the previous
+/// step time (`first_step_time` before the first step): any controller,
+/// a network's ([`evaluate`]) or a table's ([`crate::table::TablePolicy`]).
+pub fn walk(
+    walker: &WalkerConfig,
+    theta_dot0: f64,
+    max_steps: u64,
+    seed: u64,
+    first_step_time: f64,
+    mut act: impl FnMut(walker::StepStart, f64) -> Result<walker::Action, AgentError>,
+) -> Result<EvalResult, AgentError> {
     let mut w = Walker::new(walker.clone())?;
     w.reset(seed, theta_dot0)?;
-    let mut rng = sample_seed.map(ChaCha8Rng::seed_from_u64);
-    let mut last_t = policy.nominal_step_time;
+    let mut last_t = first_step_time;
     let mut out = EvalResult {
         steps_walked: 0,
         fell: None,
@@ -54,9 +79,7 @@ pub fn evaluate(
         distance: 0.0,
     };
     while out.steps_walked < max_steps {
-        let o = policy.observe(w.state(), last_t);
-        let choice = policy.act(&o, rng.as_mut())?;
-        match w.step(choice.action)? {
+        match w.step(act(w.state(), last_t)?)? {
             StepOutcome::Walked(r) => {
                 out.steps_walked += 1;
                 out.step_times.push(r.step_time);

@@ -25,6 +25,8 @@
 //!   norms separately, with separate learning rates.
 //! - **Eq. 5** is [`period::steps`]; the judging rule ([`JudgeRule`],
 //!   [`Record`]) is one for the service and the in-process driver.
+//! - **A table policy** ([`table`]) is the other kind of model file: one
+//!   action per cell of `θ̇`, what `biped optimum` writes.
 
 pub mod checkpoint;
 pub mod config;
@@ -40,10 +42,11 @@ pub mod optim;
 pub mod period;
 pub mod policy;
 pub mod rollout;
+pub mod table;
 
 pub use config::AgentConfig;
 pub use error::AgentError;
-pub use eval::{evaluate, EvalResult};
+pub use eval::{evaluate, walk, EvalResult};
 pub use judge::{JudgeRule, JudgedAt, Judgement, Record};
 pub use learner::Learner;
 pub use policy::Policy;

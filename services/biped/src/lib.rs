@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 pub mod eval;
 pub mod experiments;
 pub mod health;
+pub mod optimum;
 pub mod render;
 pub mod report;
 pub mod router;
@@ -50,6 +51,10 @@ pub enum Command {
     /// A and B), K seeds each, and write a markdown table beside the
     /// paper's figures, with plots.
     Experiments(experiments::ExperimentsArgs),
+    /// The optimal controller of the servo robot under a disturbance
+    /// preset, by dynamic programming over θ̇, written as a table policy
+    /// that `eval` walks, and checked by the simulator.
+    Optimum(optimum::OptimumArgs),
     /// An animated SVG (a browser plays it) of the walker under a model.
     Render(render::RenderArgs),
     /// Measure the parameter server: gradients applied per second with N
@@ -85,6 +90,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => train::run(a),
         Command::Watch(a) => watch::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Optimum(a) => optimum::run(a),
         Command::Report(a) => report::run(a),
         Command::Experiments(a) => experiments::run(a),
         Command::Render(a) => render::run(a),

@@ -1,4 +1,5 @@
-//! `biped eval`: run a model file deterministically.
+//! `biped eval`: run a model file deterministically: a network's, or a
+//! table policy (`biped optimum`'s).
 
 use std::path::Path;
 
@@ -102,12 +103,68 @@ pub fn load_model(
     Ok((policy, meta, w))
 }
 
-/// Loads and runs a model on its own robot.
+/// What a model file holds: a network's policy or a table policy
+/// (`biped optimum`'s).
+#[derive(Debug)]
+pub enum Controller {
+    /// A network, with its metadata.
+    Net(Box<agent::Policy>, Box<agent::model::ModelMeta>),
+    /// One action per cell of `θ̇`.
+    Table(Box<agent::table::TablePolicy>),
+}
+
+impl Controller {
+    /// Loads a model file of either kind, with the robot it runs on
+    /// (without the training's disturbances).
+    pub fn load(model: &Path) -> Result<(Self, walker::WalkerConfig)> {
+        let bytes = std::fs::read(model)
+            .with_context(|| format!("cannot read the model file {}", model.display()))?;
+        let table = agent::table::table_meta(&bytes)
+            .with_context(|| format!("{} is not a usable model", model.display()))?;
+        if table.is_some() {
+            let t = agent::table::TablePolicy::decode(&bytes)
+                .with_context(|| format!("{} is not a usable table policy", model.display()))?;
+            let w = t.walker.clone();
+            return Ok((Controller::Table(Box::new(t)), w));
+        }
+        let (policy, meta, w) = load_model(model)?;
+        Ok((Controller::Net(Box::new(policy), Box::new(meta)), w))
+    }
+
+    /// The variant's name (`table` for a table policy).
+    pub fn variant(&self) -> &'static str {
+        match self {
+            Controller::Net(_, meta) => meta.variant.as_str(),
+            Controller::Table(_) => "table",
+        }
+    }
+
+    /// Walks at most `steps` on `w` from `θ̇₀` with disturbance seed `seed`,
+    /// with the deterministic action.
+    pub fn walk(
+        &self,
+        w: &walker::WalkerConfig,
+        theta_dot0: f64,
+        steps: u64,
+        seed: u64,
+    ) -> Result<agent::EvalResult> {
+        Ok(match self {
+            Controller::Net(policy, _) => {
+                agent::evaluate(policy, w, theta_dot0, steps, seed, None)?
+            }
+            Controller::Table(t) => {
+                agent::walk(w, theta_dot0, steps, seed, 0.0, |s, _| Ok(t.action(s)))?
+            }
+        })
+    }
+}
+
+/// Loads and runs a model (a network's or a table) on its own robot.
 pub fn run(model: &Path, o: &EvalOpts) -> Result<EvalReport> {
     let (steps, theta_dot0) = (o.steps, o.theta_dot0);
-    let (policy, meta, mut w) = load_model(model)?;
+    let (controller, mut w) = Controller::load(model)?;
     (w.velocity_noise, w.push_noise) = o.disturbance.noise(w.hip);
-    let r = agent::evaluate(&policy, &w, theta_dot0, steps, o.seed, None)?;
+    let r = controller.walk(&w, theta_dot0, steps, o.seed)?;
     let series = match &o.out {
         Some(dir) => Some(write_series(dir, &r.step_times, model, o)?),
         None => None,
@@ -119,7 +176,7 @@ pub fn run(model: &Path, o: &EvalOpts) -> Result<EvalReport> {
         disturbance: o.disturbance,
         seed: o.seed,
         series,
-        variant: meta.variant.as_str().to_string(),
+        variant: controller.variant().to_string(),
         hip: w.hip.as_str(),
         steps_walked: r.steps_walked,
         steps_asked: steps,

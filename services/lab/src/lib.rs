@@ -12,6 +12,7 @@
 pub mod eval;
 pub mod experiments;
 pub mod learn;
+pub mod optimum;
 pub mod plot;
 pub mod render;
 pub mod report;

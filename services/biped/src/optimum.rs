@@ -1,0 +1,350 @@
+//! `biped optimum`: the optimal controller of the servo robot with a fixed
+//! strike angle under a disturbance preset, by dynamic programming over a
+//! grid of `θ̇` (`lab::optimum`), its grid convergence, the table policy
+//! as a model file, and the simulator's check of its figure.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use lab::eval::{Controller, Disturbance};
+use lab::optimum::{self, Level, Noise};
+use serde::Serialize;
+use walker::{Variant, WalkerConfig};
+
+/// Arguments of `biped optimum`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct OptimumArgs {
+    /// Disturbances: light, heavy or harsh (1.5 × heavy), as `biped eval`'s.
+    #[arg(long, value_enum, default_value_t = Disturbance::Heavy)]
+    pub disturbance: Disturbance,
+    /// The controller's variant: s1 or s4 (the same optimum: the robot's
+    /// state at a step start is θ̇ alone); s2 and s3 choose the strike
+    /// angle, whose two-state optimum this command does not compute.
+    #[arg(long, default_value = "s4", value_parser = parse_variant)]
+    pub variant: Variant,
+    /// The reset θ̇₀ of every passage (rad/s).
+    #[arg(long = "theta-dot0", value_parser = crate::args::theta_dot0, default_value_t = 1.25)]
+    pub theta_dot0: f64,
+    /// Cap of the capped passage, the DP's and the simulator's.
+    #[arg(long, value_parser = crate::args::count, default_value_t = 1_000_000)]
+    pub cap: u64,
+    /// Disturbance seeds of the simulator's check (0..seeds; 0: no check).
+    #[arg(long, default_value_t = 20)]
+    pub seeds: u64,
+    /// Stop refining when the figure moves by less than this (relative).
+    #[arg(long, default_value_t = 0.02)]
+    pub tolerance: f64,
+    /// The first grid level (50 · 2^level cells of θ̇, V_k every 1/2^level
+    /// rad/s, V_p every 0.1/2^level m/s).
+    #[arg(long, default_value_t = 0)]
+    pub first_level: u32,
+    /// The last grid level tried.
+    #[arg(long, default_value_t = 4)]
+    pub max_level: u32,
+    /// Model files whose deterministic actions are plotted beside the
+    /// optimum's and whose passages are measured on the same seeds.
+    #[arg(long)]
+    pub compare: Vec<PathBuf>,
+    /// Output directory (default runs/optimum/<disturbance>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+fn parse_variant(s: &str) -> Result<Variant, String> {
+    match Variant::parse(s) {
+        Some(v @ (Variant::S1 | Variant::S4)) => Ok(v),
+        Some(_) => Err(format!(
+            "{s} chooses the strike angle: its step start is (θ, θ̇), a two-state optimum that `biped optimum` does not compute; use s1 or s4"
+        )),
+        None => Err(format!("unknown variant `{s}`: use s1 or s4")),
+    }
+}
+
+/// One model's passages on the check's seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Passages {
+    /// The model file.
+    pub model: String,
+    /// Steps before a fall, capped, per seed.
+    pub steps: Vec<u64>,
+    /// Their mean.
+    pub mean: f64,
+    /// The 95 % confidence interval's half-width (Student's t).
+    pub ci95: Option<f64>,
+    /// Seeds that reached the cap.
+    pub capped: usize,
+    /// The mean over the DP's capped mean.
+    pub ratio: f64,
+}
+
+/// What `optimum.json` holds.
+#[derive(Debug, Serialize)]
+pub struct Report {
+    /// The disturbance preset.
+    pub disturbance: Disturbance,
+    /// `σ_v` (rad/s) and `σ_p`.
+    pub noise: Noise,
+    /// The variant of the controller.
+    pub variant: &'static str,
+    /// The robot.
+    pub walker: WalkerConfig,
+    /// The reset θ̇₀.
+    pub theta_dot0: f64,
+    /// Every level solved, the last is the figure's.
+    pub levels: Vec<Level>,
+    /// Whether the figure moved by less than the tolerance.
+    pub converged: bool,
+    /// The tolerance.
+    pub tolerance: f64,
+    /// The table policy.
+    pub policy: String,
+    /// Per cell: centre θ̇, V_p, V_k, mean first passage from there.
+    pub cells: Vec<[f64; 4]>,
+    /// The simulator's check: the table policy over the seeds.
+    pub check: Option<Passages>,
+    /// Whether its mean lies within the DP's 95 % interval of a mean of
+    /// that many passages, and that interval's half-width.
+    pub agrees: Option<(bool, f64)>,
+    /// The compared models on the same seeds.
+    pub compared: Vec<Passages>,
+    /// The plot of the policies.
+    pub plot: String,
+}
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    let b = ProgressBar::new(len);
+    b.set_style(
+        ProgressStyle::with_template(
+            "{spinner} {msg} [{bar:30}] {pos}/{len} {elapsed} (ETA {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    b.set_message(what.to_string());
+    b
+}
+
+/// Solves, writes, checks and prints.
+pub fn run(a: OptimumArgs) -> Result<()> {
+    if a.disturbance == Disturbance::None {
+        bail!("--disturbance none: without disturbances a walking policy never falls and the first passage is infinite; use light, heavy or harsh");
+    }
+    if !(a.tolerance > 0.0 && a.tolerance < 1.0) {
+        bail!("--tolerance must lie in (0, 1), got {}", a.tolerance);
+    }
+    if a.first_level > a.max_level || a.max_level > 6 {
+        bail!(
+            "--first-level {} and --max-level {}: need first ≤ max ≤ 6 (level 6 is 3,200 cells)",
+            a.first_level,
+            a.max_level
+        );
+    }
+    let name = format!("{:?}", a.disturbance).to_lowercase();
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/optimum").join(&name));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let w = WalkerConfig::default();
+    let (velocity, push) = a.disturbance.noise(w.hip);
+    let noise = Noise { velocity, push };
+    let spin = ProgressBar::new_spinner();
+    spin.enable_steady_tick(std::time::Duration::from_millis(200));
+    spin.set_message(format!("level {}: tabulating and solving", a.first_level));
+    let (levels, solved) = optimum::converge(
+        &w,
+        noise,
+        a.theta_dot0,
+        a.cap,
+        (a.first_level, a.max_level),
+        a.tolerance,
+        |l| {
+            if spin.is_hidden() {
+                println!("{}", level_line(l));
+            } else {
+                spin.println(level_line(l));
+            }
+            spin.set_message(format!("level {}: tabulating and solving", l.level + 1));
+        },
+    )?;
+    spin.finish_and_clear();
+    let converged = levels
+        .last()
+        .and_then(|l| l.change)
+        .is_some_and(|c| c < a.tolerance);
+    let note = format!(
+        "biped optimum --disturbance {name} --variant {} (level {})",
+        a.variant.as_str(),
+        solved.level.level
+    );
+    let table = solved.table_policy(&w, &note);
+    let policy_path = out.join("policy.safetensors");
+    std::fs::write(&policy_path, table.encode()?)
+        .with_context(|| format!("cannot write {}", policy_path.display()))?;
+    let mut noisy = w.clone();
+    (noisy.velocity_noise, noisy.push_noise) = (velocity, push);
+    let fig = &solved.level;
+    let passages_of = |path: &Path| -> Result<Passages> {
+        let (controller, _) = Controller::load(path)?;
+        let b = bar(a.seeds, &format!("{} under {name}", path.display()));
+        let counter = AtomicU64::new(0);
+        let tick = || {
+            counter.fetch_add(1, Ordering::Relaxed);
+            b.inc(1);
+        };
+        let steps = optimum::passages(&controller, &noisy, a.theta_dot0, a.cap, 0..a.seeds, &tick)?;
+        b.finish_and_clear();
+        let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+        Ok(Passages {
+            model: path.display().to_string(),
+            mean,
+            ci95: lab::stats::ci95(&xs).map(|c| c.1),
+            capped: steps.iter().filter(|&&s| s >= a.cap).count(),
+            ratio: if fig.capped_mean > 0.0 {
+                mean / fig.capped_mean
+            } else {
+                0.0
+            },
+            steps,
+        })
+    };
+    let check = if a.seeds > 0 {
+        Some(passages_of(&policy_path)?)
+    } else {
+        None
+    };
+    let agrees = check
+        .as_ref()
+        .map(|c| optimum::agrees(fig.capped_mean, fig.capped_sd, c.mean, c.steps.len()));
+    let compared = a
+        .compare
+        .iter()
+        .map(|m| passages_of(m))
+        .collect::<Result<Vec<_>>>()?;
+    let plot = out.join("policy.svg");
+    let mut learned = Vec::new();
+    for m in &a.compare {
+        let (c, _) = Controller::load(m)?;
+        let pts = optimum::actions_along(&c, &noisy, a.theta_dot0, 3000, 0)?;
+        learned.push((short_name(m), pts));
+    }
+    let g = &solved.chain.table.grid;
+    let cells: Vec<[f64; 4]> = (0..g.cells)
+        .map(|i| {
+            let (k, p) = g.split(solved.solution.policy[i]);
+            [g.center(i), g.vp[p], g.vk[k], solved.solution.value[i]]
+        })
+        .collect();
+    lab::plot::policies(
+        &plot,
+        &format!("The optimum under {name} beside learned policies"),
+        &cells,
+        &learned,
+    )?;
+    let report = Report {
+        disturbance: a.disturbance,
+        noise,
+        variant: a.variant.as_str(),
+        walker: w,
+        theta_dot0: a.theta_dot0,
+        levels,
+        converged,
+        tolerance: a.tolerance,
+        policy: policy_path.display().to_string(),
+        cells,
+        check,
+        agrees,
+        compared,
+        plot: plot.display().to_string(),
+    };
+    let json = out.join("optimum.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    print_summary(&report, &json);
+    Ok(())
+}
+
+fn short_name(m: &Path) -> String {
+    m.parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| m.display().to_string())
+}
+
+fn passage(x: f64) -> String {
+    if x.is_infinite() {
+        format!("> {:.0e}", optimum::UNBOUNDED)
+    } else {
+        format!("{x:.1}")
+    }
+}
+
+fn level_line(l: &Level) -> String {
+    format!(
+        "level {}: {} cells, {} V_k × {} V_p; mean first passage {} (capped at {}: {:.1} ± {:.1}); {} policy evaluations{}; {:.1} s{}",
+        l.level,
+        l.cells,
+        l.vk_nodes,
+        l.vp_nodes,
+        passage(l.mean_first_passage),
+        l.cap,
+        l.capped_mean,
+        l.capped_sd,
+        l.iterations,
+        if l.stable { "" } else { " (not stable)" },
+        l.seconds,
+        l.change
+            .map(|c| format!("; moved {:.2} %", 100.0 * c))
+            .unwrap_or_default()
+    )
+}
+
+fn print_summary(r: &Report, json: &Path) {
+    let Some(last) = r.levels.last() else { return };
+    println!(
+        "optimum under {:?} (σ_v {} rad/s, σ_p {}): mean first passage {} from θ̇₀ = {}, capped at {}: {:.1}; grid {}",
+        r.disturbance,
+        r.noise.velocity,
+        r.noise.push,
+        passage(last.mean_first_passage),
+        r.theta_dot0,
+        last.cap,
+        last.capped_mean,
+        if r.converged {
+            format!("converged (moved < {} %)", 100.0 * r.tolerance)
+        } else {
+            "NOT converged within the levels tried".to_string()
+        }
+    );
+    if let (Some(c), Some((ok, half))) = (&r.check, r.agrees) {
+        println!(
+            "simulator: the table policy over {} seeds walks {:.1} (95 % CI ± {}; {} capped): {} the DP's {:.1} ± {:.1}",
+            c.steps.len(),
+            c.mean,
+            c.ci95.map(|h| format!("{h:.1}")).unwrap_or_else(|| "–".into()),
+            c.capped,
+            if ok { "agrees with" } else { "DISAGREES with" },
+            last.capped_mean,
+            half
+        );
+    }
+    for c in &r.compared {
+        println!(
+            "{}: {:.1} ({} of {} capped): {:.1} % of the optimum",
+            c.model,
+            c.mean,
+            c.capped,
+            c.steps.len(),
+            100.0 * c.ratio
+        );
+    }
+    println!(
+        "policy: {}; plot: {}; figures: {}",
+        r.policy,
+        r.plot,
+        json.display()
+    );
+}

@@ -1,0 +1,82 @@
+//! `biped optimum` as a user runs it: a small grid, the table policy it
+//! writes walked by `biped eval`, the compared model, the refusals.
+
+use crate::util::{biped, untrained_model};
+
+#[test]
+fn optimum_writes_a_table_policy_that_eval_walks_to_the_same_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = untrained_model(dir.path());
+    let out = dir.path().join("opt");
+    let (o, m) = (out.display().to_string(), model.display().to_string());
+    let r = biped(&[
+        "optimum",
+        "--disturbance",
+        "harsh",
+        "--max-level",
+        "1",
+        "--seeds",
+        "3",
+        "--cap",
+        "3000",
+        "--out",
+        &o,
+        "--compare",
+        &m,
+    ]);
+    let stdout = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        stdout.contains("level 0:") && stdout.contains("level 1:"),
+        "{stdout}"
+    );
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("optimum.json")).unwrap()).unwrap();
+    let levels = rep["levels"].as_array().unwrap();
+    assert_eq!(levels.len(), 2);
+    assert_eq!(levels[1]["cells"], 100);
+    assert!(levels[1]["capped_mean"].as_f64().unwrap() > 100.0);
+    assert_eq!(rep["cells"].as_array().unwrap().len(), 100);
+    let check = rep["check"]["steps"].as_array().unwrap();
+    assert_eq!(check.len(), 3);
+    assert_eq!(rep["compared"][0]["steps"].as_array().unwrap().len(), 3);
+    assert!(std::fs::read_to_string(out.join("policy.svg"))
+        .unwrap()
+        .starts_with("<svg"));
+    // the written table, walked by `biped eval`, gives the check's steps
+    let policy = out.join("policy.safetensors").display().to_string();
+    for (seed, want) in check.iter().enumerate() {
+        let s = seed.to_string();
+        let e = biped(&[
+            "eval",
+            "--model",
+            &policy,
+            "--disturbance",
+            "harsh",
+            "--seed",
+            &s,
+            "--steps",
+            "3000",
+            "--json",
+            "--out",
+            &o,
+        ]);
+        assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+        assert_eq!(v["variant"], "table");
+        assert_eq!(&v["steps_walked"], want);
+    }
+}
+
+#[test]
+fn optimum_refuses_what_it_does_not_compute_and_says_why() {
+    let r = biped(&["optimum", "--variant", "s3"]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("two-state optimum"));
+    let r = biped(&["optimum", "--disturbance", "none"]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("infinite"));
+    let r = biped(&["optimum", "--max-level", "9"]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--max-level"));
+}

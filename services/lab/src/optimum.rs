@@ -1,0 +1,1310 @@
+//! The optimal controller of the servo robot with a fixed strike angle
+//! under disturbance, by dynamic programming over a grid of `θ̇`
+//! (docs/MODEL.md, "The optimum"; Byl and Tedrake's metastable walking).
+//!
+//! Every step of that robot starts at `θ = −α/2`, so its state at a step
+//! start is `θ̇` alone. The action `(V_p, V_k)` is held for the step. The
+//! swing is deterministic and does not depend on `V_p`: from `θ̇` under
+//! `V_k` it strikes with `θ̇⁻`, or falls (stumble, backward, timeout). The
+//! impact gives `θ̇⁺ = cos α · θ̇⁻ + (sin α / l) · max(0, V_p (1 + σ_p z₁))
+//! + σ_v z₂` with independent standard normals `z₁, z₂`, which is the
+//! walker's disturbance model. A next `θ̇` at or below 0 falls backward at
+//! the next step, one above `√(g cos(α/2) / l)` lifts off: both are falls.
+//!
+//! So the step-to-step map is a Markov chain on `θ̇`, and the mean number
+//! of steps before a fall (the mean first-passage time) under the best
+//! stationary policy solves `V(θ̇) = max_a 1{walks}(1 + E[V(θ̇⁺)])`.
+//!
+//! - [`tabulate`] takes the deterministic step with the walker itself
+//!   ([`walker::Walker::step`], noise off) from each cell's centre for each
+//!   `V_k` of the grid.
+//! - [`Kernel`] gives the law of `θ̇⁺` in closed form: the push's clamp at 0
+//!   is the bivariate normal CDF (`owens-t`), the rest normal CDFs; the
+//!   mass of a cell is the difference of the CDF at its edges.
+//! - [`policy_iteration`] solves the chain: each policy exactly, by the
+//!   absorbing chain's linear solve `(I − Q) V = w`; each improvement over
+//!   the whole action grid, ranked by an interpolated expectation and then
+//!   decided exactly among the best candidates and the current action, so
+//!   that no iteration makes the policy worse.
+//! - [`capped`] gives the mean and standard deviation of `min(T, cap)`, the
+//!   figure `biped eval` measures with a cap, by doubling powers of `Q`.
+//!
+//! The approximation is the grid: the chain sees each `θ̇` as its cell's
+//! centre. [`converge`] halves every spacing (state and actions) until the
+//! figure moves by less than a tolerance, and `biped optimum` has the
+//! simulator walk the table the DP chose, which is the check that matters.
+
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{DMatrix, DVector};
+use owens_t::{biv_norm_inner, BivNormArg, BivNormRho};
+use serde::Serialize;
+use statrs::function::erf::erfc;
+use walker::{Action, FallKind, StepOutcome, Walker, WalkerConfig};
+
+/// Cells of the `θ̇` grid at level 0; each level doubles them.
+pub const BASE_CELLS: usize = 50;
+/// Spacing of the `V_k` grid at level 0 (rad/s); each level halves it.
+pub const BASE_VK_STEP: f64 = 1.0;
+/// Spacing of the `V_p` grid at level 0 (m/s); each level halves it.
+pub const BASE_VP_STEP: f64 = 0.1;
+/// The kernel's band: cells farther than this many standard deviations
+/// from the mean of `θ̇⁺` get no mass (each tail below `Φ(−9) ≈ 1e-19`).
+const BAND_SD: f64 = 9.0;
+/// Candidates of each state's improvement that are decided exactly.
+const CANDIDATES: usize = 6;
+/// The interpolated expectation's nodes per cell width.
+const NODES_PER_CELL: f64 = 4.0;
+/// Above this the mean first passage is reported as unbounded: `(I − Q)`
+/// is then singular to f64.
+pub const UNBOUNDED: f64 = 1e14;
+
+/// The `θ̇` at or above which a step start lifts off: `l θ̇² = g cos(α/2)`.
+pub fn liftoff(w: &WalkerConfig) -> f64 {
+    (w.gravity * (0.5 * w.alpha).cos() / w.leg_length).sqrt()
+}
+
+/// The grids of one level: `cells` cells of `θ̇` on `[0, θ̇_liftoff)`,
+/// and the nodes of `V_k` and `V_p` over their whole ranges.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Grid {
+    /// The level: spacings are level 0's over `2^level`.
+    pub level: u32,
+    /// Cells of `θ̇`.
+    pub cells: usize,
+    /// Lower end of `θ̇` (rad/s): 0.
+    pub lo: f64,
+    /// Upper end (rad/s): the liftoff speed.
+    pub hi: f64,
+    /// `V_k` nodes (rad/s).
+    pub vk: Vec<f64>,
+    /// `V_p` nodes (m/s).
+    pub vp: Vec<f64>,
+}
+
+fn nodes(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let n = ((hi - lo) / step).round().max(1.0) as usize;
+    (0..=n)
+        .map(|i| lo + (hi - lo) * i as f64 / n as f64)
+        .collect()
+}
+
+impl Grid {
+    /// The grids of `level` for the robot `w`.
+    pub fn at_level(w: &WalkerConfig, level: u32) -> Self {
+        let f = f64::from(1u32 << level.min(20));
+        Self {
+            level,
+            cells: BASE_CELLS << level.min(20),
+            lo: 0.0,
+            hi: liftoff(w),
+            vk: nodes(w.vk.lo, w.vk.hi, BASE_VK_STEP / f),
+            vp: nodes(w.vp.lo, w.vp.hi, BASE_VP_STEP / f),
+        }
+    }
+
+    /// A cell's width (rad/s).
+    pub fn width(&self) -> f64 {
+        (self.hi - self.lo) / self.cells as f64
+    }
+
+    /// The centre of cell `i`.
+    pub fn center(&self, i: usize) -> f64 {
+        self.lo + (i as f64 + 0.5) * self.width()
+    }
+
+    /// Edge `j` (`0..=cells`).
+    pub fn edge(&self, j: usize) -> f64 {
+        self.lo + j as f64 * self.width()
+    }
+
+    /// Actions: `V_k` nodes × `V_p` nodes; action `k · vp.len() + p`.
+    pub fn actions(&self) -> usize {
+        self.vk.len() * self.vp.len()
+    }
+
+    /// The `(V_k, V_p)` node indices of an action.
+    pub fn split(&self, a: usize) -> (usize, usize) {
+        (a / self.vp.len(), a % self.vp.len())
+    }
+}
+
+/// The deterministic step from a step start.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Step {
+    /// A heel strike with this `θ̇⁻` (rad/s).
+    Strike(f64),
+    /// A fall.
+    Fall(FallKind),
+}
+
+/// The walker's step from `θ = −α/2`, `θ̇`, under `V_k` (`V_p` at the low
+/// end of its range: it does not change the swing), disturbances off.
+pub fn step(w: &WalkerConfig, theta_dot: f64, vk: f64) -> Result<Step> {
+    let quiet = WalkerConfig {
+        velocity_noise: 0.0,
+        push_noise: 0.0,
+        ..w.clone()
+    };
+    let mut walker = Walker::new(quiet)?;
+    walker.reset(0, theta_dot)?;
+    let action = Action {
+        vp: w.vp.lo,
+        vk,
+        sa: w.sa_absent(),
+    };
+    Ok(match walker.step(action)? {
+        StepOutcome::Walked(r) => Step::Strike(r.theta_dot_minus),
+        StepOutcome::Fell { kind, .. } => Step::Fall(kind),
+    })
+}
+
+/// The deterministic steps of a grid: from each cell's centre and from the
+/// reset `θ̇₀`, under each `V_k` node.
+#[derive(Debug, Clone, Serialize)]
+pub struct StepTable {
+    /// The grid.
+    pub grid: Grid,
+    /// `steps[i · vk.len() + k]`: from cell `i` under `V_k` node `k`.
+    pub steps: Vec<Step>,
+    /// The reset `θ̇₀` (rad/s).
+    pub theta_dot0: f64,
+    /// From `θ̇₀` under each `V_k` node.
+    pub start: Vec<Step>,
+}
+
+impl StepTable {
+    /// The step from cell `i` under `V_k` node `k`.
+    pub fn at(&self, i: usize, k: usize) -> Step {
+        self.steps[i * self.grid.vk.len() + k]
+    }
+}
+
+/// Runs `f` over `0..n` on every core, in order of the result.
+fn par_map<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let threads = std::thread::available_parallelism()
+        .map(|t| t.get())
+        .unwrap_or(1)
+        .clamp(1, 16);
+    let chunk = n.div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        let f = &f;
+        let handles: Vec<_> = (0..n)
+            .step_by(chunk)
+            .map(|lo| s.spawn(move || (lo..(lo + chunk).min(n)).map(f).collect::<Vec<T>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    })
+}
+
+/// Tabulates the deterministic step on `grid` for the robot `w`.
+pub fn tabulate(w: &WalkerConfig, grid: &Grid, theta_dot0: f64) -> Result<StepTable> {
+    let kn = grid.vk.len();
+    let steps = par_map(grid.cells * kn, |ik| {
+        step(w, grid.center(ik / kn), grid.vk[ik % kn])
+    })
+    .into_iter()
+    .collect::<Result<Vec<_>>>()?;
+    let start = grid
+        .vk
+        .iter()
+        .map(|&vk| step(w, theta_dot0, vk))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(StepTable {
+        grid: grid.clone(),
+        steps,
+        theta_dot0,
+        start,
+    })
+}
+
+/// The disturbances at each impact: `σ_v` (rad/s) on `θ̇⁺`, `σ_p` relative
+/// on the push.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Noise {
+    /// `σ_v` (rad/s), > 0.
+    pub velocity: f64,
+    /// `σ_p`, ≥ 0.
+    pub push: f64,
+}
+
+/// `Φ(x)`.
+fn phi(x: f64) -> f64 {
+    0.5 * erfc(-x * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+/// The law of `D = θ̇⁺ − cos α · θ̇⁻` for one `V_p`: `D = b V_p max(0, 1 +
+/// σ_p z₁) + σ_v z₂`, `b = sin α / l`.
+#[derive(Debug, Clone, Copy)]
+pub struct Spread {
+    /// `b V_p`, the push's mean contribution (rad/s).
+    pub mean: f64,
+    /// `√(σ_v² + (b V_p σ_p)²)`.
+    pub sd: f64,
+    sv: f64,
+    /// `P(1 + σ_p z₁ < 0)`: the push clamped at 0.
+    clamped: f64,
+    h: BivNormArg,
+    rho: BivNormRho,
+}
+
+impl Spread {
+    /// The spread of `V_p` under `noise` for the robot `w`.
+    pub fn new(w: &WalkerConfig, noise: Noise, vp: f64) -> Self {
+        let b = w.alpha.sin() / w.leg_length;
+        let m = b * vp;
+        let spush = m * noise.push;
+        let sd = (noise.velocity * noise.velocity + spush * spush).sqrt();
+        let (clamped, h) = if spush > 0.0 {
+            (phi(-1.0 / noise.push), 1.0 / noise.push)
+        } else {
+            (0.0, f64::INFINITY)
+        };
+        Self {
+            mean: m,
+            sd,
+            sv: noise.velocity,
+            clamped,
+            h: BivNormArg::from(h),
+            rho: BivNormRho::from(if sd > 0.0 { spush / sd } else { 0.0 }),
+        }
+    }
+
+    /// `P(D ≤ d)`. Without the clamp `D` is normal, `N(b V_p, sd²)`; the
+    /// clamp moves the mass of `z₁ < −1/σ_p` (with its `σ_v z₂`) to a push
+    /// of 0: `Φ(x) − P(z₁ < −h, u < x) + P(z₁ < −h) Φ(d / σ_v)`, with
+    /// `u` the standardised unclamped `D`, `x = (d − b V_p)/sd`, `h = 1/σ_p`.
+    pub fn cdf(&self, d: f64) -> f64 {
+        let x = (d - self.mean) / self.sd;
+        let mut f = phi(x);
+        if self.clamped > 0.0 {
+            // P(z₁ < −h, u < x) = P(−z₁ > h, −u > −x), correlation ρ
+            let tail = biv_norm_inner(self.h, BivNormArg::from(-x), self.rho);
+            f += self.clamped * phi(d / self.sv) - tail;
+        }
+        f.clamp(0.0, 1.0)
+    }
+
+    /// The range of `d` outside which the CDF is 0 or 1 to `Φ(−9)`.
+    pub fn band(&self) -> (f64, f64) {
+        let lo = self.mean.min(0.0) - BAND_SD * self.sd;
+        (lo, self.mean.max(0.0) + BAND_SD * self.sd)
+    }
+}
+
+/// One row of the chain: whether the step walks, and the masses of the
+/// next start's cells (from cell `first` on).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Whether the deterministic step ends in a heel strike.
+    pub walks: bool,
+    /// The first cell with mass.
+    pub first: usize,
+    /// The masses of cells `first..first + mass.len()`.
+    pub mass: Vec<f64>,
+}
+
+impl Row {
+    /// The probability that the step, or the next one's start, falls.
+    pub fn fall(&self) -> f64 {
+        if self.walks {
+            1.0 - self.mass.iter().sum::<f64>()
+        } else {
+            1.0
+        }
+    }
+}
+
+/// The chain's kernel on a grid: the law of the next start's cell.
+#[derive(Debug, Clone)]
+pub struct Kernel {
+    grid: Grid,
+    cos_alpha: f64,
+    spreads: Vec<Spread>,
+}
+
+impl Kernel {
+    /// The kernel of `grid` for the robot `w` under `noise`; `σ_v` must be > 0.
+    pub fn new(w: &WalkerConfig, grid: &Grid, noise: Noise) -> Result<Self> {
+        if !(noise.velocity.is_finite() && noise.velocity > 0.0) {
+            bail!(
+                "the optimum needs a velocity noise > 0 (got {}): without it the chain is deterministic and a walking policy's first passage is infinite",
+                noise.velocity
+            );
+        }
+        if !(noise.push.is_finite() && noise.push >= 0.0) {
+            bail!("the push noise must be >= 0, got {}", noise.push);
+        }
+        Ok(Self {
+            grid: grid.clone(),
+            cos_alpha: w.alpha.cos(),
+            spreads: grid
+                .vp
+                .iter()
+                .map(|&vp| Spread::new(w, noise, vp))
+                .collect(),
+        })
+    }
+
+    /// The spread of `V_p` node `p`.
+    pub fn spread(&self, p: usize) -> &Spread {
+        &self.spreads[p]
+    }
+
+    /// The cells of edges whose CDF is neither 0 nor 1 for a step that
+    /// strikes at `θ̇⁻` with `V_p` node `p`, and `a = cos α · θ̇⁻`.
+    fn band(&self, theta_dot_minus: f64, p: usize) -> (f64, usize, usize) {
+        let a = self.cos_alpha * theta_dot_minus;
+        let (dlo, dhi) = self.spreads[p].band();
+        let g = &self.grid;
+        let j0 = (((a + dlo - g.lo) / g.width()).floor().max(0.0) as usize).min(g.cells);
+        let j1 = (((a + dhi - g.lo) / g.width()).ceil().max(0.0) as usize).min(g.cells);
+        (a, j0, j1)
+    }
+
+    /// The row of a step that ends as `step`, with `V_p` node `p`.
+    pub fn row(&self, step: Step, p: usize) -> Row {
+        let Step::Strike(thd) = step else {
+            return Row {
+                walks: false,
+                first: 0,
+                mass: Vec::new(),
+            };
+        };
+        let (a, j0, j1) = self.band(thd, p);
+        let s = &self.spreads[p];
+        let g = &self.grid;
+        let cdf: Vec<f64> = (j0..=j1).map(|j| s.cdf(g.edge(j) - a)).collect();
+        let mass: Vec<f64> = cdf.windows(2).map(|c| (c[1] - c[0]).max(0.0)).collect();
+        Row {
+            walks: true,
+            first: j0,
+            mass,
+        }
+    }
+
+    /// `E[V(next)]` of a step that ends as `step` with `V_p` node `p` (0 on
+    /// a fall), without building the row.
+    pub fn expect(&self, step: Step, p: usize, v: &[f64]) -> Option<f64> {
+        let Step::Strike(thd) = step else {
+            return None;
+        };
+        let (a, j0, j1) = self.band(thd, p);
+        Some(self.expect_at(a, p, j0, j1, v))
+    }
+
+    fn expect_at(&self, a: f64, p: usize, j0: usize, j1: usize, v: &[f64]) -> f64 {
+        let s = &self.spreads[p];
+        let g = &self.grid;
+        let mut sum = 0.0;
+        let mut prev = s.cdf(g.edge(j0) - a);
+        for (j, vj) in v.iter().enumerate().take(j1).skip(j0) {
+            let next = s.cdf(g.edge(j + 1) - a);
+            sum += (next - prev).max(0.0) * vj;
+            prev = next;
+        }
+        sum
+    }
+}
+
+/// A chain that policy iteration solves: its states, each policy's rows,
+/// and the improvement of a policy against a value.
+pub trait Chain: Sync {
+    /// Number of states.
+    fn states(&self) -> usize;
+    /// The row of state `i` under action `a`.
+    fn row(&self, i: usize, a: usize) -> Row;
+    /// The policy to start from.
+    fn initial(&self) -> Vec<usize>;
+    /// A best action of each state against the value `v`, each state's
+    /// action in `policy` where no action is better.
+    fn improve(&self, v: &[f64], policy: &[usize]) -> Vec<usize>;
+}
+
+/// `1{walks}(1 + Σ mass · v)`: an action's value against `v`.
+pub fn q_value(row: &Row, v: &[f64]) -> f64 {
+    if !row.walks {
+        return 0.0;
+    }
+    1.0 + row
+        .mass
+        .iter()
+        .zip(&v[row.first..])
+        .map(|(m, x)| m * x)
+        .sum::<f64>()
+}
+
+/// The transient matrix `Q` (`Q[i][j] = 1{walks} · mass`) and the walk
+/// vector `w` of a policy.
+pub fn transient(chain: &impl Chain, policy: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
+    let n = chain.states();
+    let rows = par_map(n, |i| chain.row(i, policy[i]));
+    let mut q = DMatrix::zeros(n, n);
+    let mut w = DVector::zeros(n);
+    for (i, r) in rows.iter().enumerate() {
+        if r.walks {
+            w[i] = 1.0;
+            for (k, m) in r.mass.iter().enumerate() {
+                q[(i, r.first + k)] = *m;
+            }
+        }
+    }
+    (q, w)
+}
+
+/// The mean steps before a fall from each state under `policy`: the
+/// solution of `(I − Q) V = w`. States whose value exceeds [`UNBOUNDED`]
+/// (or where the solve fails) get `f64::INFINITY`.
+pub fn evaluate(chain: &impl Chain, policy: &[usize]) -> Vec<f64> {
+    let (q, w) = transient(chain, policy);
+    let n = q.nrows();
+    let a = DMatrix::identity(n, n) - q;
+    match a.lu().solve(&w) {
+        Some(v) => v
+            .iter()
+            .map(|&x| {
+                if x.is_finite() && x <= UNBOUNDED {
+                    x.max(0.0)
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect(),
+        None => vec![f64::INFINITY; n],
+    }
+}
+
+/// What [`policy_iteration`] found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Solution {
+    /// Mean steps before a fall from each state.
+    pub value: Vec<f64>,
+    /// The action of each state.
+    pub policy: Vec<usize>,
+    /// Policy evaluations made.
+    pub iterations: usize,
+    /// Whether the last improvement changed no action.
+    pub stable: bool,
+}
+
+/// Policy iteration: evaluate, improve every state, until no action
+/// changes or `max_iterations` evaluations. A value that is unbounded is
+/// improved against [`UNBOUNDED`] in its place.
+pub fn policy_iteration(chain: &impl Chain, max_iterations: usize) -> Solution {
+    let mut policy = chain.initial();
+    let mut iterations = 0;
+    loop {
+        let t0 = Instant::now();
+        let value = evaluate(chain, &policy);
+        iterations += 1;
+        tracing::debug!(
+            iterations,
+            seconds = t0.elapsed().as_secs_f64(),
+            "policy evaluated"
+        );
+        let capped: Vec<f64> = value.iter().map(|v| v.min(UNBOUNDED)).collect();
+        let next = chain.improve(&capped, &policy);
+        tracing::debug!(
+            iterations,
+            seconds = t0.elapsed().as_secs_f64(),
+            "policy improved"
+        );
+        let stable = next == policy;
+        if stable || iterations >= max_iterations {
+            let value = if stable {
+                value
+            } else {
+                evaluate(chain, &next)
+            };
+            return Solution {
+                value,
+                policy: next,
+                iterations,
+                stable,
+            };
+        }
+        policy = next;
+    }
+}
+
+/// The mean and standard deviation of `min(T, cap)`, `T` the completed
+/// steps, for a chain that starts with a step that walks with probability
+/// `start_walks` and then lands with the masses `start` on the states:
+/// `E[min(T, C)] = Σ_{n=1..C} P(T ≥ n)`, `E[min(T, C)²] = Σ (2n − 1) P(T ≥
+/// n)`, with `P(T ≥ n) = π₁ Qⁿ⁻² w` summed by doubling powers of `Q`.
+pub fn capped(
+    q: &DMatrix<f64>,
+    w: &DVector<f64>,
+    start_walks: f64,
+    start: &DVector<f64>,
+    cap: u64,
+) -> (f64, f64) {
+    if cap == 0 || start_walks == 0.0 {
+        return (0.0, 0.0);
+    }
+    // S(n) w = Σ_{m<n} Qᵐ w and R(n) w = Σ_{m<n} m Qᵐ w for n = cap − 1
+    let n_total = cap - 1;
+    let dim = q.nrows();
+    let mut a = DMatrix::<f64>::identity(dim, dim);
+    let mut s = DVector::<f64>::zeros(dim);
+    let mut r = DVector::<f64>::zeros(dim);
+    let mut n: u64 = 0;
+    for bit in (0..64).rev() {
+        if n > 0 {
+            // (n) ⊕ (n): S' = S + Qⁿ S, R' = R + Qⁿ (R + n S)
+            let a_s = &a * &s;
+            let a_r = &a * (&r + &s * n as f64);
+            s += a_s;
+            r += a_r;
+            a = &a * &a;
+            n *= 2;
+        }
+        if n_total >> bit & 1 == 1 {
+            // (n) ⊕ (1): S' = S + Qⁿ w, R' = R + n Qⁿ w
+            let a_w = &a * w;
+            r += &a_w * n as f64;
+            s += a_w;
+            a = &a * q;
+            n += 1;
+        }
+    }
+    let sum1 = start.dot(&s); // Σ_{n=2..C} P(T ≥ n)
+    let sum_n = start.dot(&(&r + &s * 2.0)); // Σ_{n=2..C} n P(T ≥ n)
+    let mean = start_walks * (1.0 + sum1);
+    let second = start_walks * (1.0 + 2.0 * sum_n - sum1);
+    (mean, (second - mean * mean).max(0.0).sqrt())
+}
+
+/// The biped's chain on one grid under one disturbance.
+#[derive(Debug)]
+pub struct BipedChain {
+    /// The deterministic steps.
+    pub table: StepTable,
+    /// The kernel.
+    pub kernel: Kernel,
+}
+
+impl BipedChain {
+    /// Tabulates the steps of `grid` and builds its kernel.
+    pub fn new(w: &WalkerConfig, grid: &Grid, noise: Noise, theta_dot0: f64) -> Result<Self> {
+        Ok(Self {
+            kernel: Kernel::new(w, grid, noise)?,
+            table: tabulate(w, grid, theta_dot0)?,
+        })
+    }
+
+    fn grid(&self) -> &Grid {
+        &self.table.grid
+    }
+
+    /// The interpolated `E[V(next)]` of each `V_p` node over a fine range
+    /// of `a = cos α θ̇⁻`: ranks the actions of an improvement.
+    fn ranker(&self, v: &[f64]) -> Ranker {
+        let g = self.grid();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for s in self.table.steps.iter().chain(&self.table.start) {
+            if let Step::Strike(t) = s {
+                let a = self.kernel.cos_alpha * t;
+                lo = lo.min(a);
+                hi = hi.max(a);
+            }
+        }
+        if lo > hi {
+            return Ranker {
+                lo: 0.0,
+                step: 1.0,
+                values: vec![Vec::new(); g.vp.len()],
+            };
+        }
+        let step = g.width() / NODES_PER_CELL;
+        let n = ((hi - lo) / step).ceil() as usize + 2;
+        let values = (0..g.vp.len())
+            .map(|p| {
+                par_map(n, |m| {
+                    let a = lo + m as f64 * step;
+                    let thd = a / self.kernel.cos_alpha;
+                    self.kernel.expect(Step::Strike(thd), p, v).unwrap_or(0.0)
+                })
+            })
+            .collect();
+        Ranker { lo, step, values }
+    }
+}
+
+/// Interpolated expectations (see [`BipedChain::ranker`]).
+struct Ranker {
+    lo: f64,
+    step: f64,
+    values: Vec<Vec<f64>>,
+}
+
+impl Ranker {
+    fn at(&self, a: f64, p: usize) -> f64 {
+        let vs = &self.values[p];
+        if vs.is_empty() {
+            return 0.0;
+        }
+        let x = ((a - self.lo) / self.step).max(0.0);
+        let m = (x as usize).min(vs.len() - 2);
+        let f = (x - m as f64).min(1.0);
+        vs[m] * (1.0 - f) + vs[m + 1] * f
+    }
+}
+
+impl BipedChain {
+    /// The policy to start from: in each cell the action most likely to
+    /// walk the step and land inside the grid (an improvement against
+    /// `V ≡ 1`).
+    fn initial(&self) -> Vec<usize> {
+        let ones = vec![1.0; self.grid().cells];
+        Chain::improve(self, &ones, &vec![0; self.grid().cells])
+    }
+
+    /// Solves the chain by policy iteration.
+    pub fn solve(&self, max_iterations: usize) -> Solution {
+        policy_iteration(self, max_iterations)
+    }
+
+    /// A best action of cell `i` against `v`: every action ranked by
+    /// `ranker`, the best [`CANDIDATES`] and `current` decided exactly.
+    fn improve_cell(&self, ranker: &Ranker, i: usize, v: &[f64], current: usize) -> usize {
+        let g = self.grid();
+        let cos_a = self.kernel.cos_alpha;
+        let mut ranked: Vec<(f64, usize)> = Vec::with_capacity(g.actions());
+        for k in 0..g.vk.len() {
+            if let Step::Strike(t) = self.table.at(i, k) {
+                for p in 0..g.vp.len() {
+                    ranked.push((ranker.at(cos_a * t, p), k * g.vp.len() + p));
+                }
+            }
+        }
+        if ranked.is_empty() {
+            return current;
+        }
+        let keep = CANDIDATES.min(ranked.len());
+        ranked.select_nth_unstable_by(keep - 1, |x, y| y.0.total_cmp(&x.0));
+        let exact = |a: usize| q_value(&self.row(i, a), v);
+        let mut best = (exact(current), current);
+        for &(_, a) in &ranked[..keep] {
+            let q = exact(a);
+            if q > best.0 * (1.0 + 1e-12) {
+                best = (q, a);
+            }
+        }
+        best.1
+    }
+
+    /// The start: the action of the cell that holds `θ̇₀`, the step from
+    /// `θ̇₀` itself; its walk probability (0 or 1) and its masses.
+    pub fn start(&self, policy: &[usize]) -> (f64, DVector<f64>) {
+        let g = self.grid();
+        let cell = (((self.table.theta_dot0 - g.lo) / g.width())
+            .floor()
+            .max(0.0) as usize)
+            .min(g.cells - 1);
+        let (k, p) = g.split(policy[cell]);
+        let row = self.kernel.row(self.table.start[k], p);
+        let mut pi = DVector::zeros(g.cells);
+        for (m, x) in row.mass.iter().enumerate() {
+            pi[row.first + m] = *x;
+        }
+        (if row.walks { 1.0 } else { 0.0 }, pi)
+    }
+}
+
+impl Chain for BipedChain {
+    fn states(&self) -> usize {
+        self.grid().cells
+    }
+
+    fn row(&self, i: usize, a: usize) -> Row {
+        let (k, p) = self.grid().split(a);
+        self.kernel.row(self.table.at(i, k), p)
+    }
+
+    fn initial(&self) -> Vec<usize> {
+        BipedChain::initial(self)
+    }
+
+    fn improve(&self, v: &[f64], policy: &[usize]) -> Vec<usize> {
+        let ranker = self.ranker(v);
+        par_map(self.grid().cells, |i| {
+            self.improve_cell(&ranker, i, v, policy[i])
+        })
+    }
+}
+
+/// One level's optimum.
+#[derive(Debug, Clone, Serialize)]
+pub struct Level {
+    /// The level.
+    pub level: u32,
+    /// Cells of `θ̇`.
+    pub cells: usize,
+    /// `V_k` nodes.
+    pub vk_nodes: usize,
+    /// `V_p` nodes.
+    pub vp_nodes: usize,
+    /// Mean first passage from the reset `θ̇₀`, uncapped (infinite when
+    /// above [`UNBOUNDED`]).
+    pub mean_first_passage: f64,
+    /// `E[min(T, cap)]` from the reset.
+    pub capped_mean: f64,
+    /// Its standard deviation.
+    pub capped_sd: f64,
+    /// The cap.
+    pub cap: u64,
+    /// Policy evaluations.
+    pub iterations: usize,
+    /// Whether policy iteration ended with a stable policy.
+    pub stable: bool,
+    /// The relative change of the figure from the level before.
+    pub change: Option<f64>,
+    /// Wall time of the level (s).
+    pub seconds: f64,
+}
+
+/// One level solved: the figure, the chain and its solution.
+#[derive(Debug)]
+pub struct Solved {
+    /// The figures.
+    pub level: Level,
+    /// The chain.
+    pub chain: BipedChain,
+    /// Its solution.
+    pub solution: Solution,
+}
+
+impl Solved {
+    /// The solution as a table policy for `biped eval`.
+    pub fn table_policy(&self, w: &WalkerConfig, note: &str) -> agent::table::TablePolicy {
+        let g = self.chain.grid();
+        let (vp, vk) = self
+            .solution
+            .policy
+            .iter()
+            .map(|&a| {
+                let (k, p) = g.split(a);
+                (g.vp[p], g.vk[k])
+            })
+            .unzip();
+        agent::table::TablePolicy {
+            walker: WalkerConfig {
+                velocity_noise: 0.0,
+                push_noise: 0.0,
+                ..w.clone()
+            },
+            lo: g.lo,
+            hi: g.hi,
+            vp,
+            vk,
+            note: note.into(),
+        }
+    }
+}
+
+/// Most policy evaluations of one level.
+pub const MAX_ITERATIONS: usize = 60;
+
+/// Solves one level for the robot `w` under `noise` from the reset `θ̇₀`.
+pub fn solve_level(
+    w: &WalkerConfig,
+    noise: Noise,
+    level: u32,
+    theta_dot0: f64,
+    cap: u64,
+) -> Result<Solved> {
+    let t0 = Instant::now();
+    let grid = Grid::at_level(w, level);
+    let chain = BipedChain::new(w, &grid, noise, theta_dot0)
+        .with_context(|| format!("cannot tabulate the steps of level {level}"))?;
+    tracing::debug!(
+        level,
+        seconds = t0.elapsed().as_secs_f64(),
+        "steps tabulated"
+    );
+    let solution = chain.solve(MAX_ITERATIONS);
+    tracing::debug!(
+        level,
+        seconds = t0.elapsed().as_secs_f64(),
+        "policy iteration done"
+    );
+    let (walks, pi) = chain.start(&solution.policy);
+    let v = DVector::from_iterator(grid.cells, solution.value.iter().map(|x| x.min(UNBOUNDED)));
+    let unbounded = solution
+        .value
+        .iter()
+        .zip(pi.iter())
+        .any(|(v, p)| v.is_infinite() && *p > 0.0);
+    let mfpt = if unbounded {
+        f64::INFINITY
+    } else {
+        walks * (1.0 + pi.dot(&v))
+    };
+    let (q, wv) = transient(&chain, &solution.policy);
+    let (capped_mean, capped_sd) = capped(&q, &wv, walks, &pi, cap);
+    tracing::debug!(
+        level,
+        seconds = t0.elapsed().as_secs_f64(),
+        "capped moments done"
+    );
+    Ok(Solved {
+        level: Level {
+            level,
+            cells: grid.cells,
+            vk_nodes: grid.vk.len(),
+            vp_nodes: grid.vp.len(),
+            mean_first_passage: mfpt,
+            capped_mean,
+            capped_sd,
+            cap,
+            iterations: solution.iterations,
+            stable: solution.stable,
+            change: None,
+            seconds: t0.elapsed().as_secs_f64(),
+        },
+        chain,
+        solution,
+    })
+}
+
+/// Levels from `first` on, each halving every spacing, until the figure
+/// (the capped mean, which is the uncapped one whenever the cap is not
+/// reached) moves by less than `tolerance` (relative) or `max_level` is
+/// solved. `on_level` sees each level as it ends. Returns the levels and
+/// the last one solved.
+pub fn converge(
+    w: &WalkerConfig,
+    noise: Noise,
+    theta_dot0: f64,
+    cap: u64,
+    (first, max_level): (u32, u32),
+    tolerance: f64,
+    mut on_level: impl FnMut(&Level),
+) -> Result<(Vec<Level>, Solved)> {
+    let mut levels: Vec<Level> = Vec::new();
+    let mut level = first;
+    loop {
+        let mut solved = solve_level(w, noise, level, theta_dot0, cap)?;
+        if let Some(prev) = levels.last() {
+            let (a, b) = (prev.capped_mean, solved.level.capped_mean);
+            solved.level.change = Some(if b > 0.0 { (b - a).abs() / b } else { 0.0 });
+        }
+        on_level(&solved.level);
+        levels.push(solved.level.clone());
+        let done = solved.level.change.is_some_and(|c| c < tolerance);
+        if done || level >= max_level {
+            return Ok((levels, solved));
+        }
+        level += 1;
+    }
+}
+
+/// Walks `controller` on `w` (with its disturbances) from `θ̇₀` for at
+/// most `steps`, disturbance seed `seed`, and gives each step start's `θ̇`
+/// with the action taken there: `(θ̇, V_p, V_k)`.
+pub fn actions_along(
+    controller: &crate::eval::Controller,
+    w: &WalkerConfig,
+    theta_dot0: f64,
+    steps: u64,
+    seed: u64,
+) -> Result<Vec<(f64, f64, f64)>> {
+    let mut out = Vec::new();
+    let mut walk = |s: walker::StepStart, a: Action| out.push((s.theta_dot, a.vp, a.vk));
+    match controller {
+        crate::eval::Controller::Net(policy, _) => {
+            agent::walk(
+                w,
+                theta_dot0,
+                steps,
+                seed,
+                policy.nominal_step_time,
+                |s, last| {
+                    let a = policy
+                        .act::<rand_chacha::ChaCha8Rng>(&policy.observe(s, last), None)?
+                        .action;
+                    walk(s, a);
+                    Ok(a)
+                },
+            )?;
+        }
+        crate::eval::Controller::Table(t) => {
+            agent::walk(w, theta_dot0, steps, seed, 0.0, |s, _| {
+                let a = t.action(s);
+                walk(s, a);
+                Ok(a)
+            })?;
+        }
+    }
+    Ok(out)
+}
+
+/// The steps `controller` walks on `w` (with its disturbances) from `θ̇₀`
+/// before a fall, capped at `cap`, for each disturbance seed of `seeds`,
+/// on every core; `done` is called after each seed.
+pub fn passages(
+    controller: &crate::eval::Controller,
+    w: &WalkerConfig,
+    theta_dot0: f64,
+    cap: u64,
+    seeds: std::ops::Range<u64>,
+    done: &(dyn Fn() + Sync),
+) -> Result<Vec<u64>> {
+    let first = seeds.start;
+    let n = (seeds.end.saturating_sub(seeds.start)) as usize;
+    par_map(n, |i| {
+        let r = controller.walk(w, theta_dot0, cap, first + i as u64);
+        done();
+        r.map(|r| r.steps_walked)
+    })
+    .into_iter()
+    .collect()
+}
+
+/// Whether the figures say the simulator agrees with the DP: the mean of
+/// `n` capped passages within `z · sd / √n` of the DP's capped mean.
+pub fn agrees(dp_mean: f64, dp_sd: f64, eval_mean: f64, n: usize) -> (bool, f64) {
+    let half = 1.959_964 * dp_sd / (n.max(1) as f64).sqrt();
+    ((eval_mean - dp_mean).abs() <= half, half)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Gambler's ruin: states 0..n, +1 with probability p, −1 otherwise,
+    /// absorbed beyond either end; one action. Its mean duration from
+    /// state i is known in closed form.
+    struct Ruin {
+        n: usize,
+        p: f64,
+    }
+
+    impl Chain for Ruin {
+        fn states(&self) -> usize {
+            self.n
+        }
+        fn row(&self, i: usize, _: usize) -> Row {
+            let mut mass = vec![0.0; self.n];
+            if i + 1 < self.n {
+                mass[i + 1] = self.p;
+            }
+            if i > 0 {
+                mass[i - 1] = 1.0 - self.p;
+            }
+            Row {
+                walks: true,
+                first: 0,
+                mass,
+            }
+        }
+        fn initial(&self) -> Vec<usize> {
+            vec![0; self.n]
+        }
+        fn improve(&self, _: &[f64], policy: &[usize]) -> Vec<usize> {
+            policy.to_vec()
+        }
+    }
+
+    /// Expected duration of the walk from k in 1..=m before hitting 0 or
+    /// m + 1, +1 w.p. p.
+    fn duration(k: f64, m: f64, p: f64) -> f64 {
+        let q = 1.0 - p;
+        if (p - q).abs() < 1e-12 {
+            return k * (m + 1.0 - k);
+        }
+        let r = q / p;
+        k / (q - p) - (m + 1.0) / (q - p) * (1.0 - r.powf(k)) / (1.0 - r.powf(m + 1.0))
+    }
+
+    #[test]
+    fn the_linear_solve_gives_the_ruin_chains_mean_duration() {
+        for (n, p) in [(9, 0.5), (30, 0.6), (20, 0.3)] {
+            let chain = Ruin { n, p };
+            let v = evaluate(&chain, &vec![0; n]);
+            for (i, vi) in v.iter().enumerate() {
+                let want = duration(i as f64 + 1.0, n as f64, p);
+                assert!(
+                    (vi - want).abs() < 1e-9 * want,
+                    "n {n} p {p} i {i}: {vi} vs {want}"
+                );
+            }
+        }
+    }
+
+    /// Two actions per state: stay safe (fall w.p. `f`, else stay) or a
+    /// risky one (fall w.p. `2f`): the optimum is `1/f` steps.
+    struct TwoActions {
+        f: f64,
+    }
+
+    impl Chain for TwoActions {
+        fn states(&self) -> usize {
+            3
+        }
+        fn row(&self, i: usize, a: usize) -> Row {
+            let fall = if a == 0 { 2.0 * self.f } else { self.f };
+            let mut mass = vec![0.0; 3];
+            mass[i] = 1.0 - fall;
+            Row {
+                walks: true,
+                first: 0,
+                mass,
+            }
+        }
+        fn initial(&self) -> Vec<usize> {
+            vec![0; 3]
+        }
+        fn improve(&self, v: &[f64], policy: &[usize]) -> Vec<usize> {
+            (0..3)
+                .map(|i| {
+                    let q = |a| q_value(&self.row(i, a), v);
+                    let other = 1 - policy[i];
+                    if q(other) > q(policy[i]) {
+                        other
+                    } else {
+                        policy[i]
+                    }
+                })
+                .collect()
+        }
+    }
+
+    #[test]
+    fn policy_iteration_finds_the_safer_action_and_its_passage() {
+        let s = policy_iteration(&TwoActions { f: 1e-3 }, 10);
+        assert!(s.stable);
+        assert_eq!(s.policy, vec![1; 3]);
+        for v in &s.value {
+            assert!((v - 1e3).abs() < 1e-6, "{v}");
+        }
+    }
+
+    #[test]
+    fn the_capped_moments_match_a_geometric_passage() {
+        // survive each step w.p. s: T ~ completed steps, P(T ≥ n) = sⁿ⁻¹ (start walks)
+        let s = 0.99;
+        let q = DMatrix::from_element(1, 1, s);
+        let w = DVector::from_element(1, 1.0);
+        let start = DVector::from_element(1, s);
+        for cap in [1u64, 2, 7, 100, 1000, 12345] {
+            let (m, sd) = capped(&q, &w, 1.0, &start, cap);
+            let (mut m1, mut m2) = (0.0, 0.0);
+            for n in 1..=cap {
+                let u = s.powi(n as i32 - 1);
+                m1 += u;
+                m2 += (2.0 * n as f64 - 1.0) * u;
+            }
+            let sd_want = (m2 - m1 * m1).sqrt();
+            assert!((m - m1).abs() < 1e-9 * m1, "cap {cap}: {m} vs {m1}");
+            assert!(
+                (sd - sd_want).abs() < 1e-6 * sd_want.max(1.0),
+                "cap {cap}: {sd} vs {sd_want}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_clamped_spread_is_the_law_of_its_two_deviates() {
+        // Monte Carlo of D = b vp max(0, 1 + σp z1) + σv z2 against the CDF
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let w = WalkerConfig::default();
+        let noise = Noise {
+            velocity: 0.05,
+            push: 0.9, // a clamp of P(z1 < −1.1) ≈ 13.4 %: visible
+        };
+        let s = Spread::new(&w, noise, 0.5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let b = w.alpha.sin() / w.leg_length;
+        let n = 200_000;
+        let draws: Vec<f64> = (0..n)
+            .map(|_| {
+                let z1: f64 = StandardNormal.sample(&mut rng);
+                let z2: f64 = StandardNormal.sample(&mut rng);
+                b * 0.5 * (1.0 + noise.push * z1).max(0.0) + noise.velocity * z2
+            })
+            .collect();
+        for d in [-0.1, 0.0, 0.05, 0.2, 0.4, 0.6] {
+            let emp = draws.iter().filter(|&&x| x <= d).count() as f64 / n as f64;
+            let f = s.cdf(d);
+            let sd = (f * (1.0 - f) / n as f64).sqrt().max(1e-6);
+            assert!(
+                (emp - f).abs() < 5.0 * sd,
+                "d {d}: empirical {emp} vs cdf {f}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_tabulated_step_is_the_walkers_bit_for_bit_and_ignores_v_p() {
+        use rand::{Rng, SeedableRng};
+        let w = WalkerConfig::default();
+        let grid = Grid::at_level(&w, 1);
+        let table = tabulate(&w, &grid, 1.25).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (mut strikes, mut falls) = (0, 0);
+        for _ in 0..60 {
+            let (i, k) = (
+                rng.random_range(0..grid.cells),
+                rng.random_range(0..grid.vk.len()),
+            );
+            let vp = rng.random_range(w.vp.lo..=w.vp.hi);
+            let mut walker = Walker::new(w.clone()).unwrap();
+            walker.reset_at(9, -0.5 * w.alpha, grid.center(i)).unwrap();
+            let action = Action {
+                vp,
+                vk: grid.vk[k],
+                sa: w.alpha,
+            };
+            let want = match walker.step(action).unwrap() {
+                StepOutcome::Walked(r) => {
+                    strikes += 1;
+                    Step::Strike(r.theta_dot_minus)
+                }
+                StepOutcome::Fell { kind, .. } => {
+                    falls += 1;
+                    Step::Fall(kind)
+                }
+            };
+            match (table.at(i, k), want) {
+                (Step::Strike(a), Step::Strike(b)) => {
+                    assert_eq!(a.to_bits(), b.to_bits(), "cell {i} V_k {k}")
+                }
+                (a, b) => assert_eq!(a, b, "cell {i} V_k {k}"),
+            }
+        }
+        assert!(
+            strikes > 5 && falls > 5,
+            "both ends drawn: {strikes} strikes, {falls} falls"
+        );
+        assert_eq!(table.start.len(), grid.vk.len());
+    }
+
+    #[test]
+    fn a_rows_mass_is_one_minus_its_fall_and_the_walkers_own_draws_follow_it() {
+        use walker::StepOutcome;
+        let mut w = WalkerConfig::default();
+        let grid = Grid::at_level(&w, 1);
+        let noise = Noise {
+            velocity: 0.15,
+            push: 0.3,
+        };
+        let kernel = Kernel::new(&w, &grid, noise).unwrap();
+        let i = grid.cells / 3;
+        let (k, p) = (grid.vk.len() - 1, grid.vp.len() / 2);
+        let step = step(&w, grid.center(i), grid.vk[k]).unwrap();
+        let row = kernel.row(step, p);
+        assert!(row.walks);
+        // the masses and the two ways out sum to one
+        let Step::Strike(thd) = step else {
+            unreachable!()
+        };
+        let a = w.alpha.cos() * thd;
+        let s = kernel.spread(p);
+        let below = s.cdf(grid.lo - a);
+        let above = 1.0 - s.cdf(grid.hi - a);
+        let total: f64 = row.mass.iter().sum();
+        assert!(
+            (total + below + above - 1.0).abs() < 1e-12,
+            "{total} + {below} + {above}"
+        );
+        assert!((row.fall() - (below + above)).abs() < 1e-12);
+        // the walker's disturbed steps land where the row says, bin by bin
+        (w.velocity_noise, w.push_noise) = (noise.velocity, noise.push);
+        let n = 20_000;
+        let bins = 8;
+        let width = row.mass.len().div_ceil(bins);
+        let mut counts = vec![0usize; bins + 1];
+        for seed in 0..n {
+            let mut walker = Walker::new(w.clone()).unwrap();
+            walker.reset(seed, grid.center(i)).unwrap();
+            let action = Action {
+                vp: grid.vp[p],
+                vk: grid.vk[k],
+                sa: w.alpha,
+            };
+            let StepOutcome::Walked(r) = walker.step(action).unwrap() else {
+                panic!("the swing walks")
+            };
+            let x = r.next.theta_dot;
+            let cell = ((x - grid.lo) / grid.width()).floor();
+            let b = if cell < row.first as f64 || x > grid.hi {
+                bins
+            } else {
+                ((cell as usize - row.first) / width).min(bins)
+            };
+            counts[b] += 1;
+        }
+        for (b, &c) in counts.iter().enumerate().take(bins) {
+            let want: f64 = row.mass.iter().skip(b * width).take(width).sum();
+            let emp = c as f64 / n as f64;
+            let sd = (want * (1.0 - want) / n as f64).sqrt().max(1e-4);
+            assert!(
+                (emp - want).abs() < 5.0 * sd,
+                "bin {b}: walker {emp}, kernel {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_level_solves_and_its_table_walks_in_eval() {
+        let w = WalkerConfig::default();
+        let noise = Noise {
+            velocity: 0.15,
+            push: 0.3,
+        };
+        let solved = solve_level(&w, noise, 0, 1.25, 100_000).unwrap();
+        let l = &solved.level;
+        assert!(l.stable && l.mean_first_passage > 100.0, "{l:?}");
+        assert!((l.capped_mean - l.mean_first_passage).abs() < 1e-6 * l.mean_first_passage);
+        // every cell's value is its action's Q-value against the others'
+        for i in 0..l.cells {
+            let q = q_value(
+                &solved.chain.row(i, solved.solution.policy[i]),
+                &solved.solution.value,
+            );
+            assert!(
+                (q - solved.solution.value[i]).abs() < 1e-6 * q.max(1.0),
+                "cell {i}"
+            );
+        }
+        // the table through the model file, walked by eval's controller
+        let t = solved.table_policy(&w, "test");
+        let back = agent::table::TablePolicy::decode(&t.encode().unwrap()).unwrap();
+        let c = crate::eval::Controller::Table(Box::new(back));
+        let mut noisy = w.clone();
+        (noisy.velocity_noise, noisy.push_noise) = (noise.velocity, noise.push);
+        let steps = passages(&c, &noisy, 1.25, 100_000, 0..8, &|| {}).unwrap();
+        let by_hand: Vec<u64> = (0..8)
+            .map(|seed| {
+                agent::walk(&noisy, 1.25, 100_000, seed, 0.0, |s, _| Ok(t.action(s)))
+                    .unwrap()
+                    .steps_walked
+            })
+            .collect();
+        assert_eq!(steps, by_hand);
+        assert!(steps.iter().all(|&s| s > 0));
+    }
+
+    #[test]
+    fn no_velocity_noise_is_refused_with_why() {
+        let w = WalkerConfig::default();
+        let grid = Grid::at_level(&w, 0);
+        let e = Kernel::new(
+            &w,
+            &grid,
+            Noise {
+                velocity: 0.0,
+                push: 0.2,
+            },
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("velocity noise > 0"), "{e}");
+    }
+}
