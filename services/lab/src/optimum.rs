@@ -55,10 +55,11 @@ const BAND_SD: f64 = 9.0;
 /// Candidates of each state's improvement that are decided exactly.
 const CANDIDATES: usize = 6;
 /// The interpolated expectation's nodes per cell width.
-const NODES_PER_CELL: f64 = 4.0;
-/// Above this the mean first passage is reported as unbounded: `(I − Q)`
-/// is then singular to f64.
-pub const UNBOUNDED: f64 = 1e14;
+const NODES_PER_CELL: usize = 4;
+/// Above this the mean first passage is reported as unbounded: the
+/// condition of `(I − Q)` is about the passage itself, so f64's 1e-16 leaves
+/// the solve no accurate digit much beyond 1e12.
+pub const UNBOUNDED: f64 = 1e12;
 
 /// The `θ̇` at or above which a step start lifts off: `l θ̇² = g cos(α/2)`.
 pub fn liftoff(w: &WalkerConfig) -> f64 {
@@ -160,14 +161,35 @@ pub fn step(w: &WalkerConfig, theta_dot: f64, vk: f64) -> Result<Step> {
     })
 }
 
-/// The deterministic steps of a grid: from each cell's centre and from the
-/// reset `θ̇₀`, under each `V_k` node.
+/// A cell's step under one `V_k`, as the chain sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CellStep {
+    /// The fraction of the cell from which the step walks: 1 when it walks
+    /// from both edges and the centre, the part up to the fall's boundary
+    /// (found by bisection) when one edge falls, 0 when both do or when
+    /// only the centre does. The next start's `θ̇` lands nearly uniformly
+    /// inside a cell (its spread is many cells wide), so this is the
+    /// probability that the step walks from the cell.
+    pub walk: f64,
+    /// `θ̇⁻` of the step from the middle of the part that walks.
+    pub theta_dot_minus: Option<f64>,
+}
+
+/// Bisections that locate a fall's boundary inside a cell (to 2⁻⁴⁰ of it).
+const BISECTIONS: u32 = 40;
+
+/// The deterministic steps of a grid: from each cell's centre and each
+/// edge, and from the reset `θ̇₀`, under each `V_k` node.
 #[derive(Debug, Clone, Serialize)]
 pub struct StepTable {
     /// The grid.
     pub grid: Grid,
-    /// `steps[i · vk.len() + k]`: from cell `i` under `V_k` node `k`.
-    pub steps: Vec<Step>,
+    /// `cells[i · vk.len() + k]`: cell `i` under `V_k` node `k`.
+    pub cells: Vec<CellStep>,
+    /// `centers[i · vk.len() + k]`: from cell `i`'s centre under `V_k` node `k`.
+    pub centers: Vec<Step>,
+    /// `edges[j · vk.len() + k]`: from edge `j` under `V_k` node `k`.
+    pub edges: Vec<Step>,
     /// The reset `θ̇₀` (rad/s).
     pub theta_dot0: f64,
     /// From `θ̇₀` under each `V_k` node.
@@ -175,10 +197,58 @@ pub struct StepTable {
 }
 
 impl StepTable {
-    /// The step from cell `i` under `V_k` node `k`.
-    pub fn at(&self, i: usize, k: usize) -> Step {
-        self.steps[i * self.grid.vk.len() + k]
+    /// Cell `i` under `V_k` node `k`.
+    pub fn at(&self, i: usize, k: usize) -> CellStep {
+        self.cells[i * self.grid.vk.len() + k]
     }
+}
+
+/// Cell `i` under `V_k` node `k` from its centre's and edges' steps: a
+/// fall's boundary between the edges is located by bisection.
+fn cell_step(
+    w: &WalkerConfig,
+    grid: &Grid,
+    (i, k): (usize, usize),
+    (lo, center, hi): (Step, Step, Step),
+) -> Result<CellStep> {
+    let strikes = |s: &Step| matches!(s, Step::Strike(_));
+    let vk = grid.vk[k];
+    let fell = CellStep {
+        walk: 0.0,
+        theta_dot_minus: None,
+    };
+    let (a, b) = (grid.edge(i), grid.edge(i + 1));
+    let (walking, falling) = match (strikes(&lo), strikes(&hi)) {
+        (true, true) => {
+            return Ok(match center {
+                Step::Strike(t) => CellStep {
+                    walk: 1.0,
+                    theta_dot_minus: Some(t),
+                },
+                Step::Fall(_) => fell,
+            })
+        }
+        (false, false) => return Ok(fell),
+        (true, false) => (a, b),
+        (false, true) => (b, a),
+    };
+    let (mut yes, mut no) = (walking, falling);
+    for _ in 0..BISECTIONS {
+        let mid = 0.5 * (yes + no);
+        if strikes(&step(w, mid, vk)?) {
+            yes = mid;
+        } else {
+            no = mid;
+        }
+    }
+    let part = (yes - walking).abs() / (b - a);
+    Ok(match step(w, 0.5 * (walking + yes), vk)? {
+        Step::Strike(t) if part > 0.0 => CellStep {
+            walk: part.min(1.0),
+            theta_dot_minus: Some(t),
+        },
+        _ => fell,
+    })
 }
 
 /// Runs `f` over `0..n` on every core, in order of the result.
@@ -204,8 +274,17 @@ fn par_map<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
 /// Tabulates the deterministic step on `grid` for the robot `w`.
 pub fn tabulate(w: &WalkerConfig, grid: &Grid, theta_dot0: f64) -> Result<StepTable> {
     let kn = grid.vk.len();
-    let steps = par_map(grid.cells * kn, |ik| {
-        step(w, grid.center(ik / kn), grid.vk[ik % kn])
+    let at = |n: usize, x: &(dyn Fn(usize) -> f64 + Sync)| {
+        par_map(n * kn, |ik| step(w, x(ik / kn), grid.vk[ik % kn]))
+            .into_iter()
+            .collect::<Result<Vec<_>>>()
+    };
+    let centers = at(grid.cells, &|i| grid.center(i))?;
+    let edges = at(grid.cells + 1, &|j| grid.edge(j))?;
+    let cells = par_map(grid.cells * kn, |ik| {
+        let (i, k) = (ik / kn, ik % kn);
+        let three = (edges[i * kn + k], centers[ik], edges[(i + 1) * kn + k]);
+        cell_step(w, grid, (i, k), three)
     })
     .into_iter()
     .collect::<Result<Vec<_>>>()?;
@@ -216,7 +295,9 @@ pub fn tabulate(w: &WalkerConfig, grid: &Grid, theta_dot0: f64) -> Result<StepTa
         .collect::<Result<Vec<_>>>()?;
     Ok(StepTable {
         grid: grid.clone(),
-        steps,
+        cells,
+        centers,
+        edges,
         theta_dot0,
         start,
     })
@@ -296,12 +377,13 @@ impl Spread {
     }
 }
 
-/// One row of the chain: whether the step walks, and the masses of the
-/// next start's cells (from cell `first` on).
+/// One row of the chain: the probability that the step walks, and the
+/// masses of the next start's cells given that it does (from cell `first`
+/// on).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row {
-    /// Whether the deterministic step ends in a heel strike.
-    pub walks: bool,
+    /// The probability that the step ends in a heel strike.
+    pub walk: f64,
     /// The first cell with mass.
     pub first: usize,
     /// The masses of cells `first..first + mass.len()`.
@@ -311,11 +393,7 @@ pub struct Row {
 impl Row {
     /// The probability that the step, or the next one's start, falls.
     pub fn fall(&self) -> f64 {
-        if self.walks {
-            1.0 - self.mass.iter().sum::<f64>()
-        } else {
-            1.0
-        }
+        1.0 - self.walk * self.mass.iter().sum::<f64>()
     }
 }
 
@@ -325,6 +403,9 @@ pub struct Kernel {
     grid: Grid,
     cos_alpha: f64,
     spreads: Vec<Spread>,
+    /// Per `V_p` node, the CDF at multiples of a quarter cell: `(m₀, F)`
+    /// with `F[m] = P(D ≤ (m₀ + m) · width / 4)` over the band.
+    quarters: Vec<(i64, Vec<f64>)>,
 }
 
 impl Kernel {
@@ -339,14 +420,25 @@ impl Kernel {
         if !(noise.push.is_finite() && noise.push >= 0.0) {
             bail!("the push noise must be >= 0, got {}", noise.push);
         }
+        let spreads: Vec<Spread> = grid
+            .vp
+            .iter()
+            .map(|&vp| Spread::new(w, noise, vp))
+            .collect();
+        let q = grid.width() / NODES_PER_CELL as f64;
+        let quarters = spreads
+            .iter()
+            .map(|s| {
+                let (dlo, dhi) = s.band();
+                let (m0, m1) = ((dlo / q).floor() as i64, (dhi / q).ceil() as i64);
+                (m0, par_map((m1 - m0 + 1) as usize, |m| s.cdf((m0 + m as i64) as f64 * q)))
+            })
+            .collect();
         Ok(Self {
             grid: grid.clone(),
             cos_alpha: w.alpha.cos(),
-            spreads: grid
-                .vp
-                .iter()
-                .map(|&vp| Spread::new(w, noise, vp))
-                .collect(),
+            spreads,
+            quarters,
         })
     }
 
@@ -366,11 +458,12 @@ impl Kernel {
         (a, j0, j1)
     }
 
-    /// The row of a step that ends as `step`, with `V_p` node `p`.
-    pub fn row(&self, step: Step, p: usize) -> Row {
-        let Step::Strike(thd) = step else {
+    /// The row of a step that walks with probability `walk` and then
+    /// strikes at `θ̇⁻`, with `V_p` node `p`.
+    pub fn row(&self, walk: f64, theta_dot_minus: Option<f64>, p: usize) -> Row {
+        let Some(thd) = theta_dot_minus.filter(|_| walk > 0.0) else {
             return Row {
-                walks: false,
+                walk: 0.0,
                 first: 0,
                 mass: Vec::new(),
             };
@@ -381,33 +474,54 @@ impl Kernel {
         let cdf: Vec<f64> = (j0..=j1).map(|j| s.cdf(g.edge(j) - a)).collect();
         let mass: Vec<f64> = cdf.windows(2).map(|c| (c[1] - c[0]).max(0.0)).collect();
         Row {
-            walks: true,
+            walk,
             first: j0,
             mass,
         }
     }
 
-    /// `E[V(next)]` of a step that ends as `step` with `V_p` node `p` (0 on
-    /// a fall), without building the row.
-    pub fn expect(&self, step: Step, p: usize, v: &[f64]) -> Option<f64> {
-        let Step::Strike(thd) = step else {
-            return None;
-        };
-        let (a, j0, j1) = self.band(thd, p);
-        Some(self.expect_at(a, p, j0, j1, v))
+    /// The row of a deterministic step (walks with probability 0 or 1).
+    pub fn row_of(&self, step: Step, p: usize) -> Row {
+        match step {
+            Step::Strike(t) => self.row(1.0, Some(t), p),
+            Step::Fall(_) => self.row(0.0, None, p),
+        }
     }
 
-    fn expect_at(&self, a: f64, p: usize, j0: usize, j1: usize, v: &[f64]) -> f64 {
-        let s = &self.spreads[p];
-        let g = &self.grid;
-        let mut sum = 0.0;
-        let mut prev = s.cdf(g.edge(j0) - a);
-        for (j, vj) in v.iter().enumerate().take(j1).skip(j0) {
-            let next = s.cdf(g.edge(j + 1) - a);
-            sum += (next - prev).max(0.0) * vj;
-            prev = next;
-        }
-        sum
+    /// `E[V(next)]` for `a = cos α · θ̇⁻ = lo + (n₀ + n) · width / 4`,
+    /// `n` in `0..count`, with `V_p` node `p`: the CDF's quarter-cell values
+    /// shared by every node.
+    fn expect_on_quarters(&self, p: usize, n0: i64, count: usize, v: &[f64]) -> Vec<f64> {
+        let (m0, f) = &self.quarters[p];
+        let len = f.len() as i64;
+        let cdf = |m: i64| {
+            let x = m - m0;
+            if x < 0 {
+                0.0
+            } else if x >= len {
+                1.0
+            } else {
+                f[x as usize]
+            }
+        };
+        let quarter = NODES_PER_CELL as i64;
+        let cells = v.len() as i64;
+        (0..count as i64)
+            .map(|n| {
+                // edge j minus a is (4j − n₀ − n) quarters
+                let shift = n0 + n;
+                let j_lo = ((m0 + shift).div_euclid(quarter) - 1).clamp(0, cells);
+                let j_hi = ((m0 + len + shift).div_euclid(quarter) + 1).clamp(0, cells);
+                let mut sum = 0.0;
+                let mut prev = cdf(quarter * j_lo - shift);
+                for j in j_lo..j_hi {
+                    let next = cdf(quarter * (j + 1) - shift);
+                    sum += (next - prev) * v[j as usize];
+                    prev = next;
+                }
+                sum
+            })
+            .collect()
     }
 }
 
@@ -425,20 +539,22 @@ pub trait Chain: Sync {
     fn improve(&self, v: &[f64], policy: &[usize]) -> Vec<usize>;
 }
 
-/// `1{walks}(1 + Σ mass · v)`: an action's value against `v`.
+/// `walk · (1 + Σ mass · v)`: an action's value against `v`.
 pub fn q_value(row: &Row, v: &[f64]) -> f64 {
-    if !row.walks {
+    if row.walk == 0.0 {
         return 0.0;
     }
-    1.0 + row
+    row.walk
+        * (1.0
+            + row
         .mass
         .iter()
         .zip(&v[row.first..])
         .map(|(m, x)| m * x)
-        .sum::<f64>()
+        .sum::<f64>())
 }
 
-/// The transient matrix `Q` (`Q[i][j] = 1{walks} · mass`) and the walk
+/// The transient matrix `Q` (`Q[i][j] = walk · mass`) and the walk
 /// vector `w` of a policy.
 pub fn transient(chain: &impl Chain, policy: &[usize]) -> (DMatrix<f64>, DVector<f64>) {
     let n = chain.states();
@@ -446,11 +562,9 @@ pub fn transient(chain: &impl Chain, policy: &[usize]) -> (DMatrix<f64>, DVector
     let mut q = DMatrix::zeros(n, n);
     let mut w = DVector::zeros(n);
     for (i, r) in rows.iter().enumerate() {
-        if r.walks {
-            w[i] = 1.0;
-            for (k, m) in r.mass.iter().enumerate() {
-                q[(i, r.first + k)] = *m;
-            }
+        w[i] = r.walk;
+        for (k, m) in r.mass.iter().enumerate() {
+            q[(i, r.first + k)] = r.walk * m;
         }
     }
     (q, w)
@@ -601,37 +715,40 @@ impl BipedChain {
         &self.table.grid
     }
 
-    /// The interpolated `E[V(next)]` of each `V_p` node over a fine range
-    /// of `a = cos α θ̇⁻`: ranks the actions of an improvement.
+    /// `E[V(next)]` of each `V_p` node at every quarter cell of `a = cos α
+    /// θ̇⁻` over the range the steps reach, to rank the actions of an
+    /// improvement by interpolation.
     fn ranker(&self, v: &[f64]) -> Ranker {
         let g = self.grid();
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for s in self.table.steps.iter().chain(&self.table.start) {
-            if let Step::Strike(t) = s {
-                let a = self.kernel.cos_alpha * t;
-                lo = lo.min(a);
-                hi = hi.max(a);
-            }
+        let reached = self.table.cells.iter().filter_map(|c| c.theta_dot_minus);
+        let started = self.table.start.iter().filter_map(|s| match s {
+            Step::Strike(t) => Some(*t),
+            Step::Fall(_) => None,
+        });
+        for t in reached.chain(started) {
+            let a = self.kernel.cos_alpha * t;
+            lo = lo.min(a);
+            hi = hi.max(a);
         }
+        let step = g.width() / NODES_PER_CELL as f64;
         if lo > hi {
             return Ranker {
-                lo: 0.0,
-                step: 1.0,
+                lo: g.lo,
+                step,
                 values: vec![Vec::new(); g.vp.len()],
             };
         }
-        let step = g.width() / NODES_PER_CELL;
-        let n = ((hi - lo) / step).ceil() as usize + 2;
-        let values = (0..g.vp.len())
-            .map(|p| {
-                par_map(n, |m| {
-                    let a = lo + m as f64 * step;
-                    let thd = a / self.kernel.cos_alpha;
-                    self.kernel.expect(Step::Strike(thd), p, v).unwrap_or(0.0)
-                })
-            })
-            .collect();
-        Ranker { lo, step, values }
+        let n0 = ((lo - g.lo) / step).floor() as i64;
+        let count = ((hi - g.lo) / step).ceil() as i64 - n0 + 2;
+        let values = par_map(g.vp.len(), |p| {
+            self.kernel.expect_on_quarters(p, n0, count as usize, v)
+        });
+        Ranker {
+            lo: g.lo + n0 as f64 * step,
+            step,
+            values,
+        }
     }
 }
 
@@ -676,9 +793,11 @@ impl BipedChain {
         let cos_a = self.kernel.cos_alpha;
         let mut ranked: Vec<(f64, usize)> = Vec::with_capacity(g.actions());
         for k in 0..g.vk.len() {
-            if let Step::Strike(t) = self.table.at(i, k) {
+            let c = self.table.at(i, k);
+            if let Some(t) = c.theta_dot_minus.filter(|_| c.walk > 0.0) {
                 for p in 0..g.vp.len() {
-                    ranked.push((ranker.at(cos_a * t, p), k * g.vp.len() + p));
+                    let score = c.walk * (1.0 + ranker.at(cos_a * t, p));
+                    ranked.push((score, k * g.vp.len() + p));
                 }
             }
         }
@@ -707,12 +826,12 @@ impl BipedChain {
             .max(0.0) as usize)
             .min(g.cells - 1);
         let (k, p) = g.split(policy[cell]);
-        let row = self.kernel.row(self.table.start[k], p);
+        let row = self.kernel.row_of(self.table.start[k], p);
         let mut pi = DVector::zeros(g.cells);
         for (m, x) in row.mass.iter().enumerate() {
             pi[row.first + m] = *x;
         }
-        (if row.walks { 1.0 } else { 0.0 }, pi)
+        (row.walk, pi)
     }
 }
 
@@ -723,7 +842,8 @@ impl Chain for BipedChain {
 
     fn row(&self, i: usize, a: usize) -> Row {
         let (k, p) = self.grid().split(a);
-        self.kernel.row(self.table.at(i, k), p)
+        let c = self.table.at(i, k);
+        self.kernel.row(c.walk, c.theta_dot_minus, p)
     }
 
     fn initial(&self) -> Vec<usize> {
@@ -872,10 +992,9 @@ pub fn solve_level(
     })
 }
 
-/// Levels from `first` on, each halving every spacing, until the figure
-/// (the capped mean, which is the uncapped one whenever the cap is not
-/// reached) moves by less than `tolerance` (relative) or `max_level` is
-/// solved. `on_level` sees each level as it ends. Returns the levels and
+/// Levels from `first` on, each halving every spacing, until the figures
+/// (the mean first passage and the capped mean) both move by less than
+/// `tolerance` (relative) or `max_level` is solved. `on_level` sees each level as it ends. Returns the levels and
 /// the last one solved.
 pub fn converge(
     w: &WalkerConfig,
@@ -891,8 +1010,21 @@ pub fn converge(
     loop {
         let mut solved = solve_level(w, noise, level, theta_dot0, cap)?;
         if let Some(prev) = levels.last() {
-            let (a, b) = (prev.capped_mean, solved.level.capped_mean);
-            solved.level.change = Some(if b > 0.0 { (b - a).abs() / b } else { 0.0 });
+            let rel = |a: f64, b: f64| {
+                if a.is_infinite() && b.is_infinite() {
+                    0.0
+                } else if a.is_infinite() || b.is_infinite() {
+                    1.0
+                } else if b > 0.0 {
+                    (b - a).abs() / b
+                } else {
+                    0.0
+                }
+            };
+            let l = &solved.level;
+            let moved = rel(prev.capped_mean, l.capped_mean)
+                .max(rel(prev.mean_first_passage, l.mean_first_passage));
+            solved.level.change = Some(if moved.is_finite() { moved } else { 1.0 });
         }
         on_level(&solved.level);
         levels.push(solved.level.clone());
@@ -998,7 +1130,7 @@ mod tests {
                 mass[i - 1] = 1.0 - self.p;
             }
             Row {
-                walks: true,
+                walk: 1.0,
                 first: 0,
                 mass,
             }
@@ -1052,7 +1184,7 @@ mod tests {
             let mut mass = vec![0.0; 3];
             mass[i] = 1.0 - fall;
             Row {
-                walks: true,
+                walk: 1.0,
                 first: 0,
                 mass,
             }
@@ -1147,21 +1279,23 @@ mod tests {
         let w = WalkerConfig::default();
         let grid = Grid::at_level(&w, 1);
         let table = tabulate(&w, &grid, 1.25).unwrap();
+        let kn = grid.vk.len();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let (mut strikes, mut falls) = (0, 0);
-        for _ in 0..60 {
-            let (i, k) = (
-                rng.random_range(0..grid.cells),
-                rng.random_range(0..grid.vk.len()),
-            );
+        for n in 0..80 {
+            // a cell's centre or an edge, a V_k node, any V_p
+            let edge = n % 2 == 1;
+            let i = rng.random_range(0..grid.cells + usize::from(edge));
+            let k = rng.random_range(0..kn);
+            let (thd, got) = if edge {
+                (grid.edge(i), table.edges[i * kn + k])
+            } else {
+                (grid.center(i), table.centers[i * kn + k])
+            };
             let vp = rng.random_range(w.vp.lo..=w.vp.hi);
             let mut walker = Walker::new(w.clone()).unwrap();
-            walker.reset_at(9, -0.5 * w.alpha, grid.center(i)).unwrap();
-            let action = Action {
-                vp,
-                vk: grid.vk[k],
-                sa: w.alpha,
-            };
+            walker.reset_at(9, -0.5 * w.alpha, thd).unwrap();
+            let action = Action { vp, vk: grid.vk[k], sa: w.alpha };
             let want = match walker.step(action).unwrap() {
                 StepOutcome::Walked(r) => {
                     strikes += 1;
@@ -1172,18 +1306,40 @@ mod tests {
                     Step::Fall(kind)
                 }
             };
-            match (table.at(i, k), want) {
+            match (got, want) {
                 (Step::Strike(a), Step::Strike(b)) => {
-                    assert_eq!(a.to_bits(), b.to_bits(), "cell {i} V_k {k}")
+                    assert_eq!(a.to_bits(), b.to_bits(), "θ̇ {thd} V_k {k}")
                 }
-                (a, b) => assert_eq!(a, b, "cell {i} V_k {k}"),
+                (a, b) => assert_eq!(a, b, "θ̇ {thd} V_k {k}"),
             }
         }
-        assert!(
-            strikes > 5 && falls > 5,
-            "both ends drawn: {strikes} strikes, {falls} falls"
-        );
-        assert_eq!(table.start.len(), grid.vk.len());
+        assert!(strikes > 5 && falls > 5, "both ends drawn: {strikes} strikes, {falls} falls");
+        assert_eq!(table.start.len(), kn);
+        // a cell walks wholly when its edges and centre do, not at all when
+        // both edges fall, and up to the fall's boundary when one edge does:
+        // the walker walks just inside that part and falls just outside it
+        let strikes = |s: Step| matches!(s, Step::Strike(_));
+        let mut boundaries = 0;
+        for i in 0..grid.cells {
+            for k in 0..kn {
+                let c = table.at(i, k);
+                let (lo, mid, hi) = (table.edges[i * kn + k], table.centers[i * kn + k], table.edges[(i + 1) * kn + k]);
+                match (strikes(lo), strikes(hi)) {
+                    (true, true) => assert_eq!(c.walk, if strikes(mid) { 1.0 } else { 0.0 }),
+                    (false, false) => assert_eq!(c.walk, 0.0),
+                    (lo_walks, _) => {
+                        boundaries += 1;
+                        let (from, dir) = if lo_walks { (grid.edge(i), 1.0) } else { (grid.edge(i + 1), -1.0) };
+                        let cut = from + dir * c.walk * grid.width();
+                        let at = |x: f64| strikes(step(&w, x, grid.vk[k]).unwrap());
+                        assert!(c.walk > 0.0 && c.walk < 1.0, "cell {i} V_k {k}: {c:?}");
+                        assert!(at(cut - dir * 1e-6 * grid.width()), "cell {i} V_k {k}: walks inside");
+                        assert!(!at(cut + dir * 1e-6 * grid.width()), "cell {i} V_k {k}: falls outside");
+                    }
+                }
+            }
+        }
+        assert!(boundaries > 10, "{boundaries} cells hold a fall's boundary");
     }
 
     #[test]
@@ -1199,8 +1355,8 @@ mod tests {
         let i = grid.cells / 3;
         let (k, p) = (grid.vk.len() - 1, grid.vp.len() / 2);
         let step = step(&w, grid.center(i), grid.vk[k]).unwrap();
-        let row = kernel.row(step, p);
-        assert!(row.walks);
+        let row = kernel.row_of(step, p);
+        assert_eq!(row.walk, 1.0);
         // the masses and the two ways out sum to one
         let Step::Strike(thd) = step else {
             unreachable!()
@@ -1290,6 +1446,25 @@ mod tests {
             .collect();
         assert_eq!(steps, by_hand);
         assert!(steps.iter().all(|&s| s > 0));
+    }
+
+    #[test]
+    fn the_rankers_shared_quarters_give_each_rows_expectation() {
+        let w = WalkerConfig::default();
+        let grid = Grid::at_level(&w, 1);
+        let kernel = Kernel::new(&w, &grid, Noise { velocity: 0.1, push: 0.2 }).unwrap();
+        let v: Vec<f64> = (0..grid.cells).map(|j| (j as f64 * 0.37).sin().abs() * 100.0).collect();
+        let q = grid.width() / NODES_PER_CELL as f64;
+        for p in [0, grid.vp.len() / 2, grid.vp.len() - 1] {
+            let n0 = 150;
+            let got = kernel.expect_on_quarters(p, n0, 200, &v);
+            for n in (0..200).step_by(13) {
+                let a = grid.lo + (n0 + n as i64) as f64 * q;
+                let row = kernel.row(1.0, Some(a / w.alpha.cos()), p);
+                let want = q_value(&row, &v) - 1.0;
+                assert!((got[n] - want).abs() < 1e-9 * want.max(1.0), "p {p} n {n}: {} vs {want}", got[n]);
+            }
+        }
     }
 
     #[test]

@@ -105,7 +105,14 @@ pub fn policies(path: &Path, title: &str, cells: &[[f64; 4]], learned: &[Visited
     } else {
         (0.0, 5.0)
     };
-    let col = |c: &[f64; 4], k: usize| if k == 3 { c[3].max(1.0).log10() } else { c[k] };
+    // an unbounded passage is drawn at 1e12, where the DP reports it as such
+    let col = |c: &[f64; 4], k: usize| {
+        if k == 3 {
+            c[3].clamp(1.0, 1e12).log10()
+        } else {
+            c[k]
+        }
+    };
     for (panel, (k, label)) in panels.iter().zip([
         (1, "V_p [m/s]"),
         (2, "V_k [rad/s]"),
@@ -117,7 +124,9 @@ pub fn policies(path: &Path, title: &str, cells: &[[f64; 4]], learned: &[Visited
                 .flat_map(|(_, v)| v.iter().map(move |p| if k == 1 { p.1 } else { p.2 }))
                 .filter(|_| k < 3),
         );
-        let (y0, y1) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+        let (y0, y1) = ys
+            .filter(|y| y.is_finite())
+            .fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
         let (y0, y1) = if y0 <= y1 { (y0, y1) } else { (0.0, 1.0) };
         let pad = ((y1 - y0) * 0.05).max(1e-3);
         let mut chart = ChartBuilder::on(panel)
