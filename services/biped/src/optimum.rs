@@ -104,9 +104,8 @@ pub struct Report {
     pub cells: Vec<[f64; 4]>,
     /// The simulator's check: the table policy over the seeds.
     pub check: Option<Passages>,
-    /// Whether its mean lies within the DP's 95 % interval of a mean of
-    /// that many passages, and that interval's half-width.
-    pub agrees: Option<(bool, f64)>,
+    /// How the check's passages compare with the DP's capped mean.
+    pub agreement: Option<optimum::Agreement>,
     /// The compared models on the same seeds.
     pub compared: Vec<Passages>,
     /// The plot of the policies.
@@ -216,9 +215,10 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     } else {
         None
     };
-    let agrees = check
-        .as_ref()
-        .map(|c| optimum::agrees(fig.capped_mean, fig.capped_sd, c.mean, c.steps.len()));
+    let agreement = check.as_ref().map(|c| {
+        let xs: Vec<f64> = c.steps.iter().map(|&s| s as f64).collect();
+        optimum::agreement(fig.capped_mean, fig.capped_sd, &xs)
+    });
     let compared = a
         .compare
         .iter()
@@ -256,7 +256,7 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         policy: policy_path.display().to_string(),
         cells,
         check,
-        agrees,
+        agreement,
         compared,
         plot: plot.display().to_string(),
     };
@@ -319,16 +319,21 @@ fn print_summary(r: &Report, json: &Path) {
             "NOT converged within the levels tried".to_string()
         }
     );
-    if let (Some(c), Some((ok, half))) = (&r.check, r.agrees) {
+    if let (Some(c), Some(ag)) = (&r.check, r.agreement) {
         println!(
-            "simulator: the table policy over {} seeds walks {:.1} (95 % CI ± {}; {} capped): {} the DP's {:.1} ± {:.1}",
+            "simulator: the table policy over {} seeds walks {:.1} (95 % CI ± {}; {} capped): {} the DP's {:.1}; {:+.2} of the DP's standard errors of a {}-seed mean",
             c.steps.len(),
             c.mean,
             c.ci95.map(|h| format!("{h:.1}")).unwrap_or_else(|| "–".into()),
             c.capped,
-            if ok { "agrees with" } else { "DISAGREES with" },
+            if ag.within_ci {
+                "its interval holds"
+            } else {
+                "its interval DOES NOT hold"
+            },
             last.capped_mean,
-            half
+            ag.z,
+            c.steps.len()
         );
     }
     for c in &r.compared {

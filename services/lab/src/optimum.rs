@@ -431,7 +431,12 @@ impl Kernel {
             .map(|s| {
                 let (dlo, dhi) = s.band();
                 let (m0, m1) = ((dlo / q).floor() as i64, (dhi / q).ceil() as i64);
-                (m0, par_map((m1 - m0 + 1) as usize, |m| s.cdf((m0 + m as i64) as f64 * q)))
+                (
+                    m0,
+                    par_map((m1 - m0 + 1) as usize, |m| {
+                        s.cdf((m0 + m as i64) as f64 * q)
+                    }),
+                )
             })
             .collect();
         Ok(Self {
@@ -547,11 +552,11 @@ pub fn q_value(row: &Row, v: &[f64]) -> f64 {
     row.walk
         * (1.0
             + row
-        .mass
-        .iter()
-        .zip(&v[row.first..])
-        .map(|(m, x)| m * x)
-        .sum::<f64>())
+                .mass
+                .iter()
+                .zip(&v[row.first..])
+                .map(|(m, x)| m * x)
+                .sum::<f64>())
 }
 
 /// The transient matrix `Q` (`Q[i][j] = walk · mass`) and the walk
@@ -1098,11 +1103,28 @@ pub fn passages(
     .collect()
 }
 
-/// Whether the figures say the simulator agrees with the DP: the mean of
-/// `n` capped passages within `z · sd / √n` of the DP's capped mean.
-pub fn agrees(dp_mean: f64, dp_sd: f64, eval_mean: f64, n: usize) -> (bool, f64) {
-    let half = 1.959_964 * dp_sd / (n.max(1) as f64).sqrt();
-    ((eval_mean - dp_mean).abs() <= half, half)
+/// How the simulator's capped passages compare with the DP's capped mean.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Agreement {
+    /// Whether the passages' 95 % confidence interval of their mean
+    /// (Student's t over the seeds) holds the DP's capped mean.
+    pub within_ci: bool,
+    /// `(mean − DP) / (DP's sd / √n)`: how many of the DP's own standard
+    /// errors of an `n`-seed mean apart the two are.
+    pub z: f64,
+}
+
+/// Compares `passages` (steps per seed) with the DP's capped mean and sd.
+pub fn agreement(dp_mean: f64, dp_sd: f64, passages: &[f64]) -> Agreement {
+    let n = passages.len().max(1) as f64;
+    let mean = passages.iter().sum::<f64>() / n;
+    let within_ci = match crate::stats::ci95(passages) {
+        Some((m, half)) => (m - dp_mean).abs() <= half,
+        None => mean == dp_mean,
+    };
+    let se = dp_sd / n.sqrt();
+    let z = if se > 0.0 { (mean - dp_mean) / se } else { 0.0 };
+    Agreement { within_ci, z }
 }
 
 #[cfg(test)]
@@ -1295,7 +1317,11 @@ mod tests {
             let vp = rng.random_range(w.vp.lo..=w.vp.hi);
             let mut walker = Walker::new(w.clone()).unwrap();
             walker.reset_at(9, -0.5 * w.alpha, thd).unwrap();
-            let action = Action { vp, vk: grid.vk[k], sa: w.alpha };
+            let action = Action {
+                vp,
+                vk: grid.vk[k],
+                sa: w.alpha,
+            };
             let want = match walker.step(action).unwrap() {
                 StepOutcome::Walked(r) => {
                     strikes += 1;
@@ -1313,7 +1339,10 @@ mod tests {
                 (a, b) => assert_eq!(a, b, "θ̇ {thd} V_k {k}"),
             }
         }
-        assert!(strikes > 5 && falls > 5, "both ends drawn: {strikes} strikes, {falls} falls");
+        assert!(
+            strikes > 5 && falls > 5,
+            "both ends drawn: {strikes} strikes, {falls} falls"
+        );
         assert_eq!(table.start.len(), kn);
         // a cell walks wholly when its edges and centre do, not at all when
         // both edges fall, and up to the fall's boundary when one edge does:
@@ -1323,18 +1352,32 @@ mod tests {
         for i in 0..grid.cells {
             for k in 0..kn {
                 let c = table.at(i, k);
-                let (lo, mid, hi) = (table.edges[i * kn + k], table.centers[i * kn + k], table.edges[(i + 1) * kn + k]);
+                let (lo, mid, hi) = (
+                    table.edges[i * kn + k],
+                    table.centers[i * kn + k],
+                    table.edges[(i + 1) * kn + k],
+                );
                 match (strikes(lo), strikes(hi)) {
                     (true, true) => assert_eq!(c.walk, if strikes(mid) { 1.0 } else { 0.0 }),
                     (false, false) => assert_eq!(c.walk, 0.0),
                     (lo_walks, _) => {
                         boundaries += 1;
-                        let (from, dir) = if lo_walks { (grid.edge(i), 1.0) } else { (grid.edge(i + 1), -1.0) };
+                        let (from, dir) = if lo_walks {
+                            (grid.edge(i), 1.0)
+                        } else {
+                            (grid.edge(i + 1), -1.0)
+                        };
                         let cut = from + dir * c.walk * grid.width();
                         let at = |x: f64| strikes(step(&w, x, grid.vk[k]).unwrap());
                         assert!(c.walk > 0.0 && c.walk < 1.0, "cell {i} V_k {k}: {c:?}");
-                        assert!(at(cut - dir * 1e-6 * grid.width()), "cell {i} V_k {k}: walks inside");
-                        assert!(!at(cut + dir * 1e-6 * grid.width()), "cell {i} V_k {k}: falls outside");
+                        assert!(
+                            at(cut - dir * 1e-6 * grid.width()),
+                            "cell {i} V_k {k}: walks inside"
+                        );
+                        assert!(
+                            !at(cut + dir * 1e-6 * grid.width()),
+                            "cell {i} V_k {k}: falls outside"
+                        );
                     }
                 }
             }
@@ -1452,8 +1495,18 @@ mod tests {
     fn the_rankers_shared_quarters_give_each_rows_expectation() {
         let w = WalkerConfig::default();
         let grid = Grid::at_level(&w, 1);
-        let kernel = Kernel::new(&w, &grid, Noise { velocity: 0.1, push: 0.2 }).unwrap();
-        let v: Vec<f64> = (0..grid.cells).map(|j| (j as f64 * 0.37).sin().abs() * 100.0).collect();
+        let kernel = Kernel::new(
+            &w,
+            &grid,
+            Noise {
+                velocity: 0.1,
+                push: 0.2,
+            },
+        )
+        .unwrap();
+        let v: Vec<f64> = (0..grid.cells)
+            .map(|j| (j as f64 * 0.37).sin().abs() * 100.0)
+            .collect();
         let q = grid.width() / NODES_PER_CELL as f64;
         for p in [0, grid.vp.len() / 2, grid.vp.len() - 1] {
             let n0 = 150;
@@ -1462,7 +1515,11 @@ mod tests {
                 let a = grid.lo + (n0 + n as i64) as f64 * q;
                 let row = kernel.row(1.0, Some(a / w.alpha.cos()), p);
                 let want = q_value(&row, &v) - 1.0;
-                assert!((got[n] - want).abs() < 1e-9 * want.max(1.0), "p {p} n {n}: {} vs {want}", got[n]);
+                assert!(
+                    (got[n] - want).abs() < 1e-9 * want.max(1.0),
+                    "p {p} n {n}: {} vs {want}",
+                    got[n]
+                );
             }
         }
     }
