@@ -30,9 +30,13 @@ pub struct OptimumArgs {
     /// Cap of the capped passage, the DP's and the simulator's.
     #[arg(long, value_parser = crate::args::count, default_value_t = 1_000_000)]
     pub cap: u64,
-    /// Disturbance seeds of the simulator's check (0..seeds; 0: no check).
+    /// Disturbance seeds of the simulator's check and of the compared
+    /// models (first-seed..first-seed + seeds; 0: none).
     #[arg(long, default_value_t = 20)]
     pub seeds: u64,
+    /// The first of those seeds.
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
     /// Stop refining when the figure moves by less than this (relative).
     #[arg(long, default_value_t = 0.02)]
     pub tolerance: f64,
@@ -102,6 +106,8 @@ pub struct Report {
     pub policy: String,
     /// Per cell: centre θ̇, V_p, V_k, mean first passage from there.
     pub cells: Vec<[f64; 4]>,
+    /// The first disturbance seed of the check and the comparisons.
+    pub first_seed: u64,
     /// The simulator's check: the table policy over the seeds.
     pub check: Option<Passages>,
     /// How the check's passages compare with the DP's capped mean.
@@ -193,7 +199,8 @@ pub fn run(a: OptimumArgs) -> Result<()> {
             counter.fetch_add(1, Ordering::Relaxed);
             b.inc(1);
         };
-        let steps = optimum::passages(&controller, &noisy, a.theta_dot0, a.cap, 0..a.seeds, &tick)?;
+        let seeds = a.first_seed..a.first_seed.saturating_add(a.seeds);
+        let steps = optimum::passages(&controller, &noisy, a.theta_dot0, a.cap, seeds, &tick)?;
         b.finish_and_clear();
         let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
         let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
@@ -255,6 +262,7 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         tolerance: a.tolerance,
         policy: policy_path.display().to_string(),
         cells,
+        first_seed: a.first_seed,
         check,
         agreement,
         compared,

@@ -167,6 +167,16 @@ fn follow(cfg: &RunConfig, view: View, server: &mut cluster::Proc) -> Result<boo
     })
 }
 
+/// What the judge found: the episode a judged policy first walked
+/// `steps`, or the best it walked.
+fn judged(solved_at: Option<u64>, best: Option<u64>, steps: u64) -> String {
+    match (solved_at, best) {
+        (Some(e), _) => format!("a judged policy first walked {steps} steps at episode {e}"),
+        (None, Some(b)) => format!("no judged policy walked {steps} steps (best {b})"),
+        (None, None) => "nothing judged".to_string(),
+    }
+}
+
 /// What the run ended with, where its files are, and the model's gait.
 fn print_summary(
     summary: &runs::Summary,
@@ -175,15 +185,25 @@ fn print_summary(
     seconds: f64,
 ) -> Result<()> {
     println!(
-        "{} after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; a judged policy walked {} steps at episode {}",
-        if summary.completed { "finished" } else { "stopped (resumable)" },
+        "{} after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; {}",
+        if summary.completed {
+            "finished"
+        } else {
+            "stopped (resumable)"
+        },
         seconds,
         summary.episodes,
         summary.version,
         cfg.agent.target_reward,
-        summary.first_at_target.map(|e| e.to_string()).unwrap_or_else(|| "-".into()),
-        cfg.train.judge_steps,
-        summary.solved_at.map(|e| e.to_string()).unwrap_or_else(|| "-".into()),
+        summary
+            .first_at_target
+            .map(|e| e.to_string())
+            .unwrap_or_else(|| "-".into()),
+        judged(
+            summary.solved_at,
+            summary.model_judged_steps,
+            cfg.train.judge_steps
+        ),
     );
     if summary.rejected.total() > 0 {
         println!("dropped messages: {:?}", summary.rejected);
@@ -239,17 +259,7 @@ fn in_process(cfg: &RunConfig, dir: &RunDir) -> Result<()> {
     })?;
     let out = out.summary;
     bar.finish();
-    let judged = match (out.solved_at, out.model_judged_steps) {
-        (Some(e), _) => format!(
-            "a judged policy first walked {} steps at episode {e}",
-            cfg.train.judge_steps
-        ),
-        (None, Some(b)) => format!(
-            "no judged policy walked {} steps (best {b})",
-            cfg.train.judge_steps
-        ),
-        (None, None) => "nothing judged".to_string(),
-    };
+    let judged = judged(out.solved_at, out.model_judged_steps, cfg.train.judge_steps);
     println!(
         "in-process run finished after {:.1} s: {} episodes, {} updates; first reward ≥ {} at episode {}; {judged}",
         t0.elapsed().as_secs_f64(),

@@ -1107,7 +1107,8 @@ pub fn passages(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Agreement {
     /// Whether the passages' 95 % confidence interval of their mean
-    /// (Student's t over the seeds) holds the DP's capped mean.
+    /// (Student's t over the seeds, widened by half a step) holds the DP's
+    /// capped mean.
     pub within_ci: bool,
     /// `(mean − DP) / (DP's sd / √n)`: how many of the DP's own standard
     /// errors of an `n`-seed mean apart the two are.
@@ -1118,9 +1119,11 @@ pub struct Agreement {
 pub fn agreement(dp_mean: f64, dp_sd: f64, passages: &[f64]) -> Agreement {
     let n = passages.len().max(1) as f64;
     let mean = passages.iter().sum::<f64>() / n;
+    // passages are whole steps: half a step is the resolution of a mean
+    // whose seeds all reached the cap (an interval of width 0)
     let within_ci = match crate::stats::ci95(passages) {
-        Some((m, half)) => (m - dp_mean).abs() <= half,
-        None => mean == dp_mean,
+        Some((m, half)) => (m - dp_mean).abs() <= half + 0.5,
+        None => (mean - dp_mean).abs() <= 0.5,
     };
     let se = dp_sd / n.sqrt();
     let z = if se > 0.0 { (mean - dp_mean) / se } else { 0.0 };
