@@ -56,6 +56,9 @@ pub struct OptimumArgs {
     pub out: Option<PathBuf>,
 }
 
+/// Steps of each compared model's walk (seed 0) whose actions are drawn.
+const PLOTTED_STEPS: u64 = 500;
+
 fn parse_variant(s: &str) -> Result<Variant, String> {
     match Variant::parse(s) {
         Some(v @ (Variant::S1 | Variant::S4)) => Ok(v),
@@ -235,7 +238,7 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     let mut learned = Vec::new();
     for m in &a.compare {
         let (c, _) = Controller::load(m)?;
-        let pts = optimum::actions_along(&c, &noisy, a.theta_dot0, 3000, 0)?;
+        let pts = optimum::actions_along(&c, &noisy, a.theta_dot0, PLOTTED_STEPS, 0)?;
         learned.push((short_name(m), pts));
     }
     let g = &solved.chain.table.grid;
