@@ -155,6 +155,10 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs/optimum").join(&name));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    // a model that cannot be walked is refused before the solve, not after
+    for m in &a.compare {
+        Controller::load(m)?;
+    }
     let w = WalkerConfig::default();
     let (velocity, push) = a.disturbance.noise(w.hip);
     let noise = Noise { velocity, push };

@@ -76,6 +76,22 @@ fn optimum_refuses_what_it_does_not_compute_and_says_why() {
     let r = biped(&["optimum", "--disturbance", "none"]);
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("infinite"));
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.safetensors");
+    std::fs::write(&bad, b"not a model").unwrap();
+    let out = dir.path().join("opt");
+    let (b, o) = (bad.display().to_string(), out.display().to_string());
+    let r = biped(&["optimum", "--compare", &b, "--out", &o]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("bad.safetensors") && err.contains("not a usable model"),
+        "{err}"
+    );
+    assert!(
+        !out.join("policy.safetensors").exists(),
+        "refused before the solve"
+    );
     let r = biped(&["optimum", "--max-level", "9"]);
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("--max-level"));
