@@ -44,8 +44,8 @@ pub struct OptimumArgs {
     /// rad/s, V_p every 0.1/2^level m/s).
     #[arg(long, default_value_t = 0)]
     pub first_level: u32,
-    /// The last grid level tried.
-    #[arg(long, default_value_t = 4)]
+    /// The last grid level tried (heavy converges at 5, in about 10 s).
+    #[arg(long, default_value_t = 5)]
     pub max_level: u32,
     /// Model files whose deterministic actions are plotted beside the
     /// optimum's and whose passages are measured on the same seeds.
