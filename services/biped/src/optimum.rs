@@ -4,12 +4,11 @@
 //! as a model file, and the simulator's check of its figure.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use lab::eval::{Controller, Disturbance};
-use lab::optimum::{self, Level, Noise};
+use lab::optimum::{self, Level, Noise, Solved};
 use serde::Serialize;
 use walker::{Variant, WalkerConfig};
 
@@ -134,8 +133,8 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     b
 }
 
-/// Solves, writes, checks and prints.
-pub fn run(a: OptimumArgs) -> Result<()> {
+/// Refuses what the command does not compute, with why.
+fn check_args(a: &OptimumArgs) -> Result<()> {
     if a.disturbance == Disturbance::None {
         bail!("--disturbance none: without disturbances a walking policy never falls and the first passage is infinite; use light, heavy or harsh");
     }
@@ -149,24 +148,20 @@ pub fn run(a: OptimumArgs) -> Result<()> {
             a.max_level
         );
     }
-    let name = format!("{:?}", a.disturbance).to_lowercase();
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs/optimum").join(&name));
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     // a model that cannot be walked is refused before the solve, not after
     for m in &a.compare {
         Controller::load(m)?;
     }
-    let w = WalkerConfig::default();
-    let (velocity, push) = a.disturbance.noise(w.hip);
-    let noise = Noise { velocity, push };
+    Ok(())
+}
+
+/// The levels, a line each as they end, behind a spinner.
+fn solve(a: &OptimumArgs, w: &WalkerConfig, noise: Noise) -> Result<(Vec<Level>, Solved)> {
     let spin = ProgressBar::new_spinner();
     spin.enable_steady_tick(std::time::Duration::from_millis(200));
     spin.set_message(format!("level {}: tabulating and solving", a.first_level));
-    let (levels, solved) = optimum::converge(
-        &w,
+    let solved = optimum::converge(
+        w,
         noise,
         a.theta_dot0,
         a.cap,
@@ -182,6 +177,71 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         },
     )?;
     spin.finish_and_clear();
+    Ok(solved)
+}
+
+/// The passages of the model at `path` on `noisy` over the command's
+/// seeds, beside the DP's capped mean `dp`.
+fn passages_of(a: &OptimumArgs, noisy: &WalkerConfig, path: &Path, dp: f64) -> Result<Passages> {
+    let (controller, _) = Controller::load(path)?;
+    let b = bar(
+        a.seeds,
+        &format!("{} under {:?}", path.display(), a.disturbance),
+    );
+    let seeds = a.first_seed..a.first_seed.saturating_add(a.seeds);
+    let steps = optimum::passages(&controller, noisy, a.theta_dot0, a.cap, seeds, &|| b.inc(1))?;
+    b.finish_and_clear();
+    let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
+    let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+    Ok(Passages {
+        model: path.display().to_string(),
+        mean,
+        ci95: lab::stats::ci95(&xs).map(|c| c.1),
+        capped: steps.iter().filter(|&&s| s >= a.cap).count(),
+        ratio: if dp > 0.0 { mean / dp } else { 0.0 },
+        steps,
+    })
+}
+
+/// Each cell's centre, `V_p`, `V_k` and passage.
+fn cells_of(solved: &Solved) -> Vec<[f64; 4]> {
+    let g = &solved.chain.table.grid;
+    (0..g.cells)
+        .map(|i| {
+            let (k, p) = g.split(solved.solution.policy[i]);
+            [g.center(i), g.vp[p], g.vk[k], solved.solution.value[i]]
+        })
+        .collect()
+}
+
+/// The plot of the optimum's actions beside the compared models'.
+fn plot(a: &OptimumArgs, noisy: &WalkerConfig, cells: &[[f64; 4]], path: &Path) -> Result<()> {
+    let mut learned = Vec::new();
+    for m in &a.compare {
+        let (c, _) = Controller::load(m)?;
+        let pts = optimum::actions_along(&c, noisy, a.theta_dot0, PLOTTED_STEPS, 0)?;
+        learned.push((short_name(m), pts));
+    }
+    let title = format!(
+        "The optimum under {} beside learned policies",
+        format!("{:?}", a.disturbance).to_lowercase()
+    );
+    lab::plot::policies(path, &title, cells, &learned)
+}
+
+/// Solves, writes, checks and prints.
+pub fn run(a: OptimumArgs) -> Result<()> {
+    check_args(&a)?;
+    let name = format!("{:?}", a.disturbance).to_lowercase();
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/optimum").join(&name));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let w = WalkerConfig::default();
+    let (velocity, push) = a.disturbance.noise(w.hip);
+    let noise = Noise { velocity, push };
+    let (levels, solved) = solve(&a, &w, noise)?;
     let converged = levels
         .last()
         .and_then(|l| l.change)
@@ -191,41 +251,14 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         a.variant.as_str(),
         solved.level.level
     );
-    let table = solved.table_policy(&w, &note);
     let policy_path = out.join("policy.safetensors");
-    std::fs::write(&policy_path, table.encode()?)
+    std::fs::write(&policy_path, solved.table_policy(&w, &note).encode()?)
         .with_context(|| format!("cannot write {}", policy_path.display()))?;
     let mut noisy = w.clone();
     (noisy.velocity_noise, noisy.push_noise) = (velocity, push);
     let fig = &solved.level;
-    let passages_of = |path: &Path| -> Result<Passages> {
-        let (controller, _) = Controller::load(path)?;
-        let b = bar(a.seeds, &format!("{} under {name}", path.display()));
-        let counter = AtomicU64::new(0);
-        let tick = || {
-            counter.fetch_add(1, Ordering::Relaxed);
-            b.inc(1);
-        };
-        let seeds = a.first_seed..a.first_seed.saturating_add(a.seeds);
-        let steps = optimum::passages(&controller, &noisy, a.theta_dot0, a.cap, seeds, &tick)?;
-        b.finish_and_clear();
-        let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
-        let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
-        Ok(Passages {
-            model: path.display().to_string(),
-            mean,
-            ci95: lab::stats::ci95(&xs).map(|c| c.1),
-            capped: steps.iter().filter(|&&s| s >= a.cap).count(),
-            ratio: if fig.capped_mean > 0.0 {
-                mean / fig.capped_mean
-            } else {
-                0.0
-            },
-            steps,
-        })
-    };
     let check = if a.seeds > 0 {
-        Some(passages_of(&policy_path)?)
+        Some(passages_of(&a, &noisy, &policy_path, fig.capped_mean)?)
     } else {
         None
     };
@@ -236,28 +269,11 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     let compared = a
         .compare
         .iter()
-        .map(|m| passages_of(m))
+        .map(|m| passages_of(&a, &noisy, m, fig.capped_mean))
         .collect::<Result<Vec<_>>>()?;
-    let plot = out.join("policy.svg");
-    let mut learned = Vec::new();
-    for m in &a.compare {
-        let (c, _) = Controller::load(m)?;
-        let pts = optimum::actions_along(&c, &noisy, a.theta_dot0, PLOTTED_STEPS, 0)?;
-        learned.push((short_name(m), pts));
-    }
-    let g = &solved.chain.table.grid;
-    let cells: Vec<[f64; 4]> = (0..g.cells)
-        .map(|i| {
-            let (k, p) = g.split(solved.solution.policy[i]);
-            [g.center(i), g.vp[p], g.vk[k], solved.solution.value[i]]
-        })
-        .collect();
-    lab::plot::policies(
-        &plot,
-        &format!("The optimum under {name} beside learned policies"),
-        &cells,
-        &learned,
-    )?;
+    let cells = cells_of(&solved);
+    let plot_path = out.join("policy.svg");
+    plot(&a, &noisy, &cells, &plot_path)?;
     let report = Report {
         disturbance: a.disturbance,
         noise,
@@ -273,7 +289,7 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         check,
         agreement,
         compared,
-        plot: plot.display().to_string(),
+        plot: plot_path.display().to_string(),
     };
     let json = out.join("optimum.json");
     std::fs::write(&json, serde_json::to_string_pretty(&report)?)
