@@ -133,8 +133,10 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     b
 }
 
-/// Refuses what the command does not compute, with why.
-fn check_args(a: &OptimumArgs) -> Result<()> {
+/// Refuses what the command does not compute, with why, and loads the
+/// compared models (one that cannot be walked is refused before the solve,
+/// not after).
+fn check_args(a: &OptimumArgs) -> Result<Vec<(PathBuf, Controller)>> {
     if a.disturbance == Disturbance::None {
         bail!("--disturbance none: without disturbances a walking policy never falls and the first passage is infinite; use light, heavy or harsh");
     }
@@ -148,11 +150,10 @@ fn check_args(a: &OptimumArgs) -> Result<()> {
             a.max_level
         );
     }
-    // a model that cannot be walked is refused before the solve, not after
-    for m in &a.compare {
-        Controller::load(m)?;
-    }
-    Ok(())
+    a.compare
+        .iter()
+        .map(|m| Ok((m.clone(), Controller::load(m)?.0)))
+        .collect()
 }
 
 /// The levels, a line each as they end, behind a spinner.
@@ -180,16 +181,20 @@ fn solve(a: &OptimumArgs, w: &WalkerConfig, noise: Noise) -> Result<(Vec<Level>,
     Ok(solved)
 }
 
-/// The passages of the model at `path` on `noisy` over the command's
-/// seeds, beside the DP's capped mean `dp`.
-fn passages_of(a: &OptimumArgs, noisy: &WalkerConfig, path: &Path, dp: f64) -> Result<Passages> {
-    let (controller, _) = Controller::load(path)?;
+/// The passages of `controller` (the model at `path`) on `noisy` over the
+/// command's seeds, beside the DP's capped mean `dp`.
+fn passages_of(
+    a: &OptimumArgs,
+    noisy: &WalkerConfig,
+    (path, controller): (&Path, &Controller),
+    dp: f64,
+) -> Result<Passages> {
     let b = bar(
         a.seeds,
         &format!("{} under {:?}", path.display(), a.disturbance),
     );
     let seeds = a.first_seed..a.first_seed.saturating_add(a.seeds);
-    let steps = optimum::passages(&controller, noisy, a.theta_dot0, a.cap, seeds, &|| b.inc(1))?;
+    let steps = optimum::passages(controller, noisy, a.theta_dot0, a.cap, seeds, &|| b.inc(1))?;
     b.finish_and_clear();
     let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
     let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
@@ -214,12 +219,20 @@ fn cells_of(solved: &Solved) -> Vec<[f64; 4]> {
         .collect()
 }
 
-/// The plot of the optimum's actions beside the compared models'.
-fn plot(a: &OptimumArgs, noisy: &WalkerConfig, cells: &[[f64; 4]], path: &Path) -> Result<()> {
+/// The plot of the optimum's actions beside the compared models', at the
+/// step starts of a walk of [`PLOTTED_STEPS`] (seed 0).
+fn plot(
+    a: &OptimumArgs,
+    noisy: &WalkerConfig,
+    (cells, compared): (&[[f64; 4]], &[(PathBuf, Controller)]),
+    path: &Path,
+) -> Result<()> {
     let mut learned = Vec::new();
-    for m in &a.compare {
-        let (c, _) = Controller::load(m)?;
-        let pts = optimum::actions_along(&c, noisy, a.theta_dot0, PLOTTED_STEPS, 0)?;
+    for (m, c) in compared {
+        let mut pts = Vec::new();
+        c.walk_seen(noisy, a.theta_dot0, PLOTTED_STEPS, 0, |s, act| {
+            pts.push((s.theta_dot, act.vp, act.vk))
+        })?;
         learned.push((short_name(m), pts));
     }
     let title = format!(
@@ -231,7 +244,7 @@ fn plot(a: &OptimumArgs, noisy: &WalkerConfig, cells: &[[f64; 4]], path: &Path) 
 
 /// Solves, writes, checks and prints.
 pub fn run(a: OptimumArgs) -> Result<()> {
-    check_args(&a)?;
+    let models = check_args(&a)?;
     let name = format!("{:?}", a.disturbance).to_lowercase();
     let out = a
         .out
@@ -258,7 +271,14 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     (noisy.velocity_noise, noisy.push_noise) = (velocity, push);
     let fig = &solved.level;
     let check = if a.seeds > 0 {
-        Some(passages_of(&a, &noisy, &policy_path, fig.capped_mean)?)
+        // through the file, as `biped eval` walks it
+        let (table, _) = Controller::load(&policy_path)?;
+        Some(passages_of(
+            &a,
+            &noisy,
+            (&policy_path, &table),
+            fig.capped_mean,
+        )?)
     } else {
         None
     };
@@ -266,14 +286,13 @@ pub fn run(a: OptimumArgs) -> Result<()> {
         let xs: Vec<f64> = c.steps.iter().map(|&s| s as f64).collect();
         optimum::agreement(fig.capped_mean, fig.capped_sd, &xs)
     });
-    let compared = a
-        .compare
+    let compared = models
         .iter()
-        .map(|m| passages_of(&a, &noisy, m, fig.capped_mean))
+        .map(|(m, c)| passages_of(&a, &noisy, (m, c), fig.capped_mean))
         .collect::<Result<Vec<_>>>()?;
     let cells = cells_of(&solved);
     let plot_path = out.join("policy.svg");
-    plot(&a, &noisy, &cells, &plot_path)?;
+    plot(&a, &noisy, (&cells, &models), &plot_path)?;
     let report = Report {
         disturbance: a.disturbance,
         noise,

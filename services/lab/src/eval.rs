@@ -139,6 +139,30 @@ impl Controller {
         }
     }
 
+    /// The deterministic action at a step start `s`, after a step of
+    /// `last_step_time` (a network's `T_s`; a table sees `θ̇` alone).
+    pub fn action(
+        &self,
+        s: walker::StepStart,
+        last_step_time: f64,
+    ) -> Result<walker::Action, agent::AgentError> {
+        Ok(match self {
+            Controller::Net(policy, _) => {
+                let o = policy.observe(s, last_step_time);
+                policy.act::<rand_chacha::ChaCha8Rng>(&o, None)?.action
+            }
+            Controller::Table(t) => t.action(s),
+        })
+    }
+
+    /// The `T_s` shown before the first step.
+    fn first_step_time(&self) -> f64 {
+        match self {
+            Controller::Net(policy, _) => policy.nominal_step_time,
+            Controller::Table(_) => 0.0,
+        }
+    }
+
     /// Walks at most `steps` on `w` from `θ̇₀` with disturbance seed `seed`,
     /// with the deterministic action.
     pub fn walk(
@@ -148,14 +172,32 @@ impl Controller {
         steps: u64,
         seed: u64,
     ) -> Result<agent::EvalResult> {
-        Ok(match self {
-            Controller::Net(policy, _) => {
-                agent::evaluate(policy, w, theta_dot0, steps, seed, None)?
-            }
-            Controller::Table(t) => {
-                agent::walk(w, theta_dot0, steps, seed, 0.0, |s, _| Ok(t.action(s)))?
-            }
-        })
+        self.walk_seen(w, theta_dot0, steps, seed, |_, _| {})
+    }
+
+    /// [`Controller::walk`], with `seen` called with each step start and the
+    /// action taken there.
+    pub fn walk_seen(
+        &self,
+        w: &walker::WalkerConfig,
+        theta_dot0: f64,
+        steps: u64,
+        seed: u64,
+        mut seen: impl FnMut(walker::StepStart, walker::Action),
+    ) -> Result<agent::EvalResult> {
+        let first = self.first_step_time();
+        Ok(agent::walk(
+            w,
+            theta_dot0,
+            steps,
+            seed,
+            first,
+            |s, last| {
+                let a = self.action(s, last)?;
+                seen(s, a);
+                Ok(a)
+            },
+        )?)
     }
 }
 

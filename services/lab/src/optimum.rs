@@ -251,7 +251,9 @@ fn cell_step(
     })
 }
 
-/// Runs `f` over `0..n` on every core, in order of the result.
+/// Runs `f` over `0..n` on every core, in order of the result. Not rayon's
+/// pool: `biped` keeps that at one thread for candle
+/// (`process::one_compute_thread`).
 fn par_map<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
     let threads = std::thread::available_parallelism()
         .map(|t| t.get())
@@ -1039,46 +1041,6 @@ pub fn converge(
         }
         level += 1;
     }
-}
-
-/// Walks `controller` on `w` (with its disturbances) from `θ̇₀` for at
-/// most `steps`, disturbance seed `seed`, and gives each step start's `θ̇`
-/// with the action taken there: `(θ̇, V_p, V_k)`.
-pub fn actions_along(
-    controller: &crate::eval::Controller,
-    w: &WalkerConfig,
-    theta_dot0: f64,
-    steps: u64,
-    seed: u64,
-) -> Result<Vec<(f64, f64, f64)>> {
-    let mut out = Vec::new();
-    let mut walk = |s: walker::StepStart, a: Action| out.push((s.theta_dot, a.vp, a.vk));
-    match controller {
-        crate::eval::Controller::Net(policy, _) => {
-            agent::walk(
-                w,
-                theta_dot0,
-                steps,
-                seed,
-                policy.nominal_step_time,
-                |s, last| {
-                    let a = policy
-                        .act::<rand_chacha::ChaCha8Rng>(&policy.observe(s, last), None)?
-                        .action;
-                    walk(s, a);
-                    Ok(a)
-                },
-            )?;
-        }
-        crate::eval::Controller::Table(t) => {
-            agent::walk(w, theta_dot0, steps, seed, 0.0, |s, _| {
-                let a = t.action(s);
-                walk(s, a);
-                Ok(a)
-            })?;
-        }
-    }
-    Ok(out)
 }
 
 /// The steps `controller` walks on `w` (with its disturbances) from `θ̇₀`

@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use anyhow::{anyhow, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 /// One named series of `(x, y)` points.
@@ -68,15 +69,25 @@ pub fn lines(
             });
     }
     if series.len() > 1 {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| anyhow!("plot: {e}"))?;
+        legend(&mut chart)?;
     }
     root.present().map_err(|e| anyhow!("plot: {e}"))?;
     Ok(())
+}
+
+/// The series' legend, boxed, in the chart's corner.
+fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("plot: {e}"))
 }
 
 /// A learned policy's `(θ̇, V_p, V_k)` at the step starts it visited.
@@ -194,12 +205,7 @@ where
                 .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.filled()));
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| anyhow!("plot: {e}"))?;
+    legend(&mut chart)?;
     Ok(())
 }
 
