@@ -83,6 +83,14 @@ pub struct Passages {
     pub capped: usize,
     /// The mean over the DP's capped mean.
     pub ratio: f64,
+    /// The chain's exact figure of the model on the optimum's grid, for a
+    /// controller of θ̇ alone (S1, a table); `None` for one that also sees
+    /// `T_s` or chooses the strike angle.
+    pub chain: Option<optimum::ChainFigure>,
+    /// Its capped mean over the DP's.
+    pub chain_ratio: Option<f64>,
+    /// Why there is no chain figure, where there is none.
+    pub chain_refused: Option<String>,
 }
 
 /// What `optimum.json` holds.
@@ -188,6 +196,7 @@ fn passages_of(
     noisy: &WalkerConfig,
     (path, controller): (&Path, &Controller),
     dp: f64,
+    chain_at: Option<(Noise, u32)>,
 ) -> Result<Passages> {
     let b = bar(
         a.seeds,
@@ -198,13 +207,38 @@ fn passages_of(
     b.finish_and_clear();
     let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
     let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+    let (chain, chain_refused) = match chain_at {
+        None => (None, None),
+        Some((noise, level)) => {
+            match chain_of(controller, noisy, noise, (level, a.theta_dot0, a.cap)) {
+                Ok(f) => (Some(f), None),
+                Err(e) => (None, Some(format!("{e:#}"))),
+            }
+        }
+    };
     Ok(Passages {
+        chain_ratio: chain.map(|f| if dp > 0.0 { f.capped_mean / dp } else { 0.0 }),
+        chain,
+        chain_refused,
         model: path.display().to_string(),
         mean,
         ci95: lab::stats::ci95(&xs).map(|c| c.1),
         capped: steps.iter().filter(|&&s| s >= a.cap).count(),
         ratio: if dp > 0.0 { mean / dp } else { 0.0 },
         steps,
+    })
+}
+
+/// The chain's figure of `controller` on `noisy` (its noise `noise`) at
+/// grid `level`, from `θ̇₀`, capped at `cap`.
+fn chain_of(
+    controller: &Controller,
+    noisy: &WalkerConfig,
+    noise: Noise,
+    (level, theta_dot0, cap): (u32, f64, u64),
+) -> Result<optimum::ChainFigure> {
+    optimum::controller_figure(noisy, noise, level, theta_dot0, cap, |thd| {
+        controller.action_of_theta_dot(noisy, thd)
     })
 }
 
@@ -278,6 +312,7 @@ pub fn run(a: OptimumArgs) -> Result<()> {
             &noisy,
             (&policy_path, &table),
             fig.capped_mean,
+            None,
         )?)
     } else {
         None
@@ -288,7 +323,15 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     });
     let compared = models
         .iter()
-        .map(|(m, c)| passages_of(&a, &noisy, (m, c), fig.capped_mean))
+        .map(|(m, c)| {
+            passages_of(
+                &a,
+                &noisy,
+                (m, c),
+                fig.capped_mean,
+                Some((noise, fig.level)),
+            )
+        })
         .collect::<Result<Vec<_>>>()?;
     let cells = cells_of(&solved);
     let plot_path = out.join("policy.svg");
@@ -387,8 +430,23 @@ fn print_summary(r: &Report, json: &Path) {
         );
     }
     for c in &r.compared {
+        let chain = match (&c.chain, c.chain_ratio, &c.chain_refused) {
+            (Some(f), Some(ratio), _) => format!(
+                "; the chain (level {}): {} uncapped, {:.1} capped, {:.1} % of the optimum",
+                f.level,
+                passage(f.mean_first_passage),
+                f.capped_mean,
+                100.0 * ratio
+            ),
+            (_, _, Some(why)) => format!("; no chain figure: {why}"),
+            _ => String::new(),
+        };
+        if c.steps.is_empty() {
+            println!("{}: no seeds walked (--seeds 0){chain}", c.model);
+            continue;
+        }
         println!(
-            "{}: {:.1} ({} of {} capped): {:.1} % of the optimum",
+            "{}: {:.1} ({} of {} capped): {:.1} % of the optimum{chain}",
             c.model,
             c.mean,
             c.capped,

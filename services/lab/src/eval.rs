@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
 /// Disturbance presets of `biped eval` (docs/MODEL.md, "Disturbances": a normal deviate
@@ -153,6 +153,32 @@ impl Controller {
             }
             Controller::Table(t) => t.action(s),
         })
+    }
+
+    /// The action `(V_p, V_k)` at a step start `(−α/2, θ̇)` of the servo
+    /// robot `w` with a fixed strike angle, for a controller whose action
+    /// depends on `θ̇` alone there (a table, an S1 network): what
+    /// `lab::optimum::controller_figure` evaluates exactly. An error for a
+    /// controller that also sees `T_s` or chooses the strike angle (S2–S4).
+    pub fn action_of_theta_dot(
+        &self,
+        w: &walker::WalkerConfig,
+        theta_dot: f64,
+    ) -> Result<(f64, f64)> {
+        if let Controller::Net(_, meta) = self {
+            if meta.variant != walker::Variant::S1 {
+                bail!(
+                    "a {} network also sees T_s or chooses the strike angle, so its step-to-step map is not a chain on θ̇ alone; only S1 networks and table policies get the chain's figure",
+                    meta.variant.as_str()
+                );
+            }
+        }
+        let s = walker::StepStart {
+            theta: -w.alpha / 2.0,
+            theta_dot,
+        };
+        let a = self.action(s, 0.0)?;
+        Ok((a.vp, a.vk))
     }
 
     /// The `T_s` shown before the first step.

@@ -203,21 +203,20 @@ impl StepTable {
     }
 }
 
-/// Cell `i` under `V_k` node `k` from its centre's and edges' steps: a
-/// fall's boundary between the edges is located by bisection.
+/// The cell between edges `a` and `b` under `V_k` from its centre's and
+/// edges' steps: a fall's boundary between the edges is located by
+/// bisection.
 fn cell_step(
     w: &WalkerConfig,
-    grid: &Grid,
-    (i, k): (usize, usize),
+    (a, b): (f64, f64),
+    vk: f64,
     (lo, center, hi): (Step, Step, Step),
 ) -> Result<CellStep> {
     let strikes = |s: &Step| matches!(s, Step::Strike(_));
-    let vk = grid.vk[k];
     let fell = CellStep {
         walk: 0.0,
         theta_dot_minus: None,
     };
-    let (a, b) = (grid.edge(i), grid.edge(i + 1));
     let (walking, falling) = match (strikes(&lo), strikes(&hi)) {
         (true, true) => {
             return Ok(match center {
@@ -286,7 +285,7 @@ pub fn tabulate(w: &WalkerConfig, grid: &Grid, theta_dot0: f64) -> Result<StepTa
     let cells = par_map(grid.cells * kn, |ik| {
         let (i, k) = (ik / kn, ik % kn);
         let three = (edges[i * kn + k], centers[ik], edges[(i + 1) * kn + k]);
-        cell_step(w, grid, (i, k), three)
+        cell_step(w, (grid.edge(i), grid.edge(i + 1)), grid.vk[k], three)
     })
     .into_iter()
     .collect::<Result<Vec<_>>>()?;
@@ -313,6 +312,20 @@ pub struct Noise {
     pub velocity: f64,
     /// `σ_p`, ≥ 0.
     pub push: f64,
+}
+
+/// Refuses a noise the chain cannot use.
+fn check_noise(noise: Noise) -> Result<()> {
+    if !(noise.velocity.is_finite() && noise.velocity > 0.0) {
+        bail!(
+            "the optimum needs a velocity noise > 0 (got {}): without it the chain is deterministic and a walking policy's first passage is infinite",
+            noise.velocity
+        );
+    }
+    if !(noise.push.is_finite() && noise.push >= 0.0) {
+        bail!("the push noise must be >= 0, got {}", noise.push);
+    }
+    Ok(())
 }
 
 /// `Φ(x)`.
@@ -413,15 +426,7 @@ pub struct Kernel {
 impl Kernel {
     /// The kernel of `grid` for the robot `w` under `noise`; `σ_v` must be > 0.
     pub fn new(w: &WalkerConfig, grid: &Grid, noise: Noise) -> Result<Self> {
-        if !(noise.velocity.is_finite() && noise.velocity > 0.0) {
-            bail!(
-                "the optimum needs a velocity noise > 0 (got {}): without it the chain is deterministic and a walking policy's first passage is infinite",
-                noise.velocity
-            );
-        }
-        if !(noise.push.is_finite() && noise.push >= 0.0) {
-            bail!("the push noise must be >= 0, got {}", noise.push);
-        }
+        check_noise(noise)?;
         let spreads: Vec<Spread> = grid
             .vp
             .iter()
@@ -454,37 +459,16 @@ impl Kernel {
         &self.spreads[p]
     }
 
-    /// The cells of edges whose CDF is neither 0 nor 1 for a step that
-    /// strikes at `θ̇⁻` with `V_p` node `p`, and `a = cos α · θ̇⁻`.
-    fn band(&self, theta_dot_minus: f64, p: usize) -> (f64, usize, usize) {
-        let a = self.cos_alpha * theta_dot_minus;
-        let (dlo, dhi) = self.spreads[p].band();
-        let g = &self.grid;
-        let j0 = (((a + dlo - g.lo) / g.width()).floor().max(0.0) as usize).min(g.cells);
-        let j1 = (((a + dhi - g.lo) / g.width()).ceil().max(0.0) as usize).min(g.cells);
-        (a, j0, j1)
-    }
-
     /// The row of a step that walks with probability `walk` and then
     /// strikes at `θ̇⁻`, with `V_p` node `p`.
     pub fn row(&self, walk: f64, theta_dot_minus: Option<f64>, p: usize) -> Row {
-        let Some(thd) = theta_dot_minus.filter(|_| walk > 0.0) else {
-            return Row {
-                walk: 0.0,
-                first: 0,
-                mass: Vec::new(),
-            };
-        };
-        let (a, j0, j1) = self.band(thd, p);
-        let s = &self.spreads[p];
-        let g = &self.grid;
-        let cdf: Vec<f64> = (j0..=j1).map(|j| s.cdf(g.edge(j) - a)).collect();
-        let mass: Vec<f64> = cdf.windows(2).map(|c| (c[1] - c[0]).max(0.0)).collect();
-        Row {
+        spread_row(
+            &self.grid,
+            self.cos_alpha,
+            &self.spreads[p],
             walk,
-            first: j0,
-            mass,
-        }
+            theta_dot_minus,
+        )
     }
 
     /// The row of a deterministic step (walks with probability 0 or 1).
@@ -529,6 +513,36 @@ impl Kernel {
                 sum
             })
             .collect()
+    }
+}
+
+/// The row on `g` of a step that walks with probability `walk` and then
+/// strikes at `θ̇⁻`, its impact spread by `s`: the masses between the edges
+/// whose CDF is neither 0 nor 1.
+fn spread_row(
+    g: &Grid,
+    cos_alpha: f64,
+    s: &Spread,
+    walk: f64,
+    theta_dot_minus: Option<f64>,
+) -> Row {
+    let Some(thd) = theta_dot_minus.filter(|_| walk > 0.0) else {
+        return Row {
+            walk: 0.0,
+            first: 0,
+            mass: Vec::new(),
+        };
+    };
+    let a = cos_alpha * thd;
+    let (dlo, dhi) = s.band();
+    let j0 = (((a + dlo - g.lo) / g.width()).floor().max(0.0) as usize).min(g.cells);
+    let j1 = (((a + dhi - g.lo) / g.width()).ceil().max(0.0) as usize).min(g.cells);
+    let cdf: Vec<f64> = (j0..=j1).map(|j| s.cdf(g.edge(j) - a)).collect();
+    let mass: Vec<f64> = cdf.windows(2).map(|c| (c[1] - c[0]).max(0.0)).collect();
+    Row {
+        walk,
+        first: j0,
+        mass,
     }
 }
 
@@ -960,20 +974,9 @@ pub fn solve_level(
         seconds = t0.elapsed().as_secs_f64(),
         "policy iteration done"
     );
-    let (walks, pi) = chain.start(&solution.policy);
-    let v = DVector::from_iterator(grid.cells, solution.value.iter().map(|x| x.min(UNBOUNDED)));
-    let unbounded = solution
-        .value
-        .iter()
-        .zip(pi.iter())
-        .any(|(v, p)| v.is_infinite() && *p > 0.0);
-    let mfpt = if unbounded {
-        f64::INFINITY
-    } else {
-        walks * (1.0 + pi.dot(&v))
-    };
-    let (q, wv) = transient(&chain, &solution.policy);
-    let (capped_mean, capped_sd) = capped(&q, &wv, walks, &pi, cap);
+    let start = chain.start(&solution.policy);
+    let (mfpt, capped_mean, capped_sd) =
+        figures(&chain, &solution.policy, &solution.value, start, cap);
     tracing::debug!(
         level,
         seconds = t0.elapsed().as_secs_f64(),
@@ -996,6 +999,132 @@ pub fn solve_level(
         },
         chain,
         solution,
+    })
+}
+
+/// The figures of `policy` on `chain`, its values `value`, from a start that
+/// walks with probability `walks` and lands with the masses `pi`: the mean
+/// first passage (infinite where a start reaches an unbounded value) and the
+/// mean and standard deviation of the passage capped at `cap`.
+fn figures(
+    chain: &impl Chain,
+    policy: &[usize],
+    value: &[f64],
+    (walks, pi): (f64, DVector<f64>),
+    cap: u64,
+) -> (f64, f64, f64) {
+    let v = DVector::from_iterator(value.len(), value.iter().map(|x| x.min(UNBOUNDED)));
+    let unbounded = value
+        .iter()
+        .zip(pi.iter())
+        .any(|(v, p)| v.is_infinite() && *p > 0.0);
+    let mfpt = if unbounded {
+        f64::INFINITY
+    } else {
+        walks * (1.0 + pi.dot(&v))
+    };
+    let (q, wv) = transient(chain, policy);
+    let (capped_mean, capped_sd) = capped(&q, &wv, walks, &pi, cap);
+    (mfpt, capped_mean, capped_sd)
+}
+
+/// What the chain says of one fixed controller (see [`controller_figure`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ChainFigure {
+    /// The grid level.
+    pub level: u32,
+    /// Mean first passage from the reset `θ̇₀`, uncapped (infinite when
+    /// above [`UNBOUNDED`]).
+    pub mean_first_passage: f64,
+    /// `E[min(T, cap)]` from the reset.
+    pub capped_mean: f64,
+    /// Its standard deviation.
+    pub capped_sd: f64,
+    /// The cap.
+    pub cap: u64,
+}
+
+/// The chain of a fixed controller: one row per cell, one action.
+struct FixedChain {
+    rows: Vec<Row>,
+}
+
+impl Chain for FixedChain {
+    fn states(&self) -> usize {
+        self.rows.len()
+    }
+
+    fn row(&self, i: usize, _a: usize) -> Row {
+        self.rows[i].clone()
+    }
+
+    fn initial(&self) -> Vec<usize> {
+        vec![0; self.rows.len()]
+    }
+
+    fn improve(&self, _v: &[f64], policy: &[usize]) -> Vec<usize> {
+        policy.to_vec()
+    }
+}
+
+/// The mean first passage of a controller that acts on `θ̇` alone,
+/// `act(θ̇) = (V_p, V_k)`, by the chain on the grid of `level` under
+/// `noise`: the exact figure of that controller up to the grid, where a
+/// simulator's mean over seeds has the spread of the passage itself (under
+/// heavy its standard deviation is about a third of its mean). Each cell
+/// takes the action at its centre, its step is tabulated as the optimum's
+/// (the walker, the fall's boundary by bisection), its impact spread by the
+/// same closed form; the first step is from `θ̇₀` with the action there.
+pub fn controller_figure(
+    w: &WalkerConfig,
+    noise: Noise,
+    level: u32,
+    theta_dot0: f64,
+    cap: u64,
+    mut act: impl FnMut(f64) -> Result<(f64, f64)>,
+) -> Result<ChainFigure> {
+    check_noise(noise)?;
+    let g = Grid::at_level(w, level);
+    let actions = (0..g.cells)
+        .map(|i| act(g.center(i)))
+        .collect::<Result<Vec<_>>>()?;
+    let cos_alpha = w.alpha.cos();
+    let rows = par_map(g.cells, |i| -> Result<Row> {
+        let (vp, vk) = actions[i];
+        let (a, b) = (g.edge(i), g.edge(i + 1));
+        let three = (step(w, a, vk)?, step(w, g.center(i), vk)?, step(w, b, vk)?);
+        let c = cell_step(w, (a, b), vk, three)?;
+        let spread = Spread::new(w, noise, vp);
+        Ok(spread_row(
+            &g,
+            cos_alpha,
+            &spread,
+            c.walk,
+            c.theta_dot_minus,
+        ))
+    })
+    .into_iter()
+    .collect::<Result<Vec<_>>>()?;
+    let chain = FixedChain { rows };
+    let policy = chain.initial();
+    let value = evaluate(&chain, &policy);
+    let (vp0, vk0) = act(theta_dot0)?;
+    let first = match step(w, theta_dot0, vk0)? {
+        Step::Strike(t) => spread_row(&g, cos_alpha, &Spread::new(w, noise, vp0), 1.0, Some(t)),
+        Step::Fall(_) => spread_row(&g, cos_alpha, &Spread::new(w, noise, vp0), 0.0, None),
+    };
+    let mut pi = DVector::zeros(g.cells);
+    for (m, x) in first.mass.iter().enumerate() {
+        pi[first.first + m] = *x;
+    }
+    let (mean_first_passage, capped_mean, capped_sd) =
+        figures(&chain, &policy, &value, (first.walk, pi), cap);
+    Ok(ChainFigure {
+        level,
+        mean_first_passage,
+        capped_mean,
+        capped_sd,
+        cap,
     })
 }
 
@@ -1454,6 +1583,103 @@ mod tests {
             .collect();
         assert_eq!(steps, by_hand);
         assert!(steps.iter().all(|&s| s > 0));
+    }
+
+    #[test]
+    fn a_tables_chain_figure_is_the_dps_own() {
+        let w = WalkerConfig::default();
+        let noise = Noise {
+            velocity: 0.15,
+            push: 0.3,
+        };
+        let solved = solve_level(&w, noise, 1, 1.25, 2_000).unwrap();
+        let l = &solved.level;
+        let t = solved.table_policy(&w, "test");
+        let c = crate::eval::Controller::Table(Box::new(t));
+        let f = controller_figure(&w, noise, 1, 1.25, 2_000, |thd| {
+            c.action_of_theta_dot(&w, thd)
+        })
+        .unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+        assert!(
+            close(f.mean_first_passage, l.mean_first_passage),
+            "{f:?} vs {l:?}"
+        );
+        assert!(close(f.capped_mean, l.capped_mean), "{f:?} vs {l:?}");
+        assert!(close(f.capped_sd, l.capped_sd), "{f:?} vs {l:?}");
+        assert!(f.capped_mean < f.mean_first_passage);
+    }
+
+    #[test]
+    fn a_controllers_chain_figure_is_what_the_walker_walks() {
+        // a controller of θ̇ alone, off the grid's nodes: V_p falls with θ̇,
+        // V_k eases off at the top; under a noise that makes passages short
+        let act = |thd: f64| {
+            let vp = (0.45 * (1.95 - thd) / 0.76).clamp(0.0, 0.6);
+            let vk = (7.0 - 2.0 * (thd - 1.6).max(0.0)).clamp(0.0, 7.0);
+            (vp, vk)
+        };
+        let w = WalkerConfig::default();
+        let noise = Noise {
+            velocity: 0.2,
+            push: 0.3,
+        };
+        let cap = 1_000_000;
+        let f = controller_figure(&w, noise, 3, 1.25, cap, |thd| Ok(act(thd))).unwrap();
+        assert!(
+            f.mean_first_passage > 20.0 && f.mean_first_passage < 200.0,
+            "{f:?}"
+        );
+        let mut noisy = w.clone();
+        (noisy.velocity_noise, noisy.push_noise) = (noise.velocity, noise.push);
+        let n = 20_000u64;
+        let steps = par_map(n as usize, |seed| {
+            agent::walk(&noisy, 1.25, cap, seed as u64, 0.0, |s, _| {
+                let (vp, vk) = act(s.theta_dot);
+                Ok(Action {
+                    vp,
+                    vk,
+                    sa: w.sa_absent(),
+                })
+            })
+            .unwrap()
+            .steps_walked as f64
+        });
+        let mean = steps.iter().sum::<f64>() / n as f64;
+        let var = steps.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let se = (var / n as f64).sqrt();
+        // the walker's mean within 4 standard errors, and 1 % for the grid
+        assert!(
+            (mean - f.mean_first_passage).abs() < 4.0 * se + 0.01 * f.mean_first_passage,
+            "walker {mean} ± {se}, chain {f:?}"
+        );
+        // and the spread of the passage: its sd within 10 %
+        assert!(
+            (var.sqrt() - f.capped_sd).abs() < 0.1 * f.capped_sd,
+            "walker sd {}, chain {f:?}",
+            var.sqrt()
+        );
+    }
+
+    #[test]
+    fn only_a_controller_of_theta_dot_alone_gets_a_chain_figure() {
+        let w = WalkerConfig::default();
+        let net = |variant: walker::Variant| {
+            let cfg = agent::AgentConfig {
+                variant,
+                ..agent::AgentConfig::default()
+            };
+            let p = agent::Policy::new(&cfg, &w, 3).unwrap();
+            let (p, meta) = agent::model::decode(&agent::model::encode(&p, "").unwrap()).unwrap();
+            crate::eval::Controller::Net(Box::new(p), Box::new(meta))
+        };
+        let s1 = net(walker::Variant::S1);
+        let (vp, vk) = s1.action_of_theta_dot(&w, 1.4).unwrap();
+        assert!(w.vp.lo <= vp && vp <= w.vp.hi && w.vk.lo <= vk && vk <= w.vk.hi);
+        let e = net(walker::Variant::S4)
+            .action_of_theta_dot(&w, 1.4)
+            .unwrap_err();
+        assert!(e.to_string().contains("not a chain on θ̇ alone"), "{e}");
     }
 
     #[test]

@@ -66,6 +66,38 @@ fn optimum_writes_a_table_policy_that_eval_walks_to_the_same_steps() {
         assert_eq!(v["variant"], "table");
         assert_eq!(&v["steps_walked"], want);
     }
+    // the S4 model gets no chain figure, and says why
+    let why = rep["compared"][0]["chain_refused"].as_str().unwrap();
+    assert!(why.contains("not a chain on θ̇ alone"), "{why}");
+    // the table, compared on the same grid, gets the chain's figure: the DP's
+    let again = dir.path().join("again").display().to_string();
+    let r = biped(&[
+        "optimum",
+        "--disturbance",
+        "harsh",
+        "--max-level",
+        "1",
+        "--seeds",
+        "0",
+        "--cap",
+        "3000",
+        "--out",
+        &again,
+        "--compare",
+        &policy,
+    ]);
+    let stdout = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(stdout.contains("no seeds walked"), "{stdout}");
+    let chain = rep_of(&dir.path().join("again"))["compared"][0]["chain"].clone();
+    let dp = levels[1]["capped_mean"].as_f64().unwrap();
+    let got = chain["capped_mean"].as_f64().unwrap();
+    assert!((got - dp).abs() < 1e-9 * dp, "chain {got}, DP {dp}");
+    assert_eq!(chain["level"], 1);
+}
+
+fn rep_of(out: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("optimum.json")).unwrap()).unwrap()
 }
 
 #[test]
