@@ -592,8 +592,9 @@ pub fn transient(chain: &impl Chain, policy: &[usize]) -> (DMatrix<f64>, DVector
 }
 
 /// The mean steps before a fall from each state under `policy`: the
-/// solution of `(I − Q) V = w`. States whose value exceeds [`UNBOUNDED`]
-/// (or where the solve fails) get `f64::INFINITY`.
+/// solution of `(I − Q) V = w`. States whose value exceeds [`UNBOUNDED`],
+/// or is negative (the solve lost every digit), or where the solve fails,
+/// get `f64::INFINITY`.
 pub fn evaluate(chain: &impl Chain, policy: &[usize]) -> Vec<f64> {
     let (q, w) = transient(chain, policy);
     let n = q.nrows();
@@ -602,7 +603,10 @@ pub fn evaluate(chain: &impl Chain, policy: &[usize]) -> Vec<f64> {
         Some(v) => v
             .iter()
             .map(|&x| {
-                if x.is_finite() && x <= UNBOUNDED {
+                // a passage is >= 0: a value below that by more than
+                // rounding is a solve that lost every digit, as one above
+                // UNBOUNDED is (seen under light, with S1 networks)
+                if x.is_finite() && x <= UNBOUNDED && x > -1e-6 {
                     x.max(0.0)
                 } else {
                     f64::INFINITY
