@@ -35,6 +35,16 @@ Each peer runs with its library's defaults and with one documented tuning
 (``TUNINGS``); the project with ``configs/default.toml`` and with its one
 tuning, ``configs/quick.toml`` (``PROJECT_CONFIGS``). Writes ``peers.json``, ``peers.md`` and ``peers.png`` to
 ``--out``.
+
+``--task robust`` runs the task that is left once the robot walks: the
+project's ``configs/optimum/harsh.toml`` (S1, under harsh) against PPO, A2C
+and SAC, tuned, trained on the same environment for the same env steps, all
+walked under heavy and harsh beside the optimum by ``biped optimum`` (see
+the section below). Writes ``robust.json``, ``robust.md`` and
+``robust.png``::
+
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only project --out runs/peers-robust
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 5 --only PPO,A2C --jobs 2 --resume --out runs/peers-robust
 """
 
 from __future__ import annotations
@@ -48,6 +58,7 @@ import statistics
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import gymnasium as gym
@@ -151,25 +162,35 @@ BEST_PEER = "A2C (defaults)"
 PROJECT_CONFIGS = {"defaults": "configs/default.toml", "tuned": "configs/quick.toml"}
 
 
-def project(biped: str, in_process: bool, tuned: bool, seed: int, out: Path) -> dict:
-    """One ``biped train`` run of ``PROJECT_CONFIGS`` with ``run.seed = seed``."""
-    which = "tuned" if tuned else "defaults"
-    config = PROJECT_CONFIGS[which]
-    name = f"{'inproc' if in_process else 'train'}-{which}-seed{seed}"
+def write_config(config: str, name: str, seed: int, out: Path) -> Path:
+    """``config`` with the run's name, seed and directory set, under ``out``."""
     text = Path(config).read_text()
     for key, value in [
         ("name", f'"{name}"'),
         ("seed", str(seed)),
         ("dir", f'"{(out / "project").resolve()}"'),
     ]:
-        # the [run] table's own line (`key = value   # comment`)
+        # the [run] table's own line (`key = value   # comment`), added to
+        # the table when the config leaves the key out
         pattern = re.compile(rf"^{key} = \S+", re.MULTILINE)
-        if not pattern.search(text):
-            raise SystemExit(f"{config}: no `{key} = ...` line to set the run's {key} from")
-        text = pattern.sub(f"{key} = {value}", text, count=1)
+        if pattern.search(text):
+            text = pattern.sub(f"{key} = {value}", text, count=1)
+        elif re.search(r"^\[run\]$", text, re.MULTILINE):
+            text = re.sub(r"^\[run\]$", f"[run]\n{key} = {value}", text, count=1, flags=re.MULTILINE)
+        else:
+            raise SystemExit(f"{config}: no [run] table to set the run's {key} in")
     cfg = out / "configs" / f"{name}.toml"
     cfg.parent.mkdir(parents=True, exist_ok=True)
     cfg.write_text(text)
+    return cfg
+
+
+def project(biped: str, in_process: bool, tuned: bool, seed: int, out: Path) -> dict:
+    """One ``biped train`` run of ``PROJECT_CONFIGS`` with ``run.seed = seed``."""
+    which = "tuned" if tuned else "defaults"
+    config = PROJECT_CONFIGS[which]
+    name = f"{'inproc' if in_process else 'train'}-{which}-seed{seed}"
+    cfg = write_config(config, name, seed, out)
     cmd = [biped, "train", "--config", str(cfg), "--json"]
     if in_process:
         cmd.append("--in-process")
@@ -209,6 +230,243 @@ def project(biped: str, in_process: bool, tuned: bool, seed: int, out: Path) -> 
         "wall_s_run": wall,
         "heavy": heavy,
     }
+
+
+# --- The robust task (--task robust) ----------------------------------------
+#
+# The task that is left once the robot walks: walking far under harsh
+# disturbances. The project trains with configs/optimum/harsh.toml (S1,
+# under harsh, resets across the viable interval, episodes ending at a
+# reward of 250); each peer trains on the same environment for the same env
+# steps (the median of the project's runs). Every model is then walked under
+# heavy and under harsh from θ̇₀ = 1.25 over 20 disturbance seeds, capped at
+# 10⁶ steps, by `biped optimum --compare`, beside the optimum: a passage of
+# 10⁶ steps is hours in Python, so a peer's deterministic policy is written
+# as a table policy of TABLE_CELLS cells of θ̇ (its action at each centre;
+# an S1 policy at a step start sees θ̇ alone) that `biped` walks. The same
+# command gives each model's exact figure by the chain (docs/MODEL.md, "A
+# learned controller's figure").
+
+ROBUST_CONFIG = "configs/optimum/harsh.toml"
+HARSH = {"velocity_noise": 0.15, "push_noise": 0.30}
+ROBUST_ENV = {"variant": "s1", "max_steps": 250, "reset_theta_dot": (1.15, 2.1), **HARSH}
+TABLE_CELLS = 16_000
+ROBUST_SEEDS = 20
+ROBUST_CAP = 1_000_000
+TABLE_FORMAT = "biped-a3c/table/1"
+
+
+def project_robust(biped: str, seed: int, out: Path) -> dict:
+    """One ``biped train`` run of ``ROBUST_CONFIG`` with ``run.seed = seed``."""
+    name = f"robust-seed{seed}"
+    if (out / "project" / name).exists():
+        raise SystemExit(f"{out / 'project' / name} exists: `biped train` would resume it, not train "
+                         "anew; remove it, or keep it with --resume (robust.json holds its row)")
+    cfg = write_config(ROBUST_CONFIG, name, seed, out)
+    t0 = time.perf_counter()
+    subprocess.run([biped, "train", "--config", str(cfg), "--json"], check=True,
+                   stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    run = out / "project" / name
+    summary = json.loads((run / "summary.json").read_text())
+    return {
+        "method": "biped train (3 workers)",
+        "seed": seed,
+        "env_steps": int(summary["steps"]),
+        "wall_s": wall,
+        "model": str(run / "model.safetensors"),
+    }
+
+
+def template(biped: str, out: Path) -> dict:
+    """The robot and the θ̇ range of the optimum's table (``biped optimum``,
+    level 0, no seeds): what a peer's table is written for."""
+    from safetensors import safe_open
+
+    where = out / "template"
+    subprocess.run([biped, "optimum", "--disturbance", "harsh", "--max-level", "0",
+                    "--seeds", "0", "--out", str(where)], check=True,
+                   stdout=subprocess.DEVNULL)
+    with safe_open(str(where / "policy.safetensors"), framework="numpy") as f:
+        meta = json.loads(f.metadata()["biped"])
+    if meta.get("format") != TABLE_FORMAT:
+        raise SystemExit(f"{where}: not a table policy ({meta.get('format')!r})")
+    return meta
+
+
+def tabulate(policy, env, meta: dict, note: str, path: Path) -> None:
+    """``policy``'s deterministic action at TABLE_CELLS centres of θ̇ on
+    ``meta``'s range, through the environment's own observation and its own
+    map of actions (each point checked against the step's ``info``)."""
+    from safetensors.numpy import save_file
+
+    lo, hi = float(meta["lo"]), float(meta["hi"])
+    centres = lo + (np.arange(TABLE_CELLS) + 0.5) * (hi - lo) / TABLE_CELLS
+    sim = env.unwrapped._sim
+    obs = np.stack([sim.reset(float(t)) for t in centres])
+    units, _ = policy.predict(obs, deterministic=True)
+    units = np.clip(np.asarray(units, dtype=np.float64), -1.0, 1.0)
+    w = meta["walker"]
+
+    def physical(u, r):
+        return r["lo"] + (u + 1.0) * 0.5 * (r["hi"] - r["lo"])
+
+    vp, vk = physical(units[:, 0], w["vp"]), physical(units[:, 1], w["vk"])
+    for i in range(0, TABLE_CELLS, TABLE_CELLS // 8):
+        env.reset(options={"theta_dot0": float(centres[i])})
+        _, _, _, _, info = env.step(units[i])
+        if abs(info["vp"] - vp[i]) > 1e-12 or abs(info["vk"] - vk[i]) > 1e-12:
+            raise SystemExit(f"the action map disagrees with the environment's at θ̇ {centres[i]}")
+    head = dict(meta, cells=TABLE_CELLS, note=note)
+    save_file({"vp": vp, "vk": vk}, str(path), metadata={"biped": json.dumps(head)})
+
+
+def peer_robust(algo: str, seed: int, steps: int, meta: dict, out: Path) -> dict:
+    """One peer, tuned (``TUNINGS``), trained on the robust task for
+    ``steps`` env steps; its policy written as a table."""
+    import stable_baselines3 as sb3
+    import torch
+
+    torch.set_num_threads(1)  # one core per run; --jobs runs side by side
+    env = gym.make("BipedServo-v0", **ROBUST_ENV)
+    t0 = time.perf_counter()
+    model = getattr(sb3, algo)("MlpPolicy", env, seed=seed, verbose=0, device="cpu",
+                               **TUNINGS[algo])
+    model.learn(total_timesteps=steps)
+    wall = time.perf_counter() - t0
+    path = out / "peers" / f"{algo.lower()}-seed{seed}.safetensors"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tabulate(model, env, meta, f"peers.py: {algo} (tuned), seed {seed}, {steps} env steps under harsh", path)
+    return {"method": f"{algo} (tuned)", "seed": seed, "env_steps": int(model.num_timesteps),
+            "wall_s": wall, "model": str(path)}
+
+
+def walk_all(biped: str, rows: list[dict], out: Path) -> None:
+    """Each row's model under heavy and harsh: the simulator's mean over
+    ROBUST_SEEDS seeds and the chain's figure, beside the optimum's."""
+    models = [a for r in rows for a in ("--compare", r["model"])]
+    for dist in ("heavy", "harsh"):
+        where = out / f"optimum-{dist}"
+        subprocess.run([biped, "optimum", "--disturbance", dist, "--seeds", str(ROBUST_SEEDS),
+                        "--cap", str(ROBUST_CAP), "--out", str(where), *models],
+                       check=True, stdout=subprocess.DEVNULL)
+        rep = json.loads((where / "optimum.json").read_text())
+        dp = rep["levels"][-1]["capped_mean"]
+        by_model = {c["model"]: c for c in rep["compared"]}
+        for r in rows:
+            c = by_model[r["model"]]
+            r[dist] = {"mean": c["mean"], "steps": c["steps"], "ratio": c["ratio"],
+                       "chain": c["chain"]["capped_mean"] if c.get("chain") else None,
+                       "chain_ratio": c.get("chain_ratio"), "optimum": dp}
+
+
+def robust_table(rows: list[dict]) -> str:
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    ours = "biped train (3 workers)"
+    out = [
+        "| method | runs | env steps, median | wall s, median [min, max] | "
+        "heavy: median of the models' means (chain), % of the optimum | p | "
+        "harsh: median (chain), % of the optimum | p |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+
+    def col(rs, d):
+        return [r[d]["mean"] for r in rs], [r[d]["chain"] for r in rs if r[d]["chain"] is not None]
+
+    base = [r for r in rows if r["method"] == ours]
+    for m in methods:
+        rs = [r for r in rows if r["method"] == m]
+        wall = [r["wall_s"] for r in rs]
+        cells = []
+        for d in ("heavy", "harsh"):
+            sim, chain = col(rs, d)
+            dp = rs[0][d]["optimum"]
+            p = "" if m == ours else f"{mann_whitney_p(col(base, d)[0], sim):.3f}"
+            cells += [f"{med(sim):,.0f} ({med(chain):,.0f}), {100 * med(sim) / dp:.1f} % "
+                      f"({100 * med(chain) / dp:.1f} %)", p]
+        out.append(
+            f"| {m} | {len(rs)} | {med([r['env_steps'] for r in rs]):,.0f} | "
+            f"{med(wall):.1f} [{min(wall):.1f}, {max(wall):.1f}] | " + " | ".join(cells) + " |"
+        )
+    dp = rows[0]
+    out.append(f"\nThe optimum: heavy {dp['heavy']['optimum']:,.0f}, harsh {dp['harsh']['optimum']:,.1f} "
+               f"(capped at {ROBUST_CAP:,}); means over disturbance seeds 0–{ROBUST_SEEDS - 1}; "
+               "p: two-sided Mann–Whitney of the models' means against the project's.")
+    return "\n".join(out) + "\n"
+
+
+def robust_plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    for ax, d in zip(axes[:2], ("heavy", "harsh")):
+        for i, m in enumerate(methods):
+            ys = [100 * r[d]["ratio"] for r in rows if r["method"] == m]
+            cs = [100 * r[d]["chain_ratio"] for r in rows if r["method"] == m and r[d]["chain_ratio"]]
+            ax.scatter([i - 0.1] * len(ys), ys, alpha=0.6, color="C0",
+                       label="seeds 0–19" if i == 0 else None)
+            ax.scatter([i + 0.1] * len(cs), cs, alpha=0.6, marker="x", color="C1",
+                       label="the chain" if i == 0 else None)
+        ax.axhline(100, color="black", lw=0.8)
+        ax.set_xticks(range(len(methods)), methods, rotation=25, ha="right")
+        ax.set_ylabel("% of the optimum's mean first passage")
+        ax.set_title(f"under {d}: each model")
+        ax.legend()
+    ax = axes[2]
+    for i, m in enumerate(methods):
+        ys = [r["wall_s"] for r in rows if r["method"] == m]
+        ax.scatter([i] * len(ys), ys, alpha=0.6)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(methods)), methods, rotation=25, ha="right")
+    ax.set_title("wall seconds to train")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def robust(args) -> None:
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    only = {x for x in args.only.split(",") if x}
+    seeds = range(1, args.seeds + 1)
+    rows_path = out / "robust.json"
+    rows = json.loads(rows_path.read_text()) if args.resume and rows_path.exists() else []
+    done = {(r["method"], r["seed"]) for r in rows}
+    if not only or "project" in only:
+        for s in seeds:
+            if ("biped train (3 workers)", s) in done:
+                continue
+            r = project_robust(args.biped, s, out)
+            rows.append(r)
+            print(f"project seed {s}: {r['env_steps']:,} env steps, {r['wall_s']:.1f} s", flush=True)
+            rows_path.write_text(json.dumps(rows, indent=1))
+    ours = [r["env_steps"] for r in rows if r["method"] == "biped train (3 workers)"]
+    steps = args.robust_steps or (int(med(ours)) if ours else 0)
+    if steps <= 0:
+        sys.exit("no project run to take the peers' env steps from: run the project first, or give --robust-steps")
+    meta = template(args.biped, out)
+    jobs = [(algo, s) for algo in ("PPO", "A2C", "SAC") if not only or algo in only
+            for s in seeds if (f"{algo} (tuned)", s) not in done]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        runs = {pool.submit(peer_robust, algo, s, steps, meta, out): (algo, s) for algo, s in jobs}
+        for f in as_completed(runs):
+            r = f.result()
+            rows.append(r)
+            print(f"{r['method']} seed {r['seed']}: {r['env_steps']:,} env steps, "
+                  f"{r['wall_s']:.1f} s", flush=True)
+            rows_path.write_text(json.dumps(rows, indent=1))
+    if args.skip_walk:
+        return
+    walk_all(args.biped, rows, out)
+    rows_path.write_text(json.dumps(rows, indent=1))
+    md = robust_table(rows)
+    (out / "robust.md").write_text(md)
+    robust_plot(rows, out / "robust.png")
+    print(md)
+
 
 
 def med(xs):
@@ -326,15 +584,35 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=30_000, help="a peer's most env steps")
     ap.add_argument("--wall-cap", type=float, default=180.0, help="a peer's most seconds")
     ap.add_argument("--only", default="", help="comma-separated methods to run (PPO,A2C,SAC,project)")
+    ap.add_argument("--task", choices=("walk", "robust"), default="walk",
+                    help="walk: env steps to a first walking policy (the default); robust: "
+                    "trained under harsh, walked under heavy and harsh beside the optimum")
+    ap.add_argument("--robust-steps", type=int, default=0,
+                    help="robust: each peer's env steps (0: the median of the project's runs)")
+    ap.add_argument("--jobs", type=int, default=2,
+                    help="robust: peer runs side by side, one core each")
+    ap.add_argument("--skip-walk", action="store_true",
+                    help="robust: train only (walk them later with --resume)")
+    ap.add_argument("--resume", action="store_true",
+                    help="robust: keep the runs already in --out's robust.json")
     ap.add_argument("--tables", action="store_true",
-                    help="run nothing: write peers.md and peers.png again from --out's peers.json")
+                    help="run nothing: write the tables and the plot again from --out's peers.json "
+                    "(robust.json with --task robust)")
     args = ap.parse_args()
+    if args.tables and args.task == "robust":
+        rows = json.loads((args.out / "robust.json").read_text())
+        (args.out / "robust.md").write_text(robust_table(rows))
+        robust_plot(rows, args.out / "robust.png")
+        return
     if args.tables:
         rows = json.loads((args.out / "peers.json").read_text())
         write(rows, args.out)
         return
     if not os.access(args.biped, os.X_OK):
         sys.exit(f"{args.biped}: not an executable; build it with `cargo build --release -p biped`")
+    if args.task == "robust":
+        robust(args)
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     only = {x for x in args.only.split(",") if x}
     rows = []
