@@ -43,7 +43,7 @@ walked under heavy and harsh beside the optimum by ``biped optimum`` (see
 the section below). Writes ``robust.json``, ``robust.md`` and
 ``robust.png``::
 
-    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only project --out runs/peers-robust
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only project --skip-walk --out runs/peers-robust
     .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 5 --only PPO,A2C --jobs 2 --resume --out runs/peers-robust
 """
 

@@ -360,7 +360,13 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     Ok(())
 }
 
+/// A model's label in the plot: its run directory's name for a run's
+/// `model.safetensors`, else the file's own stem (`ppo-seed1`).
 fn short_name(m: &Path) -> String {
+    let stem = m.file_stem().map(|n| n.to_string_lossy().into_owned());
+    if stem.as_deref().is_some_and(|s| s != "model") {
+        return stem.unwrap_or_default();
+    }
     m.parent()
         .and_then(|p| p.file_name())
         .map(|n| n.to_string_lossy().into_owned())
