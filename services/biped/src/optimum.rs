@@ -196,7 +196,6 @@ fn passages_of(
     noisy: &WalkerConfig,
     (path, controller): (&Path, &Controller),
     dp: f64,
-    chain_at: Option<(Noise, u32)>,
 ) -> Result<Passages> {
     let b = bar(
         a.seeds,
@@ -207,19 +206,10 @@ fn passages_of(
     b.finish_and_clear();
     let xs: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
     let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
-    let (chain, chain_refused) = match chain_at {
-        None => (None, None),
-        Some((noise, level)) => {
-            match chain_of(controller, noisy, noise, (level, a.theta_dot0, a.cap)) {
-                Ok(f) => (Some(f), None),
-                Err(e) => (None, Some(format!("{e:#}"))),
-            }
-        }
-    };
     Ok(Passages {
-        chain_ratio: chain.map(|f| if dp > 0.0 { f.capped_mean / dp } else { 0.0 }),
-        chain,
-        chain_refused,
+        chain: None,
+        chain_ratio: None,
+        chain_refused: None,
         model: path.display().to_string(),
         mean,
         ci95: lab::stats::ci95(&xs).map(|c| c.1),
@@ -229,17 +219,31 @@ fn passages_of(
     })
 }
 
-/// The chain's figure of `controller` on `noisy` (its noise `noise`) at
-/// grid `level`, from `θ̇₀`, capped at `cap`.
-fn chain_of(
-    controller: &Controller,
-    noisy: &WalkerConfig,
-    noise: Noise,
-    (level, theta_dot0, cap): (u32, f64, u64),
-) -> Result<optimum::ChainFigure> {
-    optimum::controller_figure(noisy, noise, level, theta_dot0, cap, |thd| {
-        controller.action_of_theta_dot(noisy, thd)
-    })
+impl Passages {
+    /// Adds the chain's figure of `controller` on `noisy` (its noise
+    /// `noise`) at the optimum's grid level, beside the DP's capped mean
+    /// `fig`; or why there is none.
+    fn with_chain(
+        mut self,
+        a: &OptimumArgs,
+        (noisy, noise): (&WalkerConfig, Noise),
+        controller: &Controller,
+        fig: &Level,
+    ) -> Self {
+        let chain =
+            optimum::controller_figure(noisy, noise, fig.level, a.theta_dot0, a.cap, |thd| {
+                controller.action_of_theta_dot(noisy, thd)
+            });
+        match chain {
+            Ok(f) => {
+                let dp = fig.capped_mean;
+                self.chain_ratio = Some(if dp > 0.0 { f.capped_mean / dp } else { 0.0 });
+                self.chain = Some(f);
+            }
+            Err(e) => self.chain_refused = Some(format!("{e:#}")),
+        }
+        self
+    }
 }
 
 /// Each cell's centre, `V_p`, `V_k` and passage.
@@ -312,7 +316,6 @@ pub fn run(a: OptimumArgs) -> Result<()> {
             &noisy,
             (&policy_path, &table),
             fig.capped_mean,
-            None,
         )?)
     } else {
         None
@@ -324,12 +327,13 @@ pub fn run(a: OptimumArgs) -> Result<()> {
     let compared = models
         .iter()
         .map(|(m, c)| {
-            passages_of(
-                &a,
-                &noisy,
-                (m, c),
-                fig.capped_mean,
-                Some((noise, fig.level)),
+            Ok(
+                passages_of(&a, &noisy, (m, c), fig.capped_mean)?.with_chain(
+                    &a,
+                    (&noisy, noise),
+                    c,
+                    fig,
+                ),
             )
         })
         .collect::<Result<Vec<_>>>()?;

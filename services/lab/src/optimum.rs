@@ -140,6 +140,17 @@ pub enum Step {
     Fall(FallKind),
 }
 
+impl Step {
+    /// As a chain's row sees it: walks with probability 1 and strikes at
+    /// `θ̇⁻`, or walks with probability 0.
+    pub fn walk(self) -> (f64, Option<f64>) {
+        match self {
+            Step::Strike(t) => (1.0, Some(t)),
+            Step::Fall(_) => (0.0, None),
+        }
+    }
+}
+
 /// The walker's step from `θ = −α/2`, `θ̇`, under `V_k` (`V_p` at the low
 /// end of its range: it does not change the swing), disturbances off.
 pub fn step(w: &WalkerConfig, theta_dot: f64, vk: f64) -> Result<Step> {
@@ -406,6 +417,16 @@ pub struct Row {
 }
 
 impl Row {
+    /// The row as a start: its walk probability and its masses on all
+    /// `cells` states.
+    pub fn landing(&self, cells: usize) -> (f64, DVector<f64>) {
+        let mut pi = DVector::zeros(cells);
+        for (m, x) in self.mass.iter().enumerate() {
+            pi[self.first + m] = *x;
+        }
+        (self.walk, pi)
+    }
+
     /// The probability that the step, or the next one's start, falls.
     pub fn fall(&self) -> f64 {
         1.0 - self.walk * self.mass.iter().sum::<f64>()
@@ -473,10 +494,8 @@ impl Kernel {
 
     /// The row of a deterministic step (walks with probability 0 or 1).
     pub fn row_of(&self, step: Step, p: usize) -> Row {
-        match step {
-            Step::Strike(t) => self.row(1.0, Some(t), p),
-            Step::Fall(_) => self.row(0.0, None, p),
-        }
+        let (walk, thd) = step.walk();
+        self.row(walk, thd, p)
     }
 
     /// `E[V(next)]` for `a = cos α · θ̇⁻ = lo + (n₀ + n) · width / 4`,
@@ -851,12 +870,7 @@ impl BipedChain {
             .max(0.0) as usize)
             .min(g.cells - 1);
         let (k, p) = g.split(policy[cell]);
-        let row = self.kernel.row_of(self.table.start[k], p);
-        let mut pi = DVector::zeros(g.cells);
-        for (m, x) in row.mass.iter().enumerate() {
-            pi[row.first + m] = *x;
-        }
-        (row.walk, pi)
+        self.kernel.row_of(self.table.start[k], p).landing(g.cells)
     }
 }
 
@@ -1113,16 +1127,10 @@ pub fn controller_figure(
     let policy = chain.initial();
     let value = evaluate(&chain, &policy);
     let (vp0, vk0) = act(theta_dot0)?;
-    let first = match step(w, theta_dot0, vk0)? {
-        Step::Strike(t) => spread_row(&g, cos_alpha, &Spread::new(w, noise, vp0), 1.0, Some(t)),
-        Step::Fall(_) => spread_row(&g, cos_alpha, &Spread::new(w, noise, vp0), 0.0, None),
-    };
-    let mut pi = DVector::zeros(g.cells);
-    for (m, x) in first.mass.iter().enumerate() {
-        pi[first.first + m] = *x;
-    }
+    let (walk0, thd0) = step(w, theta_dot0, vk0)?.walk();
+    let first = spread_row(&g, cos_alpha, &Spread::new(w, noise, vp0), walk0, thd0);
     let (mean_first_passage, capped_mean, capped_sd) =
-        figures(&chain, &policy, &value, (first.walk, pi), cap);
+        figures(&chain, &policy, &value, first.landing(g.cells), cap);
     Ok(ChainFigure {
         level,
         mean_first_passage,
@@ -1228,6 +1236,12 @@ pub fn agreement(dp_mean: f64, dp_sd: f64, passages: &[f64]) -> Agreement {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `biped eval`'s harsh preset for the servo robot.
+    const HARSH: Noise = Noise {
+        velocity: 0.15,
+        push: 0.3,
+    };
 
     /// Gambler's ruin: states 0..n, +1 with probability p, −1 otherwise,
     /// absorbed beyond either end; one action. Its mean duration from
@@ -1488,10 +1502,7 @@ mod tests {
         use walker::StepOutcome;
         let mut w = WalkerConfig::default();
         let grid = Grid::at_level(&w, 1);
-        let noise = Noise {
-            velocity: 0.15,
-            push: 0.3,
-        };
+        let noise = HARSH;
         let kernel = Kernel::new(&w, &grid, noise).unwrap();
         let i = grid.cells / 3;
         let (k, p) = (grid.vk.len() - 1, grid.vp.len() / 2);
@@ -1552,10 +1563,7 @@ mod tests {
     #[test]
     fn a_level_solves_and_its_table_walks_in_eval() {
         let w = WalkerConfig::default();
-        let noise = Noise {
-            velocity: 0.15,
-            push: 0.3,
-        };
+        let noise = HARSH;
         let solved = solve_level(&w, noise, 0, 1.25, 100_000).unwrap();
         let l = &solved.level;
         assert!(l.stable && l.mean_first_passage > 100.0, "{l:?}");
@@ -1592,10 +1600,7 @@ mod tests {
     #[test]
     fn a_tables_chain_figure_is_the_dps_own() {
         let w = WalkerConfig::default();
-        let noise = Noise {
-            velocity: 0.15,
-            push: 0.3,
-        };
+        let noise = HARSH;
         let solved = solve_level(&w, noise, 1, 1.25, 2_000).unwrap();
         let l = &solved.level;
         let t = solved.table_policy(&w, "test");

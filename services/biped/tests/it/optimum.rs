@@ -9,21 +9,7 @@ fn optimum_writes_a_table_policy_that_eval_walks_to_the_same_steps() {
     let (_, model) = untrained_model(dir.path());
     let out = dir.path().join("opt");
     let (o, m) = (out.display().to_string(), model.display().to_string());
-    let r = biped(&[
-        "optimum",
-        "--disturbance",
-        "harsh",
-        "--max-level",
-        "1",
-        "--seeds",
-        "3",
-        "--cap",
-        "3000",
-        "--out",
-        &o,
-        "--compare",
-        &m,
-    ]);
+    let r = optimum_harsh_level_1(&o, "3", &m);
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(
@@ -71,21 +57,7 @@ fn optimum_writes_a_table_policy_that_eval_walks_to_the_same_steps() {
     assert!(why.contains("not a chain on θ̇ alone"), "{why}");
     // the table, compared on the same grid, gets the chain's figure: the DP's
     let again = dir.path().join("again").display().to_string();
-    let r = biped(&[
-        "optimum",
-        "--disturbance",
-        "harsh",
-        "--max-level",
-        "1",
-        "--seeds",
-        "0",
-        "--cap",
-        "3000",
-        "--out",
-        &again,
-        "--compare",
-        &policy,
-    ]);
+    let r = optimum_harsh_level_1(&again, "0", &policy);
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(stdout.contains("no seeds walked"), "{stdout}");
@@ -94,6 +66,26 @@ fn optimum_writes_a_table_policy_that_eval_walks_to_the_same_steps() {
     let got = chain["capped_mean"].as_f64().unwrap();
     assert!((got - dp).abs() < 1e-9 * dp, "chain {got}, DP {dp}");
     assert_eq!(chain["level"], 1);
+}
+
+/// `biped optimum` under harsh up to level 1, capped at 3,000, over
+/// `seeds` seeds, with one compared model.
+fn optimum_harsh_level_1(out: &str, seeds: &str, compare: &str) -> std::process::Output {
+    biped(&[
+        "optimum",
+        "--disturbance",
+        "harsh",
+        "--max-level",
+        "1",
+        "--seeds",
+        seeds,
+        "--cap",
+        "3000",
+        "--out",
+        out,
+        "--compare",
+        compare,
+    ])
 }
 
 fn rep_of(out: &std::path::Path) -> serde_json::Value {
