@@ -675,11 +675,11 @@ impl Kernel {
     }
 
     /// μ of a head output `m`: `tanh m` for the paper's Gaussian, `m` for
-    /// the squashed one.
+    /// the squashed and the clipped one.
     fn mean(&self, m: f64) -> f64 {
         match self.policy {
             PolicyKind::Gaussian => m.tanh(),
-            PolicyKind::Squashed => m,
+            PolicyKind::Squashed | PolicyKind::Clipped => m,
         }
     }
 
@@ -768,6 +768,7 @@ impl Kernel {
                 let d_om = match self.policy {
                     // through tanh
                     PolicyKind::Gaussian => d_mu * (1.0 - mu * mu),
+                    PolicyKind::Clipped => d_mu,
                     PolicyKind::Squashed => {
                         // the change of variables: log π(a) = log N(u) −
                         // log(1 − tanh² u), whose last term has no weight
@@ -873,7 +874,11 @@ mod tests {
             (&[16], 2, 3, 9),
             (&[33, 17, 9], 3, 2, 50),
         ];
-        let kinds = [PolicyKind::Gaussian, PolicyKind::Squashed];
+        let kinds = [
+            PolicyKind::Gaussian,
+            PolicyKind::Squashed,
+            PolicyKind::Clipped,
+        ];
         for (case, &(hidden, obs, act, n)) in cases.iter().enumerate() {
             for kind in kinds {
                 let (f32net, f64net, k) = nets_of(hidden, obs, act, case as u64 + 11, kind);

@@ -12,7 +12,8 @@
 //!   `m`, then σ (softplus plus `sigma_min`). `agent.policy` says what they
 //!   describe: `"squashed"` acts `tanh u`, `u ~ N(m, σ)`; `"gaussian"` (the
 //!   paper's) acts `clip(u, −1, 1)`, `u ~ N(tanh m, σ)`; the deterministic
-//!   action is `tanh m` for both.
+//!   action is `tanh m` for both; `"clipped"` acts `clip(u, −1, 1)`, `u ~
+//!   N(m, σ)`, deterministically `clip(m, −1, 1)`.
 //! - **Losses** per segment, summed over its rows ([`loss`]):
 //!   `−log π(a)·(R − V)` with `V` detached, `−β_e·H`,
 //!   `critic_weight·(R − V)²`, `mu_penalty·Σ max(|m| − mu_bound, 0)²`;

@@ -321,7 +321,7 @@ impl Net {
         let m = out.narrow(1, 0, act)?;
         let mu = match self.policy {
             PolicyKind::Gaussian => m.tanh()?,
-            PolicyKind::Squashed => m,
+            PolicyKind::Squashed | PolicyKind::Clipped => m,
         };
         let sigma = (softplus(&out.narrow(1, act, act)?)? + self.sigma_min)?;
         Ok((mu, sigma))

@@ -161,7 +161,7 @@ impl Policy {
     /// (clipped when mapped), `tanh` of it for the squashed one.
     pub fn squash(&self, raw: &[f64]) -> Vec<f64> {
         match self.net.policy() {
-            PolicyKind::Gaussian => raw.to_vec(),
+            PolicyKind::Gaussian | PolicyKind::Clipped => raw.to_vec(),
             PolicyKind::Squashed => raw.iter().map(|x| x.tanh()).collect(),
         }
     }

@@ -118,6 +118,11 @@ pub enum PolicyKind {
     /// `m` back from the edge. The default.
     #[default]
     Squashed,
+    /// A Gaussian on the head's own mean, as SB3's PPO and A2C: `u ~ N(m,
+    /// σ)`, action `clip(u, −1, 1)`, the log-likelihood the Gaussian's of
+    /// `u`, the deterministic action `clip(m, −1, 1)`. Nothing pulls `m`
+    /// back from the edge, so a mean past it acts the edge exactly.
+    Clipped,
 }
 
 fn bad(key: &str, reason: String) -> ConfigError {

@@ -301,12 +301,17 @@ fn the_packed_actor_gives_the_same_acts_and_follows_new_weights() {
 }
 
 /// The policy's distribution travels with the model, so a squashed model
-/// acts on `tanh m` wherever it is loaded; a file without the entry (from
-/// before the squashed policy) is the paper's Gaussian.
+/// acts on `tanh m` and a clipped one on `clip(m)` wherever it is loaded; a
+/// file without the entry (from before the squashed policy) is the paper's
+/// Gaussian.
 #[test]
 fn the_policy_kind_travels_with_the_model_file() {
     use agent::config::PolicyKind;
-    for kind in [PolicyKind::Gaussian, PolicyKind::Squashed] {
+    for kind in [
+        PolicyKind::Gaussian,
+        PolicyKind::Squashed,
+        PolicyKind::Clipped,
+    ] {
         let cfg = AgentConfig {
             variant: Variant::S4,
             policy: kind,
@@ -324,13 +329,15 @@ fn the_policy_kind_travels_with_the_model_file() {
         let none: Option<&mut rand_chacha::ChaCha8Rng> = None;
         assert_eq!(q.act(&obs, none).unwrap(), a);
         let (m, _) = p.distribution_fast(&obs).unwrap();
-        // the deterministic action is tanh m for both kinds
+        // the deterministic action is tanh m for the paper's Gaussian and
+        // the squashed one, clip(m) for the clipped one
         let u: Vec<f64> = match kind {
             PolicyKind::Gaussian => m.clone(),
             PolicyKind::Squashed => m.iter().map(|x| x.tanh()).collect(),
+            PolicyKind::Clipped => m.iter().map(|x| x.clamp(-1.0, 1.0)).collect(),
         };
         assert_eq!(a.action, p.to_action(&u));
-        if kind == PolicyKind::Squashed {
+        if kind != PolicyKind::Gaussian {
             assert!(m.iter().any(|x| x.abs() > 1.0), "{m:?}: a vacuous check");
         }
     }

@@ -188,6 +188,20 @@ fn squashed_policy_term_matches_finite_differences() {
     }
 }
 
+/// The clipped policy's likelihood is the Gaussian's of the raw sample on
+/// the head's own mean: policy, entropy and critic terms against their
+/// finite differences.
+#[test]
+fn clipped_policy_gradient_matches_finite_differences() {
+    for v in [Variant::S1, Variant::S4] {
+        let p = small_policy_of(PolicyKind::Clipped, v, 3);
+        let b = batch(&p, 6, 9);
+        check_of(&p, &b, weights(1.0, 0.0, 0.0), true, objective);
+        check_of(&p, &b, weights(0.0, 1.0, 0.0), true, objective);
+        check_of(&p, &b, weights(0.0, 0.0, 1.0), false, objective);
+    }
+}
+
 /// The squashed policy's entropy estimate `Σ ln σ + ½ ln 2πe + log(1 −
 /// tanh² u)` at `u = μ + σ·ε`, with each row's noise `ε` held where the
 /// batch's action puts it at the first weights: its gradient is that
@@ -276,10 +290,16 @@ fn the_squashed_likelihood_integrates_to_one_over_the_box() {
 
 /// At a mean far past the box's edge the paper's Gaussian gets no gradient
 /// back from the entropy bonus (nor any from its likelihood, through
-/// `1 − tanh²`), while the squashed policy's entropy pulls the mean back.
+/// `1 − tanh²`), nor does the clipped one (its entropy is σ's alone), while
+/// the squashed policy's entropy pulls the mean back. The clipped one's
+/// deterministic action there is the box's edge exactly.
 #[test]
 fn at_a_saturated_mean_only_the_squashed_entropy_pulls_back() {
-    for kind in [PolicyKind::Gaussian, PolicyKind::Squashed] {
+    for kind in [
+        PolicyKind::Gaussian,
+        PolicyKind::Squashed,
+        PolicyKind::Clipped,
+    ] {
         let p = small_policy_of(kind, Variant::S1, 7);
         let mut w0 = p.net.weights_f64().unwrap();
         // the head's first μ bias, pushed far out
@@ -306,6 +326,18 @@ fn at_a_saturated_mean_only_the_squashed_entropy_pulls_back() {
         let (g, _) = loss::gradient_f64(&p.net, &b, weights(0.0, 1.0, 0.0)).unwrap();
         match kind {
             PolicyKind::Gaussian => assert_eq!(g[off], 0.0, "{kind:?}"),
+            PolicyKind::Clipped => {
+                assert_eq!(g[off], 0.0, "{kind:?}");
+                assert!(
+                    mu.iter().step_by(2).all(|&m| m > 1.0),
+                    "{mu:?}: not past the edge"
+                );
+                let none: Option<&mut ChaCha8Rng> = None;
+                let obs = &b.obs[..p.variant.obs_dim()];
+                let a = p.act(obs, none).unwrap();
+                assert_eq!(a.action, p.to_action(&[1.0, a.raw[1]]), "{a:?}");
+                assert_eq!(a.action.vp, p.ranges.vp.hi);
+            }
             // gradient descent lowers the mean: a positive slope
             PolicyKind::Squashed => assert!(g[off] > 1.0, "{kind:?}: slope {}", g[off]),
         }
