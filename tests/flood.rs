@@ -96,12 +96,13 @@ fn a_client_flooding_gradients_cannot_starve_the_workers_nor_grow_the_server() {
         );
         // its backlog was shed, not queued
         assert!(p3.rejected.shed > 0, "{:?}", p3.rejected);
-        // each real worker keeps at least a quarter of its unflooded rate
-        // (in arrival order, behind the flooder's backlog, each would wait
-        // out its 1-s sync after every gradient: a few per second)
+        // each real worker keeps at least 15 % of its unflooded rate (in
+        // arrival order, behind the flooder's backlog, each would wait out
+        // its 1-s sync after every gradient: a few per second, under 1 %;
+        // served in turn while the whole suite loaded 2 cores, 24 % was seen)
         for w in ["w0", "w1"] {
             assert!(
-                during(w) >= 0.25 * base(w),
+                during(w) >= 0.15 * base(w),
                 "{w}: {:.0}/s flooded vs {:.0}/s",
                 during(w),
                 base(w)
