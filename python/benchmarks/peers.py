@@ -44,7 +44,7 @@ the section below). Writes ``robust.json``, ``robust.md`` and
 ``robust.png``::
 
     .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only project --skip-walk --out runs/peers-robust
-    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 5 --only PPO,A2C --jobs 2 --resume --out runs/peers-robust
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only PPO --jobs 2 --resume --out runs/peers-robust
 """
 
 from __future__ import annotations
@@ -381,7 +381,9 @@ def robust_table(rows: list[dict]) -> str:
         for d in ("heavy", "harsh"):
             sim, chain = col(rs, d)
             dp = rs[0][d]["optimum"]
-            p = "" if m == ours else f"{mann_whitney_p(col(base, d)[0], sim):.3f}"
+            ref, ref_chain = col(base, d)
+            p = "" if m == ours else (f"{mann_whitney_p(ref, sim):.3f}"
+                                      + (f" ({mann_whitney_p(ref_chain, chain):.3f})" if chain and ref_chain else ""))
             cells += [f"{med(sim):,.0f} ({med(chain):,.0f}), {100 * med(sim) / dp:.1f} % "
                       f"({100 * med(chain) / dp:.1f} %)", p]
         out.append(
@@ -391,7 +393,8 @@ def robust_table(rows: list[dict]) -> str:
     dp = rows[0]
     out.append(f"\nThe optimum: heavy {dp['heavy']['optimum']:,.0f}, harsh {dp['harsh']['optimum']:,.1f} "
                f"(capped at {ROBUST_CAP:,}); means over disturbance seeds 0–{ROBUST_SEEDS - 1}; "
-               "p: two-sided Mann–Whitney of the models' means against the project's.")
+               "p: two-sided Mann–Whitney of the models' means against the project's "
+               "(in brackets, of their chain figures).")
     return "\n".join(out) + "\n"
 
 
