@@ -45,6 +45,15 @@ the section below). Writes ``robust.json``, ``robust.md`` and
 
     .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only project --skip-walk --out runs/peers-robust
     .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only PPO --jobs 2 --resume --out runs/peers-robust
+
+A peer's env steps are the project's median unless ``--robust-steps`` gives
+them; ``--skip-walk`` trains only, and a later ``--resume`` run (``--only
+project`` with every project seed done trains nothing) walks every row of
+robust.json::
+
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only A2C --jobs 2 --resume --skip-walk --robust-steps 656926 --out runs/peers-robust
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 2 --only SAC --jobs 2 --resume --skip-walk --robust-steps 656926 --out runs/peers-robust
+    .venv-peers/bin/python python/benchmarks/peers.py --task robust --seeds 10 --only project --resume --out runs/peers-robust
 """
 
 from __future__ import annotations
@@ -255,6 +264,14 @@ ROBUST_SEEDS = 20
 ROBUST_CAP = 1_000_000
 TABLE_FORMAT = "biped-a3c/table/1"
 
+#: On the robust task only, on top of TUNINGS: SAC's default, one gradient
+#: step of 256 samples per env step, trains at about 50–100 env steps/s on
+#: one core here, so the project's 657k env steps would take 2–4 h a seed.
+#: One gradient step per 8 env steps (82k in all, as many as PPO's 103k
+#: minibatch steps) keeps its networks, batch and learning rate.
+ROBUST_EXTRA = {"SAC": {"train_freq": 8}}
+ROBUST_NAMES = {"SAC": "SAC (tuned, 1 update / 8 steps)"}
+
 
 def project_robust(biped: str, seed: int, out: Path) -> dict:
     """One ``biped train`` run of ``ROBUST_CONFIG`` with ``run.seed = seed``."""
@@ -321,6 +338,10 @@ def tabulate(policy, env, meta: dict, note: str, path: Path) -> None:
     save_file({"vp": vp, "vk": vk}, str(path), metadata={"biped": json.dumps(head)})
 
 
+def robust_name(algo: str) -> str:
+    return ROBUST_NAMES.get(algo, f"{algo} (tuned)")
+
+
 def peer_robust(algo: str, seed: int, steps: int, meta: dict, out: Path) -> dict:
     """One peer, tuned (``TUNINGS``), trained on the robust task for
     ``steps`` env steps; its policy written as a table."""
@@ -331,13 +352,13 @@ def peer_robust(algo: str, seed: int, steps: int, meta: dict, out: Path) -> dict
     env = gym.make("BipedServo-v0", **ROBUST_ENV)
     t0 = time.perf_counter()
     model = getattr(sb3, algo)("MlpPolicy", env, seed=seed, verbose=0, device="cpu",
-                               **TUNINGS[algo])
+                               **TUNINGS[algo], **ROBUST_EXTRA.get(algo, {}))
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - t0
     path = out / "peers" / f"{algo.lower()}-seed{seed}.safetensors"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tabulate(model, env, meta, f"peers.py: {algo} (tuned), seed {seed}, {steps} env steps under harsh", path)
-    return {"method": f"{algo} (tuned)", "seed": seed, "env_steps": int(model.num_timesteps),
+    tabulate(model, env, meta, f"peers.py: {robust_name(algo)}, seed {seed}, {steps} env steps under harsh", path)
+    return {"method": robust_name(algo), "seed": seed, "env_steps": int(model.num_timesteps),
             "wall_s": wall, "model": str(path)}
 
 
@@ -452,7 +473,7 @@ def robust(args) -> None:
         sys.exit("no project run to take the peers' env steps from: run the project first, or give --robust-steps")
     meta = template(args.biped, out)
     jobs = [(algo, s) for algo in ("PPO", "A2C", "SAC") if not only or algo in only
-            for s in seeds if (f"{algo} (tuned)", s) not in done]
+            for s in seeds if (robust_name(algo), s) not in done]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         runs = {pool.submit(peer_robust, algo, s, steps, meta, out): (algo, s) for algo, s in jobs}
         for f in as_completed(runs):
